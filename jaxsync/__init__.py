@@ -1,0 +1,28 @@
+"""jaxsync: scale-free output synchronization of heterogeneous linear agents with unknown,
+non-uniform input delays (Nojavanzadeh, Liu, Saberi, Stoorvogel).
+
+The public API, re-exported once here:
+
+* models:  :func:`load_scenario`, :func:`scenario_from_dict`, :func:`as_system`,
+  :class:`LinearSystem`, :class:`Target`, :class:`Scenario`
+* design:  :func:`analyse` (structure of one agent), :func:`design_precompensator`,
+  :func:`design` (a whole scenario: precompensators, protocol, certificate)
+"""
+
+from .errors import DesignError, JaxsyncError, NumericalWarning, ScenarioError, StructureError
+from .models import (LinearSystem, Scenario, Target, as_system, load_scenario, make_system,
+                     make_target, scenario_from_dict)
+from .design.structure import Structure, analyse, check_target
+from .design.precompensator import CompensatedAgent, Precompensator, design_precompensator
+from .design.scenario_design import Design, design
+
+__all__ = [
+    "JaxsyncError", "ScenarioError", "StructureError", "DesignError", "NumericalWarning",
+    "LinearSystem", "Target", "Scenario", "as_system", "make_system", "make_target",
+    "load_scenario", "scenario_from_dict",
+    "Structure", "analyse", "check_target",
+    "CompensatedAgent", "Precompensator", "design_precompensator",
+    "Design", "design",
+]
+
+__version__ = "0.1.0"

@@ -1,0 +1,270 @@
+"""System structure through SLICOT (AB08ND) and the necessary conditions of MATH.md 3-4.
+
+For an agent ``s x = A x + B u, y = C x`` (paper eq. `hete_sys`) the structure is read off
+the system pencil ``[[A - lambda I, B], [C, 0]]``: invariant zeros (finite generalized
+eigenvalues), infinite-zero orders, right and left Kronecker indices and the normal rank
+of the transfer matrix, all computed by ``slycot.ab08nd``.
+
+Conditions checked (paper Assumption 1, plus MATH.md section 4):
+
+* right-invertible: normal rank of ``C (sI - A)^{-1} B`` equals p;
+* ``(A, B)`` stabilizable, ``(C, A)`` and ``(C^m, A)`` detectable (PBH rank tests);
+* largest infinite-zero order <= n_q of the target;
+* every invariant zero in the open left half plane (open unit disc): a zero z0 with
+  Re z0 >= 0 would have to be cancelled, see MATH.md section 4.
+
+The target ``(C, A, B)`` must have rank C = p, be square of uniform rank n_q
+(``C A^k B = 0`` for k < n_q - 1, ``C A^{n_q-1} B`` invertible, n = p n_q), have no
+invariant zeros and its eigenvalues in the closed left half plane (closed unit disc).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import slycot
+
+from ..errors import StructureError
+from ..models import LinearSystem, Target
+
+# Relative tolerances. Stability margins are decided against `_STAB_TOL`: a zero at
+# -1e-12 is treated as being on the axis (it cannot be cancelled robustly either).
+_RANK_TOL = 1e-9
+_STAB_TOL = 1e-9
+# AB08ND's rank tolerance (reciprocal condition number). Its default (tol = 0, about
+# n * machine eps) misjudges ranks of random fat systems: prescribed zeros were seen
+# absorbed into a spurious right Kronecker index. 1e-10 recovers them (tests/test_structure).
+_AB08ND_TOL = 1e-10
+
+
+@dataclass(frozen=True, eq=False)
+class Structure:
+    """Structure of ``(C, A, B)`` (and ``C^m``), as computed by AB08ND and PBH tests."""
+
+    n: int
+    m: int
+    p: int
+    normal_rank: int
+    invariant_zeros: np.ndarray          # complex, sorted by real part
+    infinite_zero_orders: tuple[int, ...]  # ascending, one entry per infinite zero
+    right_kronecker: tuple[int, ...]
+    left_kronecker: tuple[int, ...]
+    stabilizable: bool
+    detectable: bool
+    detectable_measurement: bool
+
+    @property
+    def right_invertible(self) -> bool:
+        return self.normal_rank == self.p
+
+    @property
+    def required_rank(self) -> int:
+        """The smallest target n_q this agent can be homogenised to: its largest
+        infinite-zero order (MATH.md section 4; the paper's n_bar_d)."""
+        return max(self.infinite_zero_orders, default=0)
+
+
+def _unstable(lam: np.ndarray, time: str, tol: float = _STAB_TOL) -> np.ndarray:
+    """Mask of eigenvalues/zeros NOT strictly stable (closed RHP, or outside open disc)."""
+    lam = np.asarray(lam)
+    if time == "discrete":
+        return np.abs(lam) >= 1.0 - tol
+    return lam.real >= -tol
+
+
+def _outside_closed(lam: np.ndarray, time: str, tol: float = _STAB_TOL) -> np.ndarray:
+    """Mask of eigenvalues strictly outside the closed LHP (closed unit disc)."""
+    lam = np.asarray(lam)
+    if time == "discrete":
+        return np.abs(lam) > 1.0 + tol
+    return lam.real > tol
+
+
+def pbh_stabilizable(A: np.ndarray, B: np.ndarray, time: str) -> bool:
+    """PBH test: rank [A - lambda I, B] = n for every eigenvalue lambda that is not
+    strictly stable."""
+    n = A.shape[0]
+    scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
+    for lam in np.linalg.eigvals(A):
+        if _unstable(lam, time):
+            s = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+            if s[-1] <= _RANK_TOL * scale * 1e2:
+                return False
+    return True
+
+
+def pbh_detectable(C: np.ndarray, A: np.ndarray, time: str) -> bool:
+    """Detectability of (C, A), by duality with :func:`pbh_stabilizable`."""
+    return pbh_stabilizable(A.T, C.T, time)
+
+
+def transfer_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
+    """Normal rank of C (sI - A)^{-1} B: the largest rank at three fixed generic points."""
+    n = A.shape[0]
+    best = 0
+    for s in (1.7 + 0.9j, -0.45 + 2.3j, 0.31 - 1.1j):
+        try:
+            G = C @ np.linalg.solve(s * np.eye(n) - A, B)
+        except np.linalg.LinAlgError:
+            continue
+        sv = np.linalg.svd(G, compute_uv=False)
+        best = max(best, int(np.sum(sv > _RANK_TOL * max(1.0, sv[0]) * 1e2)) if sv.size else 0)
+    return best
+
+
+def ab08nd(A: np.ndarray, B: np.ndarray, C: np.ndarray):
+    """SLICOT AB08ND on ``(A, B, C, 0)``: (zeros, normal rank, infinite-zero orders, right
+    Kronecker indices, left Kronecker indices).
+
+    AB08ND occasionally underestimates the normal rank of square systems without zeros
+    (seen on about 2 in 1000 random agents, on the system or on its dual, never on both,
+    with well-conditioned C A^k B). Its rank is therefore checked against the transfer
+    matrix at generic points; on a mismatch the dual system (same zeros and infinite
+    structure, Kronecker indices swapped) and then an orthogonally similar realization are
+    tried.
+    """
+    want = transfer_rank(A, B, C)
+    n = A.shape[0]
+    Q = np.linalg.qr(np.random.default_rng(0).standard_normal((n, n)))[0] if n else np.eye(0)
+    attempts = [(A, B, C, False), (A.T, C.T, B.T, True), (Q.T @ A @ Q, Q.T @ B, C @ Q, False)]
+    for A_, B_, C_, dual in attempts:
+        res = _ab08nd_raw(A_, B_, C_)
+        if res[1] == want:
+            zeros, rank, orders, kr, kl = res
+            return (zeros, rank, orders, kl, kr) if dual else res
+    return _ab08nd_raw(A, B, C)
+
+
+def _ab08nd_raw(A: np.ndarray, B: np.ndarray, C: np.ndarray):
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    D = np.zeros((p, m))
+    nu, rank, dinfz, nkror, nkrol, infz, kronr, kronl, Af, Bf = slycot.ab08nd(
+        n, m, p, A.copy(), B.copy(), C.copy(), D, equil="S", tol=_AB08ND_TOL)
+    if nu:
+        zeros = sla.eigvals(Af[:nu, :nu], Bf[:nu, :nu])
+        zeros = zeros[np.argsort(zeros.real, kind="stable")]
+    else:
+        zeros = np.zeros(0, dtype=complex)
+    # infz[k] = number of infinite zeros of order k + 1 (infinite elementary divisors of
+    # degree k + 1 of the system pencil), see the AB08ND documentation.
+    orders = tuple(sorted(k + 1 for k in range(dinfz) for _ in range(int(infz[k]))))
+    return (zeros, int(rank), orders, tuple(int(k) for k in kronr[:nkror]),
+            tuple(int(k) for k in kronl[:nkrol]))
+
+
+def analyse(system: LinearSystem, time: str = "continuous") -> Structure:
+    """Structure of an agent model (zeros, infinite zeros, Kronecker indices, PBH tests)."""
+    A, B, C, Cm = system.A, system.B, system.C, system.Cm
+    zeros, rank, orders, kr, kl = ab08nd(A, B, C)
+    return Structure(
+        n=system.n, m=system.m, p=system.p, normal_rank=rank, invariant_zeros=zeros,
+        infinite_zero_orders=orders, right_kronecker=kr, left_kronecker=kl,
+        stabilizable=pbh_stabilizable(A, B, time), detectable=pbh_detectable(C, A, time),
+        detectable_measurement=pbh_detectable(Cm, A, time))
+
+
+def _fmt_zeros(z: np.ndarray) -> str:
+    out = []
+    for v in z:
+        if abs(v.imag) < 1e-9 * max(1.0, abs(v)):
+            out.append(f"{v.real:.6g}")
+        else:
+            out.append(f"{v.real:.6g}{v.imag:+.6g}j")
+    return "[" + ", ".join(out) + "]"
+
+
+def check_agent(name: str, st: Structure, n_q: int, time: str) -> None:
+    """Raise :class:`StructureError` (one line) if the agent cannot be homogenised to a
+    target of uniform rank ``n_q`` (MATH.md section 4)."""
+    region = "outside the open unit disc" if time == "discrete" else \
+        "in the closed right half plane"
+    if not st.right_invertible:
+        raise StructureError(
+            f"agent '{name}' is not right-invertible (normal rank {st.normal_rank} < p = "
+            f"{st.p} outputs); it cannot track p independent outputs: add inputs or drop "
+            f"outputs")
+    if not st.stabilizable:
+        raise StructureError(f"agent '{name}': (A, B) is not stabilizable; every agent needs "
+                             f"its unstable modes reachable from its inputs")
+    if not st.detectable:
+        raise StructureError(f"agent '{name}': (C, A) is not detectable; an unstable mode is "
+                             f"invisible in the output y")
+    if not st.detectable_measurement:
+        raise StructureError(f"agent '{name}': (Cm, A) is not detectable; measure more of the "
+                             f"state in Cm")
+    bad = st.invariant_zeros[_unstable(st.invariant_zeros, time)]
+    if bad.size:
+        raise StructureError(
+            f"agent '{name}' has invariant zero(s) {_fmt_zeros(bad)} {region} (all zeros: "
+            f"{_fmt_zeros(st.invariant_zeros)}); a non-minimum-phase agent cannot be "
+            f"homogenized (MATH.md section 4): change the agent's inputs or outputs")
+    if st.required_rank > n_q:
+        raise StructureError(
+            f"agent '{name}' needs rank {st.required_rank} (its largest infinite-zero order; "
+            f"orders {list(st.infinite_zero_orders)}) but the target has uniform rank n_q = "
+            f"{n_q}: choose a target with n_q >= {st.required_rank}")
+
+
+@dataclass(frozen=True, eq=False)
+class TargetStructure:
+    """Facts about the target model used by the precompensator and the protocol."""
+
+    n_q: int
+    p: int
+    observability: np.ndarray    # O = [C; CA; ...; C A^{n_q-1}] (n x n, invertible)
+    eigenvalues: np.ndarray
+
+
+def uniform_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int | None:
+    """n_q with C A^k B = 0 for k < n_q - 1 and C A^{n_q-1} B invertible, else None."""
+    n, p = A.shape[0], C.shape[0]
+    if B.shape[1] != p:
+        return None
+    M = C.copy()
+    for k in range(1, n + 1):
+        G = M @ B
+        scale = max(1.0, np.linalg.norm(M, 2) * np.linalg.norm(B, 2))
+        s = np.linalg.svd(G, compute_uv=False)
+        if s[0] > _RANK_TOL * scale:
+            return k if s[-1] > _RANK_TOL * scale else None
+        M = M @ A
+    return None
+
+
+def check_target(target: Target, time: str) -> TargetStructure:
+    """Check the target conditions of MATH.md section 3; raise StructureError if one fails."""
+    A, B, C = target.A, target.B, target.C
+    n, p = target.n, target.p
+    if np.linalg.matrix_rank(C) != p:
+        raise StructureError(f"target: rank C = {np.linalg.matrix_rank(C)} < p = {p}; give C "
+                             f"linearly independent rows")
+    if B.shape[1] != p:
+        raise StructureError(f"target: B has {B.shape[1]} columns but C has {p} rows; the "
+                             f"target must be square (as many inputs as outputs)")
+    n_q = uniform_rank(A, B, C)
+    if n_q is None:
+        raise StructureError(
+            "target: (C, A, B) is not of uniform rank (need C A^k B = 0 for k < n_q - 1 and "
+            "C A^(n_q-1) B invertible); use p chains of n_q integrators, e.g. "
+            "A = [[0,1,0],[0,0,1],[0,-1,0]], B = [[0],[0],[1]], C = [[1,0,0]]")
+    # uniform rank n_q with n > p n_q means n - p n_q finite invariant zeros
+    zeros, rank, orders, kr, kl = ab08nd(A, B, C)
+    if zeros.size:
+        raise StructureError(f"target has invariant zeros {_fmt_zeros(zeros)}; a target must "
+                             f"have none: use p chains of n_q integrators with state feedback "
+                             f"(n = p n_q)")
+    if n != p * n_q:
+        raise StructureError(f"target: n = {n} but p n_q = {p * n_q} (uniform rank {n_q}) "
+                             f"and no finite zeros were found; the target is not minimal: "
+                             f"remove its uncontrollable or unobservable states")
+    eig = np.linalg.eigvals(A)
+    # eigenvalues of a Jordan block on the axis are perturbed like eps^(1/k): allow 1e-7
+    bad = eig[_outside_closed(eig, time, tol=1e-7 * max(1.0, np.linalg.norm(A, 2)))]
+    if bad.size:
+        region = "the closed unit disc" if time == "discrete" else "the closed left half plane"
+        raise StructureError(f"target eigenvalues {_fmt_zeros(bad)} lie outside {region}; "
+                             f"choose A with A^T + A = 0 (continuous) or A^T A = I (discrete)")
+    O = np.vstack([C @ np.linalg.matrix_power(A, k) for k in range(n_q)])
+    return TargetStructure(n_q=n_q, p=p, observability=O, eigenvalues=eig)

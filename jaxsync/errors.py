@@ -1,0 +1,25 @@
+"""Exceptions that the command line turns into one-line ``error: ...`` messages.
+
+Every error raised for bad input or a refused design derives from :class:`JaxsyncError`;
+its message is a single line naming the cause and what to do about it.
+"""
+
+
+class JaxsyncError(Exception):
+    """Base class: bad input or a design that cannot be built (exit status 2 in the CLI)."""
+
+
+class ScenarioError(JaxsyncError):
+    """A scenario or study file (or an in-memory model) is malformed."""
+
+
+class StructureError(JaxsyncError):
+    """An agent or target model fails a necessary structural condition (MATH.md 3-4)."""
+
+
+class DesignError(JaxsyncError):
+    """The protocol cannot be designed or certified as requested (MATH.md 5-6)."""
+
+
+class NumericalWarning(UserWarning):
+    """Numerical trouble that did not stop the computation (ill-conditioning, ...)."""

@@ -1,0 +1,20 @@
+"""The paper's models (section 4), written out independently of the shipped TOML files."""
+
+import numpy as np
+
+A1 = np.array([[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0]], float)
+B1 = np.array([[0, 1], [0, 0], [1, 0], [0, 1]], float)
+C1 = np.array([[1, 0, 0, 0]], float)
+A2 = np.array([[0, 1, 0], [0, 0, 1], [0, 0, 0]], float)
+B2 = np.array([[0], [0], [1]], float)
+C2 = np.array([[1, 0, 0]], float)
+A3 = np.array([[-1, 0, 0, -1, 0], [0, 0, 1, 1, 0], [0, 1, -1, 1, 0], [0, 0, 0, 1, 1],
+               [-1, 1, 0, 1, 1]], float)
+B3 = np.array([[0, 0], [0, 0], [0, 1], [0, 0], [1, 0]], float)
+C3 = np.array([[0, 0, 0, 1, 0]], float)
+AGENTS = {"a1": (A1, B1, C1), "a2": (A2, B2, C2), "a3": (A3, B3, C3)}
+
+AT = np.array([[0, 1, 0], [0, 0, 1], [0, -1, 0]], float)
+BT = np.array([[0], [0], [1]], float)
+CT = np.array([[1, 0, 0]], float)
+F_PAPER = np.array([[30], [30], [10]], float)

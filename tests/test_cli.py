@@ -1,0 +1,136 @@
+"""``jaxsync design``: refusals exit 2 with one line on stderr; the JSON has the contract
+keys. Run as a real subprocess (``python -m jaxsync``), as a user would."""
+
+import json
+import subprocess
+import sys
+from importlib import resources
+from pathlib import Path
+
+import pytest
+
+HEAD = """
+time = "{time}"
+tau_bar = {tau_bar}
+[target]
+A = {At}
+B = {Bt}
+C = {Ct}
+"""
+PAPER_T = dict(At="[[0, 1, 0], [0, 0, 1], [0, -1, 0]]", Bt="[[0], [0], [1]]", Ct="[[1, 0, 0]]")
+TAIL = """
+[network]
+agents = ["x", "x"]
+edges = [[0, 1, 1.0]]
+delays = [0.1, 0.2]
+[simulation]
+T = 10.0
+"""
+
+
+def scenario(tmp_path: Path, agent: str, time="continuous", tau_bar="0.6", **target) -> Path:
+    t = dict(PAPER_T, **target)
+    text = HEAD.format(time=time, tau_bar=tau_bar, **t) + "[agents.x]\n" + agent + TAIL
+    if time == "discrete":
+        text = text.replace("delays = [0.1, 0.2]", "delays = [0, 1]").replace("T = 10.0", "T = 10")
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    return f
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "jaxsync", *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def assert_refused(res, *needles):
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+    assert "Traceback" not in res.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+REFUSALS = {
+    # x1' = x1 + y, y' = u + x1: invariant zero at +1
+    "rhp_zero": ("A = [[1, 1], [1, 0]]\nB = [[0], [1]]\nC = [[0, 1]]\n", {},
+                 ["invariant zero", "[1]", "closed right half plane"]),
+    # four integrators: infinite zero of order 4 > n_q = 3
+    "rank": ("A = [[0,1,0,0],[0,0,1,0],[0,0,0,1],[0,0,0,0]]\nB = [[0],[0],[0],[1]]\n"
+             "C = [[1,0,0,0]]\n", {}, ["needs rank 4", "n_q = 3"]),
+    # x1' = x1 uncontrollable and unstable
+    "stabilizable": ("A = [[1,0,0],[0,0,1],[0,0,0]]\nB = [[0],[0],[1]]\nC = [[1,1,0]]\n", {},
+                     ["not stabilizable"]),
+    # x1' = x1 + u invisible in y
+    "detectable": ("A = [[1,0,0],[0,0,1],[0,0,0]]\nB = [[1],[0],[1]]\nC = [[0,1,0]]\n", {},
+                   ["(C, A) is not detectable"]),
+    "detectable_m": ("A = [[0,1,0],[0,0,1],[0,0,0]]\nB = [[0],[0],[1]]\nC = [[1,0,0]]\n"
+                     "Cm = [[0,0,1]]\n", {}, ["(Cm, A) is not detectable"]),
+    # two outputs from one input
+    "right_invertible": ("A = [[0,1,0],[0,0,1],[0,0,0]]\nB = [[0],[0],[1]]\n"
+                         "C = [[1,0,0],[0,1,0]]\n",
+                         dict(At="[[0,1,0,0],[0,0,0,0],[0,0,0,1],[0,0,0,0]]",
+                              Bt="[[0,0],[1,0],[0,0],[0,1]]", Ct="[[1,0,0,0],[0,0,1,0]]"),
+                         ["not right-invertible", "normal rank 1 < p = 2"]),
+}
+GOOD_AGENT = "A = [[0,1,0],[0,0,1],[0,0,0]]\nB = [[0],[0],[1]]\nC = [[1,0,0]]\n"
+TARGET_REFUSALS = {
+    # two chains of lengths 2 and 1: C B = [[0, 0], [0, 1]] is nonzero but singular
+    "uniform": (dict(At="[[0,1,0],[0,0,0],[0,0,0]]", Bt="[[0,0],[1,0],[0,1]]",
+                     Ct="[[1,0,0],[0,0,1]]"), ["not of uniform rank"]),
+    "zeros": (dict(At="[[0,1,0],[0,0,1],[0,0,0]]", Ct="[[1,1,0]]"),
+              ["target has invariant zeros [-1]"]),
+    "eigs": (dict(At="[[0,1,0],[0,0,1],[0,1,0]]"), ["target eigenvalues [1]",
+                                                    "closed left half plane"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFUSALS))
+def test_agent_refusals(tmp_path, case):
+    agent, target, needles = REFUSALS[case]
+    assert_refused(run("design", scenario(tmp_path, agent, **target)), *needles)
+
+
+@pytest.mark.parametrize("case", sorted(TARGET_REFUSALS))
+def test_target_refusals(tmp_path, case):
+    target, needles = TARGET_REFUSALS[case]
+    agent = GOOD_AGENT if case != "uniform" else \
+        "A = [[0,1,0],[0,0,0],[0,0,0]]\nB = [[0,0],[1,0],[0,1]]\nC = [[1,0,0],[0,0,1]]\n"
+    assert_refused(run("design", scenario(tmp_path, agent, **target)), *needles)
+
+
+def test_discrete_zero_on_unit_circle_refused(tmp_path):
+    # the paper's agent 3 has its zero at -1: on the unit circle
+    agent = ("A = [[-1,0,0,-1,0],[0,0,1,1,0],[0,1,-1,1,0],[0,0,0,1,1],[-1,1,0,1,1]]\n"
+             "B = [[0,0],[0,0],[0,1],[0,0],[1,0]]\nC = [[0,0,0,1,0]]\n")
+    f = scenario(tmp_path, agent, time="discrete", tau_bar="2",
+                 At="[[0,1,0],[0,0,1],[1,0,0]]")
+    assert_refused(run("design", f), "invariant zero", "[-1]", "outside the open unit disc")
+
+
+def test_bad_file_refused(tmp_path):
+    assert_refused(run("design", tmp_path / "missing.toml"), "file not found")
+    f = tmp_path / "bad.toml"
+    f.write_text("time = 'continuous'\n")
+    assert_refused(run("design", f), "bad.toml", "tau_bar")
+
+
+def test_design_json_contract(tmp_path):
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+        out = tmp_path / "design.json"
+        res = run("design", f, "--json", out)
+    assert res.returncode == 0, res.stderr
+    d = json.loads(out.read_text())
+    for key in ("rho", "eps", "F", "delay_margin", "decay_rate", "tau_bar", "omega_max",
+                "certified", "agents"):
+        assert key in d
+    assert d["tau_bar"] == 0.6 and d["omega_max"] == pytest.approx(1.0)
+    assert d["F"] == [[30.0], [30.0], [10.0]]
+    ag = d["agents"]
+    assert ag["a1"]["infinite_zero_orders"] == [1] and ag["a1"]["invariant_zeros"] == []
+    assert ag["a2"]["infinite_zero_orders"] == [3] and ag["a2"]["required_rank"] == 3
+    assert ag["a3"]["invariant_zeros"] == [[pytest.approx(-1.0), pytest.approx(0.0, abs=1e-12)]]
+    assert all(a["precompensator_order"] == 3 for a in ag.values())
+    assert d["certified"] is True and d["delay_margin"] > 0.6
+    assert "certified: yes" in res.stdout and "a3" in res.stdout

@@ -1,0 +1,121 @@
+"""Structure analysis against independent facts: MATH.md's reference numbers for the
+paper's agents, prescribed structures of random agents (tests/factories.py), and rank
+tests of the Rosenbrock matrix at the zeros."""
+
+import numpy as np
+import pytest
+
+from jaxsync import StructureError, analyse, check_target, make_system, make_target
+from jaxsync.design.structure import ab08nd, pbh_detectable, pbh_stabilizable, uniform_rank
+
+from factories import max_root_mismatch, random_agent, random_agent_spec, random_target
+from paper import AGENTS, AT, BT, CT
+
+
+def test_paper_agents_structure_matches_math_md():
+    """MATH.md section 4: agent 1 one infinite zero of order 1, right Kronecker index 3, no
+    finite zeros; agents 2, 4 one infinite zero of order 3; agents 3, 5 order 2, invariant
+    zero at -1, right Kronecker index 2; so n_bar_d = 3."""
+    st = {k: analyse(make_system(*v)) for k, v in AGENTS.items()}
+    assert st["a1"].infinite_zero_orders == (1,)
+    assert st["a1"].right_kronecker == (3,)
+    assert st["a1"].invariant_zeros.size == 0
+    assert st["a2"].infinite_zero_orders == (3,)
+    assert st["a2"].right_kronecker == ()
+    assert st["a2"].invariant_zeros.size == 0
+    assert st["a3"].infinite_zero_orders == (2,)
+    assert st["a3"].right_kronecker == (2,)
+    np.testing.assert_allclose(st["a3"].invariant_zeros, [-1.0], atol=1e-10)
+    assert max(s.required_rank for s in st.values()) == 3
+    for s in st.values():
+        assert s.right_invertible and s.stabilizable and s.detectable
+
+
+def test_dynamic_extension_example_of_math_md():
+    """MATH.md section 4 example: D = [[1, 0], [1, 0]] is rank 1; orders (1, 2), zero -2."""
+    A = np.array([[0, 1, 0, 0], [0, -1, 0, -1], [0, 0, 0, 1], [0, 0, -1, 0]], float)
+    B = np.array([[1, 0], [0, 0], [1, 0], [0, 1]], float)
+    C = np.array([[1, 0, 0, 0], [0, 0, 1, 0]], float)
+    st = analyse(make_system(A, B, C))
+    assert st.infinite_zero_orders == (1, 2)
+    np.testing.assert_allclose(st.invariant_zeros, [-2.0], atol=1e-10)
+
+
+@pytest.mark.parametrize("time", ["continuous", "discrete"])
+def test_random_agents_prescribed_structure(time):
+    """AB08ND recovers the prescribed zeros, infinite-zero orders and the number of right
+    Kronecker indices (m - p) of 150 random agents; each zero drops the rank of the
+    Rosenbrock matrix [[A - z I, B], [C, 0]] (an independent check of the zeros)."""
+    rng = np.random.default_rng(11 if time == "continuous" else 12)
+    for _ in range(150):
+        p, orders, nz, nc, mc, obs, _nq = random_agent_spec(rng, time)
+        ag = random_agent(rng, time, p, orders, nz, nc, mc, obs)
+        st = analyse(ag.system, time)
+        assert st.infinite_zero_orders == ag.orders
+        assert st.right_invertible
+        assert len(st.right_kronecker) == mc
+        assert sum(st.right_kronecker) == nc  # x_c is the Kronecker part
+        assert st.invariant_zeros.size == ag.zeros.size
+        assert max_root_mismatch(st.invariant_zeros, ag.zeros) < 1e-7
+        S = ag.system
+        for z in st.invariant_zeros:
+            R = np.block([[S.A - z * np.eye(S.n), S.B], [S.C, np.zeros((S.p, S.m))]])
+            sv = np.linalg.svd(R, compute_uv=False)
+            assert sv[S.n + S.p - 1] < 1e-8 * sv[0]
+
+
+def test_pbh_tests_on_known_cases():
+    A = np.diag([1.0, -1.0])
+    assert not pbh_stabilizable(A, np.array([[0.0], [1.0]]), "continuous")
+    assert pbh_stabilizable(A, np.array([[1.0], [0.0]]), "continuous")
+    assert pbh_detectable(np.array([[1.0, 0.0]]), A, "continuous")
+    assert not pbh_detectable(np.array([[0.0, 1.0]]), A, "continuous")
+    # discrete: 0.5 is stable, 2 is not
+    Ad = np.diag([2.0, 0.5])
+    assert pbh_stabilizable(Ad, np.array([[1.0], [0.0]]), "discrete")
+    assert not pbh_stabilizable(Ad, np.array([[0.0], [1.0]]), "discrete")
+
+
+def test_paper_target_passes_and_uniform_rank():
+    ts = check_target(make_target(AT, BT, CT), "continuous")
+    assert ts.n_q == 3
+    np.testing.assert_allclose(ts.observability, np.eye(3))
+    rng = np.random.default_rng(3)
+    for time in ("continuous", "discrete"):
+        for _ in range(20):
+            p, nq = int(rng.integers(1, 4)), int(rng.integers(1, 4))
+            t = random_target(rng, p, nq, time)
+            assert check_target(t, time).n_q == nq
+            assert uniform_rank(t.A, t.B, t.C) == nq
+
+
+@pytest.mark.parametrize("A,B,C,time,needle", [
+    # chains of lengths 2 and 1: C B has rank 1
+    (np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0]], float),
+     np.array([[0, 0], [1, 0], [0, 1]], float),
+     np.array([[1, 0, 0], [0, 0, 1]], float), "continuous", "not of uniform rank"),
+    # (s + 1) / s^3 chain: uniform rank 2 with n = 3 > p n_q: a zero at -1
+    (np.array([[0, 1, 0], [0, 0, 1], [0, 0, 0]], float), BT,
+     np.array([[1, 1, 0]], float), "continuous", "invariant zeros [-1]"),
+    (np.array([[0, 1, 0], [0, 0, 1], [0, 1, 0]], float), BT, CT, "continuous",
+     "outside the closed left half plane"),
+    (1.1 * np.eye(1), np.eye(1), np.eye(1), "discrete", "outside the closed unit disc"),
+])
+def test_bad_targets_refused(A, B, C, time, needle):
+    with pytest.raises(StructureError, match=None) as exc:
+        check_target(make_target(A, B, C), time)
+    msg = str(exc.value)
+    assert needle in msg and "\n" not in msg
+
+
+def test_ab08nd_rank_failures_are_caught():
+    """On 1000 random agents (seed 7; index 161 is a square (3, 3) agent on which plain
+    AB08ND reports normal rank 1) every structure is recovered exactly."""
+    rng = np.random.default_rng(7)
+    for _ in range(1000):
+        p, orders, nz, nc, mc, obs, _nq = random_agent_spec(rng, "continuous")
+        ag = random_agent(rng, "continuous", p, orders, nz, nc, mc, obs)
+        zeros, rank, found, kr, kl = ab08nd(ag.system.A, ag.system.B, ag.system.C)
+        assert rank == p and found == ag.orders and kl == ()
+        assert len(kr) == mc and sum(kr) == nc
+        assert max_root_mismatch(zeros, ag.zeros) < 1e-7
