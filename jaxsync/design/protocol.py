@@ -1,0 +1,445 @@
+"""Collaborative protocol gains and the automatic choice of (rho, eps) (MATH.md section 5).
+
+Continuous time (paper ``pscp-con``):  v_i = -rho B^T P_eps chi_i with
+
+    A^T P + P A - P B B^T P + eps I = 0                                  (``arespecial-con``)
+
+Discrete time (paper ``pscp3``):  v_i = -rho K_eps chi_i, K_eps = (I + B^T P B)^{-1} B^T P A,
+
+    A^T P A - P - A^T P B (I + B^T P B)^{-1} B^T P A + eps I = 0         (``arespecial-dis``)
+
+F is any observer gain with A - F C Hurwitz (Schur).  In this module the protocol gain
+K = Kv is the p x n matrix with v = -K chi (rho included), and the single-delay loop that
+decides synchronization (MATH.md section 6) has loop matrix Kloop = B K:
+
+    x' = A x - B K x(t - tau)       resp.   x(t+1) = A x(t) - B K x(t - tau).
+
+:func:`design_protocol` computes everything, certifies it with
+:func:`jaxsync.design.certificate.certify`, and, unless the user fixes them, picks (rho, eps)
+with the fastest certified worst-case decay rate.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.optimize import minimize, minimize_scalar
+
+from jaxsync.errors import DesignError, NumericalWarning
+
+from .certificate import (
+    Certificate,
+    _worst_case_continuous,
+    certify,
+    decay_rate_discrete,
+    delay_margin_continuous,
+    omega_max,
+)
+
+__all__ = [
+    "ProtocolDesign",
+    "design_protocol",
+    "feedback_gain",
+    "loop_matrix",
+    "low_gain_riccati",
+    "observer_gain",
+]
+
+# Riccati acceptance thresholds (see low_gain_riccati).
+_RESIDUAL_FAIL = 1e-8      # relative residual above which the solve counts as failed
+_EPS_RESOLUTION = 1e-4     # ||residual|| / eps above which eps is not resolved: warn
+_COND_WARN = 1e12          # cond(P) above which we warn
+
+# Automatic search ranges (log-uniform).
+_RHO_RANGE = (1e-2, 1e2)
+_EPS_RANGE = (1e-8, 1e2)
+_RHO_GRID = np.geomspace(0.05, 50.0, 9)
+_EPS_GRID = np.geomspace(1e-7, 10.0, 10)
+
+
+def _check_time(time: str) -> str:
+    if time not in ("continuous", "discrete"):
+        raise ValueError(f"time must be 'continuous' or 'discrete', got {time!r}")
+    return time
+
+
+def _mat(M, name: str) -> np.ndarray:
+    M = np.asarray(M, dtype=float)
+    if M.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix, got shape {M.shape}")
+    return M
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split())
+
+
+def _is_stable(M, time: str) -> bool:
+    lam = np.linalg.eigvals(M)
+    if time == "continuous":
+        return bool(np.max(lam.real) < 0.0)
+    return bool(np.max(np.abs(lam)) < 1.0)
+
+
+# ---------------------------------------------------------------------------------------
+# gains
+# ---------------------------------------------------------------------------------------
+
+
+def _riccati_residual(A, B, P, eps, time):
+    n = A.shape[0]
+    if time == "continuous":
+        R = A.T @ P + P @ A - P @ B @ B.T @ P + eps * np.eye(n)
+        scale = 2.0 * np.linalg.norm(A, 2) * np.linalg.norm(P, 2) + np.linalg.norm(P @ B, 2) ** 2
+    else:
+        S = np.eye(B.shape[1]) + B.T @ P @ B
+        R = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A) + eps * np.eye(n)
+        scale = (np.linalg.norm(A, 2) ** 2 + 1.0) * np.linalg.norm(P, 2)
+    return float(np.linalg.norm(R, 2)), float(scale + eps)
+
+
+def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
+    """Low-gain Riccati solution P_eps > 0 (MATH.md section 5).
+
+    continuous (``arespecial-con``):  A^T P + P A - P B B^T P + eps I = 0,
+    discrete   (``arespecial-dis``):  A^T P A - P - A^T P B (I + B^T P B)^{-1} B^T P A + eps I = 0,
+
+    solved by scipy.linalg.solve_continuous_are / solve_discrete_are with Q = eps I, R = I.
+    The result is symmetrised and checked: positive definite and relative residual
+    ||residual|| / (||A||-scaled ||P|| + eps) <= 1e-8, else :class:`DesignError`.  A
+    :class:`NumericalWarning` is emitted when eps is so small that the solve no longer
+    resolves it (||residual|| > 1e-4 eps) or cond(P) > 1e12.
+    """
+    _check_time(time)
+    A = _mat(A, "A")
+    B = _mat(B, "B")
+    eps = float(eps)
+    if not eps > 0.0 or not math.isfinite(eps):
+        raise DesignError(f"eps must be a positive finite number, got eps = {eps!r}")
+    n, m = A.shape[0], B.shape[1]
+    try:
+        if time == "continuous":
+            P = sla.solve_continuous_are(A, B, eps * np.eye(n), np.eye(m))
+        else:
+            P = sla.solve_discrete_are(A, B, eps * np.eye(n), np.eye(m))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(
+            f"the low-gain Riccati equation for eps = {eps:.3g} could not be solved "
+            f"({_one_line(exc)}); "
+            "check that (A, B) is stabilizable and try a larger eps") from None
+    P = 0.5 * (P + P.T)
+    if not np.all(np.isfinite(P)):
+        raise DesignError(f"the low-gain Riccati solution for eps = {eps:.3g} is not finite; "
+                          "try a larger eps")
+    res, scale = _riccati_residual(A, B, P, eps, time)
+    rel = res / scale
+    if rel > _RESIDUAL_FAIL:
+        raise DesignError(
+            f"the low-gain Riccati solve for eps = {eps:.3g} failed: relative residual "
+            f"{rel:.2e} > {_RESIDUAL_FAIL:.0e}; try a larger eps")
+    lam_min = float(np.linalg.eigvalsh(P)[0])
+    if not lam_min > 0.0:
+        raise DesignError(
+            f"the low-gain Riccati solution for eps = {eps:.3g} is not positive definite "
+            f"(smallest eigenvalue {lam_min:.2e}, residual {rel:.2e}); try a larger eps")
+    cond = float(np.linalg.cond(P))
+    if res > _EPS_RESOLUTION * eps or cond > _COND_WARN:
+        warnings.warn(
+            f"eps = {eps:.3g} is so small that the Riccati solve is ill-conditioned: residual "
+            f"{res:.2e} is {res / eps:.1%} of eps and cond(P) = {cond:.2e}; the gain does not "
+            "really correspond to this eps, use a larger eps", NumericalWarning, stacklevel=2)
+    return P
+
+
+def feedback_gain(A, B, P, rho: float, time: str) -> np.ndarray:
+    """Protocol gain Kv (p x n) with v = -Kv chi (MATH.md section 5).
+
+    continuous (``pscp-con``):  Kv = rho B^T P;
+    discrete   (``pscp3``):     Kv = rho K_eps = rho (I + B^T P B)^{-1} B^T P A.
+    """
+    _check_time(time)
+    A, B, P = _mat(A, "A"), _mat(B, "B"), _mat(P, "P")
+    if time == "continuous":
+        return float(rho) * (B.T @ P)
+    S = np.eye(B.shape[1]) + B.T @ P @ B
+    return float(rho) * np.linalg.solve(S, B.T @ P @ A)
+
+
+def loop_matrix(B, Kv) -> np.ndarray:
+    """Loop matrix Kloop = B Kv (n x n) of x' = A x - Kloop x(t - tau) (MATH.md section 6)."""
+    return _mat(B, "B") @ _mat(Kv, "Kv")
+
+
+def observer_gain(A, C, time: str, F=None) -> np.ndarray:
+    """Observer gain F (n x p) with A - F C Hurwitz (continuous) or Schur (discrete).
+
+    Default design by the dual Riccati equation with Q = I, R = I:
+      continuous:  A P + P A^T - P C^T C P + I = 0,  F = P C^T;
+      discrete:    A P A^T - P - A P C^T (I + C P C^T)^{-1} C P A^T + I = 0,
+                   F = A P C^T (I + C P C^T)^{-1}.
+    A user-given F is only checked.  Raises :class:`DesignError` (naming eig(A - F C)) when
+    A - F C is not stable.
+    """
+    _check_time(time)
+    A, C = _mat(A, "A"), _mat(C, "C")
+    n, p = A.shape[0], C.shape[0]
+    if F is None:
+        try:
+            if time == "continuous":
+                P = sla.solve_continuous_are(A.T, C.T, np.eye(n), np.eye(p))
+                F = P @ C.T
+            else:
+                P = sla.solve_discrete_are(A.T, C.T, np.eye(n), np.eye(p))
+                F = A @ P @ C.T @ np.linalg.inv(np.eye(p) + C @ P @ C.T)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise DesignError(f"no observer gain: the dual Riccati equation failed "
+                              f"({_one_line(exc)}); "
+                              "check that (C, A) is detectable") from None
+        given = False
+    else:
+        F = np.asarray(F, dtype=float).reshape(n, p)
+        given = True
+    lam = np.linalg.eigvals(A - F @ C)
+    if not _is_stable(A - F @ C, time):
+        what = "Hurwitz" if time == "continuous" else "Schur"
+        src = "the given F" if given else "the designed F"
+        raise DesignError(
+            f"A - F C is not {what} for {src}: eig(A - F C) = "
+            f"{np.array2string(lam, precision=4, separator=', ', max_line_width=10**6)}; "
+            f"choose F with A - F C {what}")
+    return F
+
+
+# ---------------------------------------------------------------------------------------
+# design
+# ---------------------------------------------------------------------------------------
+
+
+def _json_float(x):
+    """Finite float (ints stay ints, e.g. discrete margins); inf/nan become None (null)."""
+    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
+        return int(x)
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclass(frozen=True, eq=False)
+class ProtocolDesign:
+    """A collaborative protocol (MATH.md section 5) with its delay certificate (section 6).
+
+    K is p x n with v = -K chi (rho included: K = rho B^T P continuous, rho K_eps discrete).
+    delay_margin: continuous exact margin (``inf`` when delay-independent); discrete integer
+    margin (a lower bound when ``margin_is_lower_bound``).  decay_rate: worst case over the
+    admissible delays (continuous rightmost real part, discrete spectral radius).
+    auto: True if rho and/or eps was chosen automatically.
+    """
+
+    time: str
+    rho: float
+    eps: float
+    F: np.ndarray
+    P: np.ndarray
+    K: np.ndarray
+    delay_margin: float | int
+    decay_rate: float
+    tau_bar: float | int
+    omega_max: float
+    certified: bool
+    reasons: tuple[str, ...]
+    auto: bool
+    margin_is_lower_bound: bool = False
+    certificate: Certificate | None = field(default=None, repr=False, compare=False)
+
+    def to_json(self) -> dict:
+        """JSON-safe dict.  Matrices become nested lists of floats.  An infinite delay
+        margin (delay-independent stability) is written as ``null`` with
+        ``delay_margin_infinite: true``; every other float is finite."""
+        margin = _json_float(self.delay_margin)
+        return {
+            "time": self.time,
+            "rho": float(self.rho),
+            "eps": float(self.eps),
+            "F": np.asarray(self.F, dtype=float).tolist(),
+            "K": np.asarray(self.K, dtype=float).tolist(),
+            "P": np.asarray(self.P, dtype=float).tolist(),
+            "delay_margin": margin,
+            "delay_margin_infinite": margin is None,
+            "delay_margin_is_lower_bound": bool(self.margin_is_lower_bound),
+            "decay_rate": _json_float(self.decay_rate),
+            "tau_bar": self.tau_bar if isinstance(self.tau_bar, int) else float(self.tau_bar),
+            "omega_max": float(self.omega_max),
+            "certified": bool(self.certified),
+            "reasons": list(self.reasons),
+            "auto": bool(self.auto),
+        }
+
+
+def _gains(A, B, rho, eps, time):
+    P = low_gain_riccati(A, B, eps, time)
+    Kv = feedback_gain(A, B, P, rho, time)
+    return P, Kv
+
+
+def _search_objective(A, B, time, tau_bar):
+    """phi(log rho, log eps): coarse worst-case rate (smaller is better), penalised when the
+    exact margin does not clear tau_bar, and inf when the Riccati solve fails or warns.
+
+    continuous: exact margin (Chen-Gu-Nett) first; if it clears tau_bar, the worst
+    rightmost real part on 9 delays in [0, tau_bar]; else 1 + (tau_bar - margin) >= 1.
+    discrete: max spectral radius over delays 0..tau_bar (< 1 iff all are stable).
+    """
+    cache: dict = {}
+
+    def phi(lr, le):
+        key = (round(float(lr), 12), round(float(le), 12))
+        if key in cache:
+            return cache[key]
+        rho, eps = math.exp(lr), math.exp(le)
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                _, Kv = _gains(A, B, rho, eps, time)
+        except DesignError:
+            caught = [None]
+        if caught:  # failed or ill-conditioned Riccati solve: not a candidate
+            cache[key] = math.inf
+            return math.inf
+        Kl = B @ Kv
+        if time == "continuous":
+            margin = delay_margin_continuous(A, Kl)
+            if margin > tau_bar:
+                val, _ = _worst_case_continuous(A, Kl, tau_bar, n_grid=9, refine=False)
+            else:  # infeasible: >= 1, larger the further the margin is from tau_bar
+                val = 1.0 + (tau_bar - margin)
+        else:
+            val = decay_rate_discrete(A, Kl, int(tau_bar))  # < 1 iff 0..tau_bar all stable
+        cache[key] = float(val)
+        return float(val)
+
+    return phi
+
+
+def _choose(A, B, time, tau_bar, rho, eps):
+    """Fastest worst-case decay: coarse log grid over the free parameter(s), then local
+    refinement (Nelder-Mead in (log rho, log eps), or bounded Brent in one variable)."""
+    phi = _search_objective(A, B, time, tau_bar)
+    lr_grid = [math.log(rho)] if rho is not None else list(np.log(_RHO_GRID))
+    le_grid = [math.log(eps)] if eps is not None else list(np.log(_EPS_GRID))
+    vals = np.array([[phi(a, b) for b in le_grid] for a in lr_grid])
+    i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
+    lr0, le0 = lr_grid[i], le_grid[j]
+    lr_b = (math.log(_RHO_RANGE[0]), math.log(_RHO_RANGE[1]))
+    le_b = (math.log(_EPS_RANGE[0]), math.log(_EPS_RANGE[1]))
+
+    def neighbours(grid, k, bounds):
+        lo = grid[k - 1] if k > 0 else bounds[0]
+        hi = grid[k + 1] if k < len(grid) - 1 else bounds[1]
+        return lo, hi
+
+    if rho is None and eps is None:
+        dr = lr_grid[1] - lr_grid[0]
+        de = le_grid[1] - le_grid[0]
+        simplex = np.array([[lr0, le0], [lr0 + 0.5 * dr, le0], [lr0, le0 + 0.5 * de]])
+        res = minimize(lambda x: phi(x[0], x[1]), np.array([lr0, le0]), method="Nelder-Mead",
+                       bounds=[lr_b, le_b],
+                       options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-5,
+                                "maxfev": 120})
+        if res.fun < vals[i, j]:
+            lr0, le0 = float(res.x[0]), float(res.x[1])
+    elif rho is None:
+        lo, hi = neighbours(lr_grid, i, lr_b)
+        res = minimize_scalar(lambda a: phi(a, le0), bounds=(lo, hi), method="bounded",
+                              options={"xatol": 1e-3})
+        if res.fun < vals[i, j]:
+            lr0 = float(res.x)
+    elif eps is None:
+        lo, hi = neighbours(le_grid, j, le_b)
+        res = minimize_scalar(lambda b: phi(lr0, b), bounds=(lo, hi), method="bounded",
+                              options={"xatol": 1e-3})
+        if res.fun < vals[i, j]:
+            le0 = float(res.x)
+    return (rho if rho is not None else math.exp(lr0)), (eps if eps is not None else math.exp(le0))
+
+
+def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None) -> ProtocolDesign:
+    """Design and certify the collaborative protocol for the target (C, A, B).
+
+    1. Refuse (DesignError) tau_bar < 0, a non-integer discrete tau_bar, a target with
+       eigenvalues outside the closed left half plane (closed unit disc), and
+       tau_bar * omega_max >= pi / 2 (paper's condition with ``omega-max``/``omega-max-d``).
+    2. F: the given one checked, else the dual-Riccati observer gain (``observer_gain``).
+    3. (rho, eps): given values are respected; free ones are chosen to minimise the
+       worst-case decay rate over all delays in [0, tau_bar] (continuous: rightmost real
+       part; discrete: spectral radius of the lifted matrix) subject to the exact delay
+       margin clearing tau_bar.  Search: 9 x 10 log grid rho in [0.05, 50], eps in
+       [1e-7, 10], then Nelder-Mead in (log rho, log eps) (Brent when one is fixed), all
+       within rho in [1e-2, 1e2], eps in [1e-8, 1e2].  (For large tau_bar the optimum
+       drifts to rho -> inf, eps -> 0 along rho sqrt(eps) ~ const with an almost constant
+       rate; the box keeps the gains moderate.)
+    4. Certify with :func:`jaxsync.design.certificate.certify` at full resolution.  An
+       automatic choice that cannot be certified raises DesignError; user-given values that
+       fail the certificate give certified=False, the reasons, and a UserWarning.
+    """
+    _check_time(time)
+    A, B, C = _mat(A, "A"), _mat(B, "B"), _mat(C, "C")
+    n = A.shape[0]
+    if A.shape != (n, n) or B.shape[0] != n or C.shape[1] != n:
+        raise DesignError(f"inconsistent target shapes A {A.shape}, B {B.shape}, C {C.shape}")
+    tb = float(tau_bar)
+    if not math.isfinite(tb) or tb < 0:
+        raise DesignError(f"tau_bar must be a finite number >= 0, got tau_bar = {tau_bar!r}")
+    if time == "discrete":
+        if tb != int(tb):
+            raise DesignError(f"discrete-time tau_bar counts steps and must be an integer, "
+                              f"got tau_bar = {tau_bar!r}")
+        tb = int(tb)
+    lam = np.linalg.eigvals(A)
+    scale = max(1.0, float(np.linalg.norm(A, 2)))
+    if time == "continuous" and np.max(lam.real) > 1e-6 * scale:
+        raise DesignError("the target A has eigenvalues in the open right half plane "
+                          f"(max Re = {np.max(lam.real):.3g}); the low-gain protocol needs "
+                          "eig(A) in the closed left half plane")
+    if time == "discrete" and np.max(np.abs(lam)) > 1.0 + 1e-6 * scale:
+        raise DesignError("the target A has eigenvalues outside the closed unit disc "
+                          f"(max |lambda| = {np.max(np.abs(lam)):.3g}); the low-gain protocol "
+                          "needs eig(A) in the closed unit disc")
+    om = omega_max(A, time)
+    if om > 0.0 and tb * om >= math.pi / 2:
+        bound = math.pi / (2.0 * om)
+        if time == "continuous":
+            adm = f"admissible: tau_bar < pi/(2 omega_max) = {bound:.6g} (exclusive)"
+        else:
+            adm = (f"admissible: tau_bar < pi/(2 omega_max) = {bound:.6g}, i.e. integer "
+                   f"tau_bar <= {math.ceil(bound) - 1}")
+        raise DesignError(f"tau_bar = {tb:g} is too large for this target: tau_bar * omega_max "
+                          f"= {tb * om:.6g} >= pi/2 with omega_max = {om:.6g}; {adm}")
+    for name, val in (("rho", rho), ("eps", eps)):
+        if val is not None and not (float(val) > 0 and math.isfinite(float(val))):
+            raise DesignError(f"{name} must be a positive finite number, got {name} = {val!r}")
+
+    F = observer_gain(A, C, time, F)
+    auto = rho is None or eps is None
+    if auto:
+        rho_c, eps_c = _choose(A, B, time, tb, None if rho is None else float(rho),
+                               None if eps is None else float(eps))
+    else:
+        rho_c, eps_c = float(rho), float(eps)
+    P, Kv = _gains(A, B, rho_c, eps_c, time)
+    cert = certify(A, B @ Kv, tb, time)
+    if not cert.certified:
+        why = "; ".join(cert.reasons)
+        if auto:
+            raise DesignError(
+                f"no certified (rho, eps) found for tau_bar = {tb:g} (best rho = {rho_c:.4g}, "
+                f"eps = {eps_c:.4g}: {why}); try a smaller tau_bar or give rho and eps")
+        warnings.warn(f"the protocol with rho = {rho_c:.4g}, eps = {eps_c:.4g} is NOT certified "
+                      f"for delays up to tau_bar = {tb:g}: {why}", UserWarning, stacklevel=2)
+    return ProtocolDesign(
+        time=time, rho=rho_c, eps=eps_c, F=F, P=P, K=Kv,
+        delay_margin=cert.delay_margin, decay_rate=cert.decay_rate, tau_bar=cert.tau_bar,
+        omega_max=om, certified=cert.certified, reasons=cert.reasons, auto=auto,
+        margin_is_lower_bound=cert.margin_is_lower_bound, certificate=cert)

@@ -1,0 +1,543 @@
+"""Tests of jaxsync.design.certificate against independent references.
+
+Every check compares with something computed another way: closed forms (pi/(2k), the
+discrete scalar boundary, Lambert W), a dense frequency sweep of det(j w I - A + z K),
+direct roots of characteristic polynomials, or simulation of the delayed system.
+"""
+
+import functools
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from scipy.special import lambertw
+
+from jaxsync.design.certificate import (
+    Certificate,
+    certify,
+    decay_rate_continuous,
+    decay_rate_discrete,
+    delay_margin_continuous,
+    delay_margin_discrete,
+    lifted_matrix,
+    omega_max,
+    rightmost_root_continuous,
+    spectral_radius_discrete,
+)
+
+# Paper's target (MATH.md section 6).
+A_PAPER = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+B_PAPER = np.array([[0.0], [0.0], [1.0]])
+
+MARGIN_TABLE = {  # MATH.md section 6, rho -> margins for eps in MARGIN_EPS
+    0.6: [0.6435, 0.8186, 1.0016, 1.1945, 1.3319, 1.4888],
+    1.0: [0.5333, 0.7218, 0.9219, 1.1355, 1.2908, 1.4731],
+    2.0: [0.3372, 0.4982, 0.7051, 0.9686, 1.1786, 1.4327],
+}
+MARGIN_EPS = [1.0, 0.3, 0.1, 0.03, 0.01, 0.001]
+
+DECAY_TABLE = {  # MATH.md section 6, worst case over tau in [0, 0.6]
+    0.6: [-0.063, -0.143, -0.112, -0.069, -0.042],
+    1.0: [+0.158, -0.204, -0.241, -0.134, -0.075],
+    2.0: [+0.791, +0.253, -0.214, -0.283, -0.170],
+    4.0: [+1.570, +0.978, +0.425, -0.169, -0.302],
+}
+DECAY_EPS = [1.0, 0.3, 0.1, 0.03, 0.01]
+
+
+def paper_loop(rho, eps):
+    """K = rho B B^T P_eps with P_eps from arespecial-con (scipy directly, not protocol.py)."""
+    P = sla.solve_continuous_are(A_PAPER, B_PAPER, eps * np.eye(3), np.eye(1))
+    return rho * B_PAPER @ B_PAPER.T @ P
+
+
+# ---------------------------------------------------------------------------------------
+# independent references
+# ---------------------------------------------------------------------------------------
+
+
+def sweep_margin(A, Bf, Kv, n_w=20000):
+    """Delay margin of x' = A x - Bf Kv x(t - tau) by a dense frequency sweep.
+
+    det(j w I - A + z Bf Kv) = det(j w I - A) det(I + z G(jw)), G = Kv (j w I - A)^{-1} Bf,
+    so at frequency w the crossing values are z = -1/lambda, lambda in eig G(jw).  A root
+    is on the imaginary axis at (w, tau) iff some |z| = 1 with z = e^{-j w tau}.  Since
+    j w v = A v - z K v forces |w| <= ||A|| + ||K||, sweep w over (0, ||A|| + ||K||],
+    count the z inside the unit disc, bisect every change of the count down to the
+    crossing frequency, and take tau = ((-arg z) mod 2 pi) / w.  Returns the smallest tau
+    (inf if no crossing).  Independent of the Kronecker pencil of Chen-Gu-Nett.
+    """
+    n = A.shape[0]
+    W = np.linalg.norm(A, 2) + np.linalg.norm(Bf @ Kv, 2)
+
+    def zvals(w):
+        w = np.atleast_1d(w)
+        M = 1j * w[:, None, None] * np.eye(n) - A
+        G = Kv @ np.linalg.solve(M, np.broadcast_to(Bf, (len(w),) + Bf.shape))
+        lam = np.linalg.eigvals(G)
+        with np.errstate(divide="ignore"):
+            return -1.0 / lam
+
+    ws = np.linspace(W / n_w, W, n_w)
+    inside = (np.abs(zvals(ws)) < 1.0).sum(axis=1)
+    taus = []
+    for i in np.nonzero(np.diff(inside))[0]:
+        lo, hi, c_lo = ws[i], ws[i + 1], inside[i]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if (np.abs(zvals(mid)) < 1.0).sum() == c_lo:
+                lo = mid
+            else:
+                hi = mid
+        w = 0.5 * (lo + hi)
+        z = zvals(w)[0]
+        k = int(np.argmin(np.abs(np.abs(z) - 1.0)))
+        if abs(abs(z[k]) - 1.0) > 1e-6:  # a count change through z = 0 or inf, not |z| = 1
+            continue
+        taus.append(((-np.angle(z[k])) % (2 * np.pi)) / w)
+    return min(taus) if taus else math.inf
+
+
+def simulate_dde_log_growth(A, K, tau, n_delays, M=32, seed=0):
+    """RK4 for x' = A x - K x(t - tau), batched over systems (A: (S,n,n), K, tau: (S,)).
+
+    Step h = tau / M so the delayed arguments t - tau, t - tau + h/2, t - tau + h are
+    the grid points and midpoints of a previous step (method of steps); midpoints are
+    stored from cubic Hermite interpolation (x and x' at both ends), which is 4th order.
+    History x(t) = x0 (random) for t <= 0.  Runs n_delays * M steps; the state is
+    renormalised every delay so nothing overflows.  Returns log(max |x| over the last
+    delay window) - log(max |x| over the first delay window), per system.
+    """
+    rng = np.random.default_rng(seed)
+    S, n = A.shape[0], A.shape[1]
+    h = (tau / M)[:, None]
+    x0 = rng.standard_normal((S, n))
+    grid = np.repeat(x0[None], M + 1, axis=0)  # ring buffer of x on the last M+1 grid points
+    mids = np.repeat(x0[None], M, axis=0)      # ring buffer of the last M midpoints
+    At, Kt = np.transpose(A, (0, 2, 1)), np.transpose(K, (0, 2, 1))
+    logscale = np.zeros(S)
+    first = None
+    env = np.zeros(S)
+
+    def f(x, d):  # batched A x - K d
+        return np.matmul(x[:, None, :], At)[:, 0] - np.matmul(d[:, None, :], Kt)[:, 0]
+
+    x = x0.copy()
+    for k in range(n_delays * M):
+        # grid point j lives in slot j mod (M+1), the midpoint of [j, j+1] in slot j mod M;
+        # delayed points: j = k - M (slot k+1), k - M + 1 (slot k+2), midpoint k - M (slot k)
+        d0, d1 = grid[(k + 1) % (M + 1)], grid[(k + 2) % (M + 1)]
+        dm = mids[k % M]
+        k1 = f(x, d0)
+        k2 = f(x + 0.5 * h * k1, dm)
+        k3 = f(x + 0.5 * h * k2, dm)
+        k4 = f(x + h * k3, d1)
+        xn = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        mids[k % M] = 0.5 * (x + xn) + h / 8.0 * (k1 - f(xn, d1))
+        grid[(k + 1) % (M + 1)] = xn  # replaces x(t_k - tau), no longer needed
+        x = xn
+        env = np.maximum(env, np.linalg.norm(xn, axis=1))
+        if (k + 1) % M == 0:  # one delay window done
+            logenv = np.log(env) + logscale
+            if first is None:
+                first = np.maximum(logenv, np.log(np.linalg.norm(x0, axis=1)))
+            scale = np.max(np.linalg.norm(grid, axis=2), axis=0)
+            grid /= scale[None, :, None]
+            mids /= scale[None, :, None]
+            x = x / scale[:, None]
+            logscale += np.log(scale)
+            env = np.zeros(S)
+    return logenv - first
+
+
+@functools.lru_cache(maxsize=None)
+def random_continuous_systems(count, seed):
+    """Random (A, K), n in 2..4, A - K Hurwitz (max Re < -0.05), with a finite margin by
+    the frequency sweep; K has full rank (a random normal matrix plus a positive shift)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        n = int(rng.integers(2, 5))
+        A = rng.standard_normal((n, n))
+        K = rng.standard_normal((n, n)) + rng.uniform(0.0, 2.0) * np.eye(n)
+        if np.max(np.linalg.eigvals(A - K).real) >= -0.05:
+            continue
+        ref = sweep_margin(A, np.eye(n), K)
+        if math.isfinite(ref):
+            out.append((A, K, ref))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------------------
+# omega_max
+# ---------------------------------------------------------------------------------------
+
+
+def test_omega_max_continuous():
+    assert omega_max(A_PAPER, "continuous") == pytest.approx(1.0, abs=1e-12)
+    assert omega_max(-np.eye(3) + np.diag([1.0, 1.0], 1), "continuous") == 0.0
+    # Jordan block of size 2 at +-2j together with a stable mode, in a random basis
+    J = np.zeros((5, 5))
+    J[:2, :2] = [[0, 2], [-2, 0]]
+    J[2:4, 2:4] = [[0, 2], [-2, 0]]
+    J[:2, 2:4] = np.eye(2)
+    J[4, 4] = -0.5
+    T = np.random.default_rng(3).standard_normal((5, 5))
+    assert omega_max(T @ J @ np.linalg.inv(T), "continuous") == pytest.approx(2.0, abs=1e-7)
+    # integrator chain: eigenvalue 0 only
+    assert omega_max(np.diag([1.0, 1.0], 1), "continuous") == 0.0
+
+
+def test_omega_max_discrete():
+    th = [0.3, 1.1]
+    R = sla.block_diag(*[[[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]] for t in th])
+    Q = np.linalg.qr(np.random.default_rng(4).standard_normal((4, 4)))[0]
+    assert omega_max(Q @ R @ Q.T, "discrete") == pytest.approx(1.1, abs=1e-12)
+    assert omega_max(0.9 * R, "discrete") == 0.0
+    assert omega_max(np.diag([-1.0, 0.5]), "discrete") == pytest.approx(math.pi, abs=1e-12)
+    assert omega_max(np.diag([1.0, 0.5]), "discrete") == 0.0
+
+
+# ---------------------------------------------------------------------------------------
+# continuous delay margin
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("k", [0.1, 0.5, 1.0, 3.0, 20.0])
+def test_scalar_margin_closed_form(k):
+    """x' = -k x(t - tau): roots cross at s = j k when tau = pi / (2 k)."""
+    assert delay_margin_continuous(np.zeros((1, 1)), np.array([[k]])) == pytest.approx(
+        math.pi / (2 * k), rel=1e-12)
+
+
+@pytest.mark.parametrize("a,k", [(0.5, 1.0), (-0.5, 1.0), (-1.0, 3.0), (0.9, 1.0)])
+def test_scalar_margin_with_drift(a, k):
+    """x' = a x - k x(t - tau), k > |a|: w = sqrt(k^2 - a^2), tau* = arccos(a / k) / w."""
+    expect = math.acos(a / k) / math.sqrt(k * k - a * a)
+    assert delay_margin_continuous(np.array([[a]]), np.array([[k]])) == pytest.approx(
+        expect, rel=1e-12)
+
+
+def test_scalar_margin_special_cases():
+    # |k| < -a: delay-independent stability
+    assert delay_margin_continuous(np.array([[-2.0]]), np.array([[1.0]])) == math.inf
+    assert delay_margin_continuous(np.array([[-2.0]]), np.array([[-1.5]])) == math.inf
+    # a - k >= 0: unstable without delay
+    assert delay_margin_continuous(np.array([[1.0]]), np.array([[0.5]])) == 0.0
+    assert delay_margin_continuous(np.array([[0.0]]), np.array([[0.0]])) == 0.0
+
+
+def test_margin_table_paper_target():
+    """MATH.md section 6 margin table, every entry to 1e-4."""
+    for rho, row in MARGIN_TABLE.items():
+        for eps, ref in zip(MARGIN_EPS, row):
+            got = delay_margin_continuous(A_PAPER, paper_loop(rho, eps))
+            assert got == pytest.approx(ref, abs=1e-4), (rho, eps)
+    # and the margin tends to pi / (2 omega_max) from below as eps -> 0
+    m = delay_margin_continuous(A_PAPER, paper_loop(1.0, 1e-7))
+    assert 1.5 < m < math.pi / 2
+
+
+def test_margin_matches_frequency_sweep_random():
+    """60 random systems (n = 2..4, A - K Hurwitz, finite margin): Chen-Gu-Nett margin ==
+    dense frequency sweep to 1e-4; also 20 more draws including delay-independent ones."""
+    systems = random_continuous_systems(60, seed=11)
+    for A, K, ref in systems:
+        assert delay_margin_continuous(A, K) == pytest.approx(ref, abs=1e-4)
+    rng = np.random.default_rng(12)
+    n_inf = 0
+    for _ in range(20):
+        n = int(rng.integers(2, 4))
+        A = -3.0 * np.eye(n) + 0.5 * rng.standard_normal((n, n))
+        K = 0.8 * rng.standard_normal((n, n))
+        if np.max(np.linalg.eigvals(A - K).real) >= 0:
+            continue
+        ref = sweep_margin(A, np.eye(n), K)
+        got = delay_margin_continuous(A, K)
+        n_inf += ref == math.inf
+        assert got == ref or got == pytest.approx(ref, abs=1e-4)
+    assert n_inf >= 3  # the delay-independent case is exercised
+
+
+def test_margin_matches_simulation_random():
+    """Simulation (RK4, step tau/32, method of steps) of the random systems: growth of
+    the envelope over the run is < -3 (decays by > e^3) at 0.98 of the margin and > +3 at
+    1.05 of it.  Subset: systems whose rightmost roots at those delays allow a decision
+    within 1000 delays (horizon 10 / |Re s|); 42 of the 60 (at least 35 required)."""
+    systems = random_continuous_systems(60, seed=11)
+    chosen = []
+    for A, K, ref in systems:
+        m = delay_margin_continuous(A, K)
+        r_lo = rightmost_root_continuous(A, -K, 0.98 * m).real
+        r_hi = rightmost_root_continuous(A, -K, 1.05 * m).real
+        assert r_lo < 0 < r_hi
+        n_del = 10.0 / (min(-r_lo, r_hi) * m)
+        if n_del <= 1000:
+            chosen.append((A, K, m, n_del))
+    assert len(chosen) >= 35
+    for n in sorted({c[0].shape[0] for c in chosen}):
+        group = [c for c in chosen if c[0].shape[0] == n]
+        n_del = int(math.ceil(max(c[3] for c in group)))
+        AA = np.stack([c[0] for c in group] * 2)
+        KK = np.stack([c[1] for c in group] * 2)
+        taus = np.array([0.98 * c[2] for c in group] + [1.05 * c[2] for c in group])
+        growth = simulate_dde_log_growth(AA, KK, taus, n_del)
+        S = len(group)
+        assert np.all(growth[:S] < -3.0), growth[:S]
+        assert np.all(growth[S:] > 3.0), growth[S:]
+
+
+# ---------------------------------------------------------------------------------------
+# discrete delay margin
+# ---------------------------------------------------------------------------------------
+
+
+def k_boundary(tau):
+    """x(t+1) = x(t) - k x(t - tau) is stable iff 0 < k < 2 sin(pi / (2 (2 tau + 1)))."""
+    return 2.0 * math.sin(math.pi / (2.0 * (2 * tau + 1)))
+
+
+@pytest.mark.parametrize("tau", range(0, 9))
+def test_discrete_scalar_boundary_formula_by_roots(tau):
+    """Check the closed form itself on the roots of z^{tau+1} - z^tau + k = 0."""
+    kb = k_boundary(tau)
+    for k, stable in ((kb * (1 - 1e-6), True), (kb * (1 + 1e-6), False), (0.5 * kb, True)):
+        coeffs = np.zeros(tau + 2)
+        coeffs[0], coeffs[1], coeffs[-1] = 1.0, -1.0, k
+        if tau == 0:
+            coeffs = np.array([1.0, -1.0 + k])
+        r = np.max(np.abs(np.roots(coeffs)))
+        assert (r < 1.0) == stable, (tau, k, r)
+        assert spectral_radius_discrete(np.eye(1), np.array([[k]]), tau) == pytest.approx(
+            r, abs=1e-9)
+
+
+def test_discrete_scalar_margin_closed_form():
+    """margin(k) = largest tau with k < k_boundary(tau) (k_boundary is decreasing)."""
+    for tau in range(0, 12):
+        k = math.sqrt(k_boundary(tau) * k_boundary(tau + 1))  # strictly between
+        assert delay_margin_discrete(np.eye(1), np.array([[k]]), 40) == tau
+    assert delay_margin_discrete(np.eye(1), np.array([[2.5]]), 5) == -1
+    # a tiny gain is stable for every delay up to the limit: the limit is returned
+    assert delay_margin_discrete(np.eye(1), np.array([[1e-3]]), 7) == 7
+
+
+def test_discrete_margin_matches_simulation_random():
+    """Random x(t+1) = A x(t) - K x(t - tau) (A a slow rotation times [0.97, 1], K = c A S,
+    S > 0): direct recursion from a random history decays (by e^-6) for every tau in
+    0..tau_max and grows (by e^6) at tau_max + 1.  Subset: systems with spectral radius
+    <= 0.995 up to tau_max and >= 1.005 at tau_max + 1, so that 6 / |log r| steps decide."""
+    rng = np.random.default_rng(21)
+    checked = 0
+    while checked < 25:
+        n = int(rng.integers(2, 5))
+        W = rng.standard_normal((n, n))
+        A = sla.expm(rng.uniform(0.02, 0.3) * (W - W.T)) * rng.uniform(0.97, 1.0)
+        V = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        K = math.exp(rng.uniform(math.log(0.03), math.log(1.5))) * A @ V @ np.diag(
+            rng.uniform(0.3, 1.0, n)) @ V.T
+        m = delay_margin_discrete(A, K, 30)
+        if not 0 <= m < 12:
+            continue
+        radii = [spectral_radius_discrete(A, K, t) for t in range(m + 2)]
+        if max(radii[:-1]) > 0.995 or radii[-1] < 1.005:
+            continue
+        checked += 1
+        for tau in range(m + 2):
+            r = radii[tau]
+            steps = int(6.0 / abs(math.log(r))) + 60 * (tau + 1)
+            hist = [rng.standard_normal(n) for _ in range(tau + 1)]  # x(-tau)..x(0)
+            x0 = np.max(np.abs(hist))
+            for _ in range(steps):
+                hist.append(A @ hist[-1] - K @ hist[-1 - tau])
+                hist.pop(0)
+            growth = math.log(max(np.max(np.abs(h)) for h in hist) / x0)
+            if tau <= m:
+                assert growth < -3.0, (tau, m, growth)
+            else:
+                assert growth > 3.0, (tau, m, growth)
+
+
+def test_lifted_spectral_radius_matches_determinant_roots():
+    """For 2 x 2 (A, K) the roots of det(z^{tau+1} I - z^tau A + K) = 0, expanded as a
+    polynomial determinant, have the same largest modulus as the lifted matrix."""
+    rng = np.random.default_rng(5)
+    P = np.polynomial.polynomial
+    for _ in range(10):
+        A = rng.standard_normal((2, 2))
+        K = 0.5 * rng.standard_normal((2, 2))
+        for tau in range(0, 5):
+            ent = [[None, None], [None, None]]
+            for i in range(2):
+                for j in range(2):
+                    c = np.zeros(tau + 2)  # ascending powers of z
+                    c[tau + 1] += float(i == j)
+                    c[tau] -= A[i, j]
+                    c[0] += K[i, j]
+                    ent[i][j] = c
+            det = P.polysub(P.polymul(ent[0][0], ent[1][1]), P.polymul(ent[0][1], ent[1][0]))
+            r = np.max(np.abs(P.polyroots(det)))
+            assert spectral_radius_discrete(A, K, tau) == pytest.approx(r, rel=1e-8)
+            L = lifted_matrix(A, K, tau)
+            assert L.shape == (2 * (tau + 1),) * 2
+            assert np.max(np.abs(np.linalg.eigvals(L))) == pytest.approx(r, rel=1e-8)
+        assert decay_rate_discrete(A, K, 4) == pytest.approx(
+            max(spectral_radius_discrete(A, K, t) for t in range(5)), rel=1e-15)
+
+
+# ---------------------------------------------------------------------------------------
+# rightmost root and continuous decay rate
+# ---------------------------------------------------------------------------------------
+
+
+def test_spectral_radius_low_rank_loop_matches_full_lifting():
+    """Rank-1 loop K = b k^T (as in the protocol): the spectral radius equals that of the
+    full n (tau + 1) lifted matrix, for delays up to 12."""
+    rng = np.random.default_rng(6)
+    for _ in range(5):
+        n = 4
+        W = rng.standard_normal((n, n))
+        A = sla.expm(0.2 * (W - W.T))
+        K = 0.3 * np.outer(rng.standard_normal(n), rng.standard_normal(n))
+        for tau in (0, 1, 5, 12):
+            full = np.max(np.abs(np.linalg.eigvals(lifted_matrix(A, K, tau))))
+            assert spectral_radius_discrete(A, K, tau) == pytest.approx(full, rel=1e-9)
+
+
+def test_rightmost_root_lambert_w():
+    """s + e^{-s} = 0, i.e. s e^s = -1: roots W_k(-1); the principal branch is rightmost."""
+    branches = [complex(lambertw(-1.0, k)) for k in range(-4, 5)]
+    exact = max(branches, key=lambda s: (s.real, s.imag))  # W_0 and W_-1 are a conjugate pair
+    assert exact == pytest.approx(complex(lambertw(-1.0, 0)), abs=1e-14)
+    got = rightmost_root_continuous(np.zeros((1, 1)), -np.ones((1, 1)), 1.0)
+    assert abs(got - exact) < 1e-6
+    assert abs(got - (-0.3181315 + 1.3372357j)) < 1e-6
+    # without Newton refinement the collocation alone is already accurate
+    got0 = rightmost_root_continuous(np.zeros((1, 1)), -np.ones((1, 1)), 1.0, refine=False)
+    assert abs(got0 - exact) < 1e-6
+
+
+def test_rightmost_root_decoupled_lambert_w():
+    """x' = T diag(a) T^{-1} x + T diag(b) T^{-1} x(t - tau): scalar modes
+    s = a + W_k(b tau e^{-a tau}) / tau; the rightmost over all modes and branches."""
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        a = rng.uniform(-1.0, 0.5, 3)
+        b = rng.uniform(-2.0, 1.0, 3)
+        tau = rng.uniform(0.2, 3.0)
+        T = rng.standard_normal((3, 3))
+        Ti = np.linalg.inv(T)
+        roots = [a[i] + complex(lambertw(b[i] * tau * math.exp(-a[i] * tau), k)) / tau
+                 for i in range(3) for k in range(-3, 4)]
+        exact = max(roots, key=lambda s: s.real)
+        got = rightmost_root_continuous(T @ np.diag(a) @ Ti, T @ np.diag(b) @ Ti, tau)
+        assert got.real == pytest.approx(exact.real, abs=1e-8)
+        assert abs(got.imag) == pytest.approx(abs(exact.imag), abs=1e-8)
+
+
+def test_rightmost_root_oscillatory_lambert_w():
+    """x' = T R T^{-1} x + b x(t - tau), R = [[al, w], [-w, al]]: complex modes a = al +- j w,
+    roots s = a + W_k(b tau e^{-a tau}) / tau; frequencies up to w tau = 40 need the
+    default collocation size to grow with tau."""
+    rng = np.random.default_rng(10)
+    for _ in range(12):
+        w, al, b = rng.uniform(1.0, 8.0), rng.uniform(-1.0, 0.5), rng.uniform(-3.0, 2.0)
+        tau = rng.uniform(0.5, 40.0 / w)
+        a = complex(al, w)
+        roots = [a + complex(lambertw(b * tau * np.exp(-a * tau), k)) / tau
+                 for k in range(-40, 41)]
+        exact = max(roots, key=lambda s: s.real)
+        T = rng.standard_normal((2, 2))
+        A = T @ np.array([[al, w], [-w, al]]) @ np.linalg.inv(T)
+        got = rightmost_root_continuous(A, b * np.eye(2), tau)
+        assert got.real == pytest.approx(exact.real, abs=1e-8), (w, tau)
+        assert got.imag == pytest.approx(abs(exact.imag), abs=1e-8)
+
+
+def test_rightmost_root_zero_delay_and_collocation_size():
+    rng = np.random.default_rng(9)
+    A = rng.standard_normal((4, 4))
+    A1 = rng.standard_normal((4, 4))
+    lam = np.linalg.eigvals(A + A1)
+    assert rightmost_root_continuous(A, A1, 0.0).real == pytest.approx(lam.real.max(), abs=1e-12)
+    # collocation on 12 and on 48 nodes agree (spectral convergence), and Newton keeps it
+    s12 = rightmost_root_continuous(A, A1, 0.7, n_cheb=12, refine=False)
+    s48 = rightmost_root_continuous(A, A1, 0.7, n_cheb=48, refine=False)
+    assert abs(s12 - s48) < 1e-8
+    # the root satisfies the characteristic equation
+    s = rightmost_root_continuous(A, A1, 0.7)
+    M = s * np.eye(4) - A - A1 * np.exp(-0.7 * s)
+    assert np.linalg.svd(M, compute_uv=False)[-1] < 1e-10 * np.linalg.norm(M, 2)
+
+
+def test_decay_table_paper_target():
+    """MATH.md section 6 worst-case rightmost real part over [0, 0.6], to 1e-3.
+
+    Erratum: entry (rho 4, eps 1) is +1.570 in MATH.md but the worst case is 1.5712,
+    attained at tau = 0.532 between grid points; MATH.md's value is the maximum over
+    the grid tau = 0, 0.05, ..., 0.6 (1.5704).  Both facts are asserted for that entry.
+    """
+    for rho, row in DECAY_TABLE.items():
+        for eps, ref in zip(DECAY_EPS, row):
+            K = paper_loop(rho, eps)
+            got = decay_rate_continuous(A_PAPER, K, 0.6)
+            if (rho, eps) != (4.0, 1.0):
+                assert got == pytest.approx(ref, abs=1e-3), (rho, eps)
+                continue
+            coarse = max(rightmost_root_continuous(A_PAPER, -K, t).real
+                         for t in np.linspace(0.0, 0.6, 13))
+            assert coarse == pytest.approx(ref, abs=1e-3)
+            dense = [rightmost_root_continuous(A_PAPER, -K, t).real
+                     for t in np.linspace(0.5, 0.56, 601)]
+            assert got == pytest.approx(max(dense), abs=1e-6)
+            assert got == pytest.approx(1.5712, abs=1e-4)
+
+
+def test_decay_rate_is_max_over_delays():
+    """The refined worst case is >= a dense independent grid maximum (401 delays) and
+    exceeds it by at most what the grid spacing allows; signs agree with the margin."""
+    K = paper_loop(2.0, 0.1)  # margin 0.7051: stable on [0, 0.6], unstable on [0, 0.8]
+    for tau_bar in (0.6, 0.8):
+        grid = max(rightmost_root_continuous(A_PAPER, -K, t).real
+                   for t in np.linspace(0, tau_bar, 401))
+        got = decay_rate_continuous(A_PAPER, K, tau_bar)
+        assert grid - 1e-12 <= got <= grid + 1e-4
+    assert decay_rate_continuous(A_PAPER, K, 0.6) < 0 < decay_rate_continuous(A_PAPER, K, 0.8)
+
+
+# ---------------------------------------------------------------------------------------
+# certify
+# ---------------------------------------------------------------------------------------
+
+
+def test_certify_continuous():
+    K = paper_loop(2.0, 0.1)
+    c = certify(A_PAPER, K, 0.6, "continuous")
+    assert isinstance(c, Certificate)
+    assert c.certified and c.reasons == ()
+    assert c.delay_margin == pytest.approx(0.7051, abs=1e-4)
+    assert c.decay_rate == pytest.approx(-0.214, abs=1e-3)
+    assert c.omega_max == pytest.approx(1.0)
+    bad = certify(A_PAPER, K, 0.75, "continuous")
+    assert not bad.certified
+    assert any("delay margin" in r for r in bad.reasons)
+    unstable = certify(A_PAPER, np.zeros((3, 3)), 0.1, "continuous")
+    assert not unstable.certified and unstable.delay_margin == 0.0
+    assert any("Hurwitz" in r for r in unstable.reasons)
+
+
+def test_certify_discrete():
+    k = math.sqrt(k_boundary(3) * k_boundary(4))  # stable for tau <= 3, unstable at 4
+    c = certify(np.eye(1), np.array([[k]]), 3, "discrete")
+    assert c.certified and c.delay_margin == 3 and not c.margin_is_lower_bound
+    roots = np.roots([1.0, -1.0, 0, 0, k])  # tau = 3
+    assert c.decay_rate == pytest.approx(max(
+        max(np.abs(np.roots(np.r_[1.0, -1.0, np.zeros(t - 1), k]))) if t else abs(1 - k)
+        for t in range(4)), rel=1e-9)
+    assert c.decay_rate >= np.max(np.abs(roots)) - 1e-12
+    bad = certify(np.eye(1), np.array([[k]]), 4, "discrete")
+    assert not bad.certified and bad.delay_margin == 3
+    assert any("delay margin" in r for r in bad.reasons)
+    low = certify(np.eye(1), np.array([[1e-3]]), 2, "discrete")
+    assert low.certified and low.margin_is_lower_bound and low.delay_margin == 14

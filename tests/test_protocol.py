@@ -1,0 +1,446 @@
+"""Tests of jaxsync.design.protocol: Riccati gains, observer gains, automatic design.
+
+References are independent of the module: Riccati residuals and Lyapunov identities
+computed here, scipy's Riccati solvers called directly, a frequency sweep of the loop
+transfer matrix for delay margins, simulation of the delayed recursion, and the
+certificate of a grid of (rho, eps) pairs for the optimality of the automatic choice.
+"""
+
+import json
+import math
+import time
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from jaxsync.design.certificate import certify, delay_margin_continuous, omega_max
+from jaxsync.design.protocol import (
+    ProtocolDesign,
+    design_protocol,
+    feedback_gain,
+    loop_matrix,
+    low_gain_riccati,
+    observer_gain,
+)
+from jaxsync.errors import DesignError, NumericalWarning
+
+A_PAPER = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+B_PAPER = np.array([[0.0], [0.0], [1.0]])
+C_PAPER = np.array([[1.0, 0.0, 0.0]])
+F_PAPER = np.array([[30.0], [30.0], [10.0]])
+
+DECAY_RHO = [0.6, 1.0, 2.0, 4.0]
+DECAY_EPS = [1.0, 0.3, 0.1, 0.03, 0.01]
+
+
+def skew_chain(a):
+    """Tridiagonal skew-symmetric n_q x n_q matrix; with B = e_nq, C = e_1 it is of
+    uniform rank n_q (C A^k B = 0 for k < n_q - 1, C A^{n_q-1} B = prod a != 0)."""
+    n = len(a) + 1
+    S = np.zeros((n, n))
+    for i, x in enumerate(a):
+        S[i, i + 1], S[i + 1, i] = x, -x
+    return S
+
+
+def block_target(blocks):
+    """p chains: A = blockdiag(blocks), B = last state, C = first state of every block."""
+    A = sla.block_diag(*blocks)
+    n, p = A.shape[0], len(blocks)
+    B, C = np.zeros((n, p)), np.zeros((p, n))
+    k = 0
+    for i, blk in enumerate(blocks):
+        C[i, k] = 1.0
+        k += blk.shape[0]
+        B[k - 1, i] = 1.0
+    return A, B, C
+
+
+def sweep_margin(A, Bf, Kv, n_w=20000):
+    """Delay margin of x' = A x - Bf Kv x(t - tau) by a frequency sweep of the loop
+    transfer matrix G(jw) = Kv (j w I - A)^{-1} Bf: det(j w I - A + z Bf Kv) = 0 iff
+    z = -1/lambda, lambda in eig G(jw).  Sweep w in (0, ||A|| + ||Bf Kv||], bisect each
+    change of the number of |z| < 1, tau = ((-arg z) mod 2 pi) / w; smallest tau or inf.
+    (Same construction as in test_certificate.py, repeated to keep the files independent.)
+    """
+    n = A.shape[0]
+    W = np.linalg.norm(A, 2) + np.linalg.norm(Bf @ Kv, 2)
+
+    def zvals(w):
+        w = np.atleast_1d(w)
+        M = 1j * w[:, None, None] * np.eye(n) - A
+        G = Kv @ np.linalg.solve(M, np.broadcast_to(Bf, (len(w),) + Bf.shape))
+        with np.errstate(divide="ignore"):
+            return -1.0 / np.linalg.eigvals(G)
+
+    ws = np.linspace(W / n_w, W, n_w) * (1 + 1e-9 * np.pi)  # avoid hitting eig(A) exactly
+    inside = (np.abs(zvals(ws)) < 1.0).sum(axis=1)
+    taus = []
+    for i in np.nonzero(np.diff(inside))[0]:
+        lo, hi, c_lo = ws[i], ws[i + 1], inside[i]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if (np.abs(zvals(mid)) < 1.0).sum() == c_lo:
+                lo = mid
+            else:
+                hi = mid
+        w = 0.5 * (lo + hi)
+        z = zvals(w)[0]
+        k = int(np.argmin(np.abs(np.abs(z) - 1.0)))
+        if abs(abs(z[k]) - 1.0) > 1e-6:
+            continue
+        taus.append(((-np.angle(z[k])) % (2 * np.pi)) / w)
+    return min(taus) if taus else math.inf
+
+
+def recursion_growth(A, Kl, tau, steps, seed=0):
+    """log(max|x| over the last tau+1 states / max|x| of the random initial history) for
+    x(t+1) = A x(t) - Kl x(t - tau), by direct recursion."""
+    rng = np.random.default_rng(seed)
+    n = A.shape[0]
+    hist = [rng.standard_normal(n) for _ in range(tau + 1)]
+    x0 = max(np.max(np.abs(h)) for h in hist)
+    for _ in range(steps):
+        hist.append(A @ hist[-1] - Kl @ hist[-1 - tau])
+        hist.pop(0)
+    return math.log(max(np.max(np.abs(h)) for h in hist) / x0)
+
+
+def ct_residual(A, B, P, eps):
+    R = A.T @ P + P @ A - P @ B @ B.T @ P + eps * np.eye(A.shape[0])
+    return np.linalg.norm(R, 2) / (eps + np.linalg.norm(P, 2) * (1 + np.linalg.norm(A, 2)) ** 2)
+
+
+def dt_residual(A, B, P, eps):
+    S = np.eye(B.shape[1]) + B.T @ P @ B
+    R = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A) + eps * np.eye(A.shape[0])
+    return np.linalg.norm(R, 2) / (eps + np.linalg.norm(P, 2) * (1 + np.linalg.norm(A, 2)) ** 2)
+
+
+# ---------------------------------------------------------------------------------------
+# Riccati and gains
+# ---------------------------------------------------------------------------------------
+
+
+def riccati_cases():
+    rng = np.random.default_rng(31)
+    A4 = rng.standard_normal((4, 4))
+    A4 = A4 - A4.T  # skew: eigenvalues on the imaginary axis
+    B4 = rng.standard_normal((4, 2))
+    return [(A_PAPER, B_PAPER), (A4, B4)]
+
+
+@pytest.mark.parametrize("eps", [1.0, 0.1, 1e-3, 1e-6])
+def test_low_gain_riccati_continuous(eps):
+    for A, B in riccati_cases():
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            P = low_gain_riccati(A, B, eps, "continuous")
+        assert np.array_equal(P, P.T)
+        assert np.linalg.eigvalsh(P)[0] > 0
+        assert ct_residual(A, B, P, eps) < 1e-12
+        # the stabilising solution: A - B B^T P is Hurwitz
+        assert np.max(np.linalg.eigvals(A - B @ B.T @ P).real) < 0
+        # and it is scipy's solution
+        ref = sla.solve_continuous_are(A, B, eps * np.eye(A.shape[0]), np.eye(B.shape[1]))
+        assert np.allclose(P, ref, rtol=1e-10, atol=1e-14)
+
+
+@pytest.mark.parametrize("eps", [1.0, 0.1, 1e-3, 1e-6])
+def test_low_gain_riccati_discrete(eps):
+    for A, B in riccati_cases():
+        Ad = sla.expm(0.4 * A)  # neutrally stable: eigenvalues on the unit circle
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            P = low_gain_riccati(Ad, B, eps, "discrete")
+        assert np.array_equal(P, P.T)
+        assert np.linalg.eigvalsh(P)[0] > 0
+        assert dt_residual(Ad, B, P, eps) < 1e-12
+        Keps = feedback_gain(Ad, B, P, 1.0, "discrete")
+        assert np.max(np.abs(np.linalg.eigvals(Ad - B @ Keps))) < 1
+
+
+@pytest.mark.parametrize("time_", ["continuous", "discrete"])
+def test_riccati_ill_conditioning_warning(time_):
+    A = A_PAPER if time_ == "continuous" else sla.expm(0.4 * A_PAPER)
+    with pytest.warns(NumericalWarning, match="ill-conditioned"):
+        P = low_gain_riccati(A, B_PAPER, 1e-14, time_)
+    assert np.linalg.eigvalsh(P)[0] > 0  # still a usable (if inexact) answer
+
+
+def test_riccati_failures():
+    # an unstable mode that B cannot reach: no stabilising solution
+    A = np.diag([1.0, -1.0])
+    B = np.array([[0.0], [1.0]])
+    with pytest.raises(DesignError, match="eps = 0.01"):
+        low_gain_riccati(A, B, 0.01, "continuous")
+    with pytest.raises(DesignError, match="eps"):
+        low_gain_riccati(A_PAPER, B_PAPER, 0.0, "continuous")
+    with pytest.raises(DesignError):
+        low_gain_riccati(np.diag([2.0, 0.5]), B, 0.1, "discrete")
+
+
+def test_feedback_gain_identities():
+    """rho = 1 gains satisfy the closed-loop Lyapunov identities of the LQ problem:
+    continuous (A - B K)^T P + P (A - B K) + K^T K + eps I = 0 with K = B^T P;
+    discrete   (A - B K)^T P (A - B K) - P + K^T K + eps I = 0 with K = K_eps."""
+    for A, B in riccati_cases():
+        n = A.shape[0]
+        eps = 0.05
+        P = low_gain_riccati(A, B, eps, "continuous")
+        K = feedback_gain(A, B, P, 1.0, "continuous")
+        assert np.allclose(K, B.T @ P, rtol=1e-15, atol=0)
+        L = A - B @ K
+        assert np.linalg.norm(L.T @ P + P @ L + K.T @ K + eps * np.eye(n)) < 1e-12
+        assert np.allclose(feedback_gain(A, B, P, 2.5, "continuous"), 2.5 * K, rtol=1e-15)
+        Ad = sla.expm(0.4 * A)
+        P = low_gain_riccati(Ad, B, eps, "discrete")
+        K = feedback_gain(Ad, B, P, 1.0, "discrete")
+        L = Ad - B @ K
+        assert np.linalg.norm(L.T @ P @ L - P + K.T @ K + eps * np.eye(n)) < 1e-12
+        assert np.allclose(feedback_gain(Ad, B, P, 0.7, "discrete"), 0.7 * K, rtol=1e-14)
+        assert np.allclose(loop_matrix(B, K), B @ K)
+
+
+def test_observer_gain():
+    F = observer_gain(A_PAPER, C_PAPER, "continuous")
+    assert np.max(np.linalg.eigvals(A_PAPER - F @ C_PAPER).real) < 0
+    # dual Riccati: F = P C^T with A P + P A^T - P C^T C P + I = 0
+    Pd = sla.solve_continuous_are(A_PAPER.T, C_PAPER.T, np.eye(3), np.eye(1))
+    assert np.allclose(F, Pd @ C_PAPER.T, rtol=1e-12)
+    R = A_PAPER @ Pd + Pd @ A_PAPER.T - Pd @ C_PAPER.T @ C_PAPER @ Pd + np.eye(3)
+    assert np.linalg.norm(R) < 1e-10
+    Ad = sla.expm(0.4 * A_PAPER)
+    Fd = observer_gain(Ad, C_PAPER, "discrete")
+    assert np.max(np.abs(np.linalg.eigvals(Ad - Fd @ C_PAPER))) < 1
+    # the paper's F = (30, 30, 10)^T is accepted and returned unchanged
+    assert np.array_equal(observer_gain(A_PAPER, C_PAPER, "continuous", F_PAPER), F_PAPER)
+    with pytest.raises(DesignError, match=r"eig\(A - F C\)"):
+        observer_gain(A_PAPER, C_PAPER, "continuous", np.zeros((3, 1)))
+    with pytest.raises(DesignError, match="Schur"):
+        observer_gain(Ad, C_PAPER, "discrete", np.zeros((3, 1)))
+
+
+# ---------------------------------------------------------------------------------------
+# automatic design
+# ---------------------------------------------------------------------------------------
+
+
+def paper_certificates(tau_bar):
+    """certify() for the MATH.md table grid, gains from scipy directly."""
+    out = {}
+    for rho in DECAY_RHO:
+        for eps in DECAY_EPS:
+            P = sla.solve_continuous_are(A_PAPER, B_PAPER, eps * np.eye(3), np.eye(1))
+            out[rho, eps] = certify(A_PAPER, rho * B_PAPER @ B_PAPER.T @ P, tau_bar, "continuous")
+    return out
+
+
+def test_auto_design_paper_target():
+    t0 = time.perf_counter()
+    d = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.6)
+    elapsed = time.perf_counter() - t0
+    assert isinstance(d, ProtocolDesign)
+    assert d.certified and d.reasons == () and d.auto
+    assert elapsed < 10.0  # a few seconds on 2 cores
+    assert d.omega_max == pytest.approx(1.0)
+    # the gains are what they claim to be
+    P = sla.solve_continuous_are(A_PAPER, B_PAPER, d.eps * np.eye(3), np.eye(1))
+    assert np.allclose(d.P, P, rtol=1e-10)
+    assert np.allclose(d.K, d.rho * B_PAPER.T @ P, rtol=1e-10)
+    assert d.K.shape == (1, 3) and d.F.shape == (3, 1)
+    # margin: the independent sweep agrees and clears tau_bar
+    ref = sweep_margin(A_PAPER, B_PAPER, d.K)
+    assert d.delay_margin == pytest.approx(ref, abs=1e-4)
+    assert d.delay_margin > 0.6
+    # at least as fast as every certified entry of the MATH.md table
+    table = paper_certificates(0.6)
+    certified = [c.decay_rate for c in table.values() if c.certified]
+    assert len(certified) == 14  # the negative entries of the MATH.md table
+    assert min(certified) == pytest.approx(-0.302, abs=1e-3)
+    assert d.decay_rate <= min(certified)
+    assert d.decay_rate < 0
+
+
+def test_design_one_parameter_given():
+    """rho given: eps optimised (and vice versa); at least as fast as the certified table
+    entries of that row / column and as a 25-point grid over the free parameter."""
+    table = paper_certificates(0.6)
+    d = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.6, rho=2.0)
+    assert d.rho == 2.0 and d.certified and d.auto
+    row = [c.decay_rate for (r, e), c in table.items() if r == 2.0 and c.certified]
+    assert d.decay_rate <= min(row)
+    grid = []
+    for eps in np.geomspace(1e-3, 1.0, 25):
+        P = sla.solve_continuous_are(A_PAPER, B_PAPER, eps * np.eye(3), np.eye(1))
+        c = certify(A_PAPER, 2.0 * B_PAPER @ B_PAPER.T @ P, 0.6, "continuous")
+        if c.certified:
+            grid.append(c.decay_rate)
+    assert d.decay_rate <= min(grid) + 1e-3  # search resolution: 1e-3 in log eps
+    d = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.6, eps=0.01)
+    assert d.eps == 0.01 and d.certified
+    col = [c.decay_rate for (r, e), c in table.items() if e == 0.01 and c.certified]
+    assert d.decay_rate <= min(col)
+
+
+def test_user_given_uncertified_design_is_flagged():
+    with pytest.warns(UserWarning, match="NOT certified"):
+        d = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.5, rho=1.0, eps=3.0)
+    assert not d.certified and not d.auto
+    assert d.rho == 1.0 and d.eps == 3.0
+    assert d.delay_margin == pytest.approx(0.397, abs=1e-3)
+    assert d.delay_margin == pytest.approx(sweep_margin(A_PAPER, B_PAPER, d.K), abs=1e-4)
+    assert any("delay margin" in r for r in d.reasons)
+    assert d.decay_rate > 0
+    # a certified user choice gives no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ok = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.5, rho=1.0, eps=0.1,
+                             F=F_PAPER)
+    assert ok.certified and np.array_equal(ok.F, F_PAPER)
+
+
+def random_continuous_targets():
+    rng = np.random.default_rng(41)
+    targets = []
+    for _ in range(2):  # one chain of 3, skew-symmetric
+        targets.append(block_target([skew_chain(rng.uniform(0.5, 1.5, 2))]))
+    # chain of 3 integrators with stable feedback (Hurwitz companion)
+    c = np.poly(-rng.uniform(0.3, 2.0, 3))  # monic, roots in the open left half plane
+    targets.append(block_target([np.array([[0, 1, 0], [0, 0, 1], -c[:0:-1]])]))
+    # p = 2: a skew chain of 2 and a chain of 2 integrators with a rotation
+    targets.append(block_target([skew_chain(rng.uniform(0.5, 1.5, 1)),
+                                 np.array([[0.0, 1.0], [-rng.uniform(0.2, 1.0), 0.0]])]))
+    out = []
+    for A, B, C in targets:
+        om = omega_max(A, "continuous")
+        tb = rng.uniform(0.2, 0.8) * math.pi / (2 * om) if om > 0 else rng.uniform(0.5, 3.0)
+        out.append((A, B, C, tb))
+    return out
+
+
+def test_auto_design_random_continuous_targets():
+    """Certified; the sweep margin agrees and exceeds tau_bar; at least as fast as every
+    certified pair of a 4 x 4 (rho, eps) grid."""
+    for A, B, C, tb in random_continuous_targets():
+        d = design_protocol(A, B, C, "continuous", tb)
+        assert d.certified, (tb, d.reasons)
+        ref = sweep_margin(A, B, d.K)
+        assert ref > tb
+        assert d.delay_margin == ref or d.delay_margin == pytest.approx(ref, abs=1e-4)
+        assert np.max(np.linalg.eigvals(A - d.F @ C).real) < 0
+        best = math.inf
+        for rho in (0.5, 1.0, 2.0, 4.0):
+            for eps in (1.0, 0.1, 0.01, 0.001):
+                P = sla.solve_continuous_are(A, B, eps * np.eye(A.shape[0]), np.eye(B.shape[1]))
+                c = certify(A, rho * B @ B.T @ P, tb, "continuous")
+                if c.certified:
+                    best = min(best, c.decay_rate)
+        assert d.decay_rate <= best
+
+
+def random_discrete_targets():
+    rng = np.random.default_rng(43)
+    out = []
+    for blocks, h in (([skew_chain(rng.uniform(0.5, 1.5, 2))], 0.15),
+                      ([skew_chain(rng.uniform(0.5, 1.5, 1)), skew_chain([1.0])], 0.1),
+                      ([skew_chain(rng.uniform(0.5, 1.5, 2))], 0.4)):
+        A, B, C = block_target(blocks)
+        Ad = sla.expm(h * A)  # orthogonal
+        om = omega_max(Ad, "discrete")
+        top = math.ceil(math.pi / (2 * om)) - 1
+        out.append((Ad, B, C, int(rng.integers(1, min(top, 4) + 1))))
+    # Schur-stable target: any delay bound is admissible
+    A, B, C = block_target([skew_chain([1.0, 0.8])])
+    out.append((0.95 * sla.expm(0.3 * A), B, C, 6))
+    return out
+
+
+def test_auto_design_random_discrete_targets():
+    """Certified; direct recursion of the loop decays for every delay 0..tau_bar (growth
+    < -3 over 6 / |log r| steps, r the certified worst-case spectral radius); at least as
+    fast as every certified pair of a 4 x 4 (rho, eps) grid."""
+    for A, B, C, tb in random_discrete_targets():
+        assert np.allclose(A @ A.T, np.eye(A.shape[0])) or np.max(np.abs(np.linalg.eigvals(A))) < 1
+        d = design_protocol(A, B, C, "discrete", tb)
+        assert d.certified, (tb, d.reasons)
+        assert d.delay_margin >= tb
+        assert 0 < d.decay_rate < 1
+        Kl = B @ d.K
+        steps = int(6.0 / abs(math.log(d.decay_rate))) + 50 * (tb + 1)
+        for tau in range(tb + 1):
+            assert recursion_growth(A, Kl, tau, steps) < -3.0
+        best = math.inf
+        for rho in (0.5, 1.0, 2.0, 4.0):
+            for eps in (1.0, 0.1, 0.01, 0.001):
+                P = sla.solve_discrete_are(A, B, eps * np.eye(A.shape[0]), np.eye(B.shape[1]))
+                Ke = np.linalg.solve(np.eye(B.shape[1]) + B.T @ P @ B, B.T @ P @ A)
+                c = certify(A, rho * B @ Ke, tb, "discrete")
+                if c.certified:
+                    best = min(best, c.decay_rate)
+        assert d.decay_rate <= best
+
+
+def test_discrete_margin_and_instability_beyond():
+    """A user-given discrete design: the reported margin is the last stable delay; the
+    recursion decays at the margin and grows one step beyond it."""
+    A, B, C, _ = random_discrete_targets()[0]
+    d = design_protocol(A, B, C, "discrete", 1, rho=1.0, eps=0.1)
+    m = int(d.delay_margin)
+    assert m == 3 and not d.margin_is_lower_bound
+    Kl = B @ d.K
+    assert recursion_growth(A, Kl, m, 4000) < -3.0
+    assert recursion_growth(A, Kl, m + 1, 4000) > 3.0
+
+
+# ---------------------------------------------------------------------------------------
+# refusals and JSON
+# ---------------------------------------------------------------------------------------
+
+
+def test_refuse_tau_bar_times_omega_max():
+    for tb in (1.6, math.pi / 2):
+        with pytest.raises(DesignError) as exc:
+            design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", tb)
+        msg = str(exc.value)
+        assert f"tau_bar = {tb:g}" in msg and "omega_max = 1" in msg and "1.5708" in msg
+        assert "\n" not in msg
+    with pytest.raises(DesignError, match="tau_bar"):
+        design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", -0.1)
+    # discrete: omega_max = 0.4 rad/step -> pi/(2 omega) = 3.93, integer tau_bar <= 3
+    R = np.array([[math.cos(0.4), -math.sin(0.4)], [math.sin(0.4), math.cos(0.4)]])
+    B = np.array([[0.0], [1.0]])
+    C = np.array([[1.0, 0.0]])
+    with pytest.raises(DesignError) as exc:
+        design_protocol(R, B, C, "discrete", 4)
+    msg = str(exc.value)
+    assert "tau_bar = 4" in msg and "omega_max = 0.4" in msg and "3.92699" in msg
+    assert "tau_bar <= 3" in msg
+    assert design_protocol(R, B, C, "discrete", 3).certified
+    with pytest.raises(DesignError, match="integer"):
+        design_protocol(R, B, C, "discrete", 1.5)
+
+
+def test_to_json_contract():
+    d = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.5, rho=1.0, eps=0.1)
+    js = d.to_json()
+    for key in ("rho", "eps", "F", "delay_margin", "decay_rate", "tau_bar", "omega_max",
+                "certified"):
+        assert key in js
+    text = json.dumps(js, allow_nan=False)
+    back = json.loads(text)
+    assert back["rho"] == 1.0 and back["eps"] == 0.1 and back["certified"] is True
+    assert np.allclose(back["F"], d.F) and back["delay_margin"] == pytest.approx(0.9219, abs=1e-4)
+    assert back["delay_margin_infinite"] is False
+    # delay-independent stability: the margin is infinite and written as null
+    A = np.array([[-1.0, 1.0], [0.0, -1.0]])
+    B = np.array([[0.0], [1.0]])
+    C = np.array([[1.0, 0.0]])
+    d = design_protocol(A, B, C, "continuous", 2.0, rho=0.1, eps=0.01)
+    assert d.delay_margin == math.inf and sweep_margin(A, B, d.K) == math.inf
+    assert delay_margin_continuous(A, B @ d.K) == math.inf
+    back = json.loads(json.dumps(d.to_json(), allow_nan=False))
+    assert back["delay_margin"] is None and back["delay_margin_infinite"] is True
+    assert back["certified"] is True
