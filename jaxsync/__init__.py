@@ -7,6 +7,7 @@ The public API, re-exported once here:
   :class:`LinearSystem`, :class:`Target`, :class:`Scenario`
 * design:  :func:`analyse` (structure of one agent), :func:`design_precompensator`,
   :func:`design` (a whole scenario: precompensators, protocol, certificate)
+* simulate: :func:`simulate` (one scenario, JAX; imported on first use)
 """
 
 from .errors import DesignError, JaxsyncError, NumericalWarning, ScenarioError, StructureError
@@ -22,7 +23,15 @@ __all__ = [
     "load_scenario", "scenario_from_dict",
     "Structure", "analyse", "check_target",
     "CompensatedAgent", "Precompensator", "design_precompensator",
-    "Design", "design",
+    "Design", "design", "simulate",
 ]
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # the JAX side is imported on first use, so the design commands start fast
+    if name in ("simulate", "SimulationResult"):
+        from .sim import api
+        return getattr(api, name)
+    raise AttributeError(f"module 'jaxsync' has no attribute {name!r}")

@@ -24,8 +24,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
         warnings.simplefilter("always")
         d = design(scenario)
     print(format_report(d))
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    _print_warnings(caught)
     if args.json:
         out = Path(args.json)
         if out.parent and not out.parent.exists():
@@ -33,6 +32,42 @@ def _cmd_design(args: argparse.Namespace) -> int:
                                f"first")
         out.write_text(json.dumps(d.to_json(), indent=2, allow_nan=False) + "\n")
         print(f"wrote {out}")
+    return 0
+
+
+def _print_warnings(caught) -> None:
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .models import load_scenario
+    from .sim.api import simulate
+
+    scenario = load_scenario(args.file)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = simulate(scenario, progress=not args.quiet)
+    _print_warnings(caught)
+    files = res.save(args.out, plot=not args.no_plot)
+    r = res.result_json()
+    status = "DIVERGED" if r["diverged"] else ("converged" if r["converged"] else
+                                               "not converged within T")
+    print(f"{scenario.name}: N = {r['N']}, sync error {r['sync_error_initial']:.3g} -> "
+          f"{r['sync_error_final'] if r['sync_error_final'] is not None else float('nan'):.3g}"
+          f", t_sync = {r['t_sync']}, {status}")
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = reproduce(args.out, progress=not args.quiet)
+    _print_warnings(caught)
+    print(report)
     return 0
 
 
@@ -46,6 +81,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="scenario or study TOML file")
     p.add_argument("--json", metavar="OUT", help="also write the design as JSON")
     p.set_defaults(func=_cmd_design)
+    p = sub.add_parser("simulate", help="simulate a scenario's network")
+    p.add_argument("file", help="scenario TOML file with [network] and [simulation]")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
+    p.add_argument("--no-plot", action="store_true", help="skip outputs.png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_simulate)
+    p = sub.add_parser("reproduce", help="the paper's Case 1 and Case 2: figure and report")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_reproduce)
     return parser
 
 

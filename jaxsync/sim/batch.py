@@ -1,0 +1,194 @@
+"""Batched simulation: one jitted ``lax.scan`` per layout, ``vmap`` over samples, the batch
+axis sharded over ``jax.devices()``, long horizons in equal time chunks.
+
+The compiled chunk depends only on the :class:`~jaxsync.sim.network.Layout` (shapes) and
+the chunk length, so a second batch with the same shapes reuses it (tests/test_sim.py
+checks that nothing is traced twice). Across hosts the same code runs after
+``jax.distributed.initialize()``: ``jax.devices()`` then lists every host's devices and
+the batch is sharded over all of them.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .integrate import discrete_step, outputs, rk4_step
+from .metrics import state_size, sync_error
+from .network import Layout, Packed
+
+jax.config.update("jax_enable_x64", True)
+
+#: a state beyond GROWTH times its initial size (or 1) counts as diverged
+GROWTH = 1e8
+
+TRACE_COUNT = {"chunk": 0}   # incremented at trace time only (recompilation test)
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """NumPy results of a batch (leading axis: sample)."""
+
+    t: np.ndarray                 # (K,) output times, t = 0 included
+    sync_error: np.ndarray        # (S, K)
+    y: np.ndarray | None          # (S, K, N_max, p) in each sample's agent order (padded)
+    t_sync: np.ndarray            # (S,) NaN where never
+    diverged: np.ndarray          # (S,) bool
+    sync_error_initial: np.ndarray
+    sync_error_final: np.ndarray
+    n_agents: list
+    wall: float                   # seconds spent in simulation calls
+    steps: int
+
+
+def _init_carry(layout: Layout, b, dtype):
+    state = {"x": tuple(jnp.asarray(x, dtype) for x in b["x0"]),
+             "xhat": jnp.asarray(b["xhat0"], dtype), "chi": jnp.asarray(b["chi0"], dtype)}
+    return state
+
+
+def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
+           params, b, carry):
+    """Advance one sample by n_out * stride steps, recording every stride steps."""
+    TRACE_COUNT["chunk"] += 1
+    discrete = layout.time == "discrete"
+
+    def one_step(c, _):
+        state, buf, n, last_bad, div, e0, size0 = c
+        if discrete:
+            new, buf = discrete_step(layout, params, b, state, buf, n)
+        else:
+            new, buf = rk4_step(layout, params, b, state, buf, n, h)
+        y = outputs(layout, params, new["x"])
+        e = sync_error(y, b["valid"])
+        size = state_size(new)
+        bad = ~jnp.isfinite(size) | (size > GROWTH * jnp.maximum(size0, 1.0))
+        div = div | bad
+        # a diverged sample is frozen at zero so it stays finite; its flag tells
+        new = jax.tree_util.tree_map(lambda s: jnp.where(div, jnp.zeros_like(s), s), new)
+        last_bad = jnp.where(e >= b["tol"] * e0, n + 1, last_bad)
+        return (new, buf, n + 1, last_bad, div, e0, size0), None
+
+    def one_out(c, _):
+        c, _ = jax.lax.scan(one_step, c, None, length=stride)
+        state = c[0]
+        y = outputs(layout, params, state["x"])
+        e = jnp.where(c[4], jnp.nan, sync_error(y, b["valid"]))
+        return c, ((e, y) if record_y else (e,))
+
+    carry, rec = jax.lax.scan(one_out, carry, None, length=n_out)
+    return carry, rec
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+def _run_chunk(layout, stride, n_out, record_y, h, params, batch, carry):
+    f = partial(_chunk, layout, stride, n_out, record_y, h)
+    return jax.vmap(f, in_axes=(None, 0, 0))(params, batch, carry)
+
+
+def _divisor_stride(n_steps: int, points: int) -> int:
+    """Largest stride <= n_steps / (points - 1) dividing n_steps (>= 1)."""
+    target = max(1, n_steps // max(1, points - 1))
+    for s in range(target, 0, -1):
+        if n_steps % s == 0:
+            return s
+    return 1
+
+
+def _shard(tree, n_dev: int):
+    if n_dev <= 1:
+        return tree
+    mesh = Mesh(np.array(jax.devices()), ("batch",))
+    sh = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh), tree)
+
+
+def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
+              points: int = 1001, record_y: bool = True, dtype: str = "float64",
+              chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
+              label: str = "simulate") -> BatchResult:
+    """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk."""
+    layout = packed.layout
+    discrete = layout.time == "discrete"
+    h = 1.0 if discrete else float(dt)
+    n_steps = int(round(T / h))
+    if n_steps < 1:
+        raise ValueError("T must be at least one step")
+    stride = _divisor_stride(n_steps, points)
+    K = n_steps // stride                       # outputs after t = 0
+    per = max(d for d in range(1, min(K, max(1, chunk_outputs)) + 1) if K % d == 0)
+    n_chunks = K // per
+    fdt = jnp.float64 if dtype == "float64" else jnp.float32
+    S = len(packed.n_agents)
+    n_dev = len(jax.devices()) if shard else 1
+    pad = (-S) % n_dev
+
+    def cast(a):
+        a = np.asarray(a)
+        if a.dtype.kind == "f":
+            a = a.astype(fdt)
+        if pad:
+            a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)], axis=0)
+        return jnp.asarray(a)
+
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a), fdt), packed.params)
+    b = {k: (tuple(cast(x) for x in v) if isinstance(v, tuple) else cast(v))
+         for k, v in packed.batch.items()}
+    b["tol"] = cast(np.full(S, tol))
+    state = _init_carry(layout, b, fdt)
+    y0 = jax.vmap(lambda x: outputs(layout, params, x))(state["x"])
+    e0 = jax.vmap(sync_error)(y0, b["valid"])
+    size0 = jax.vmap(state_size)(state)
+    Sp = S + pad
+    Np = layout.n_agents
+    p = params["C"].shape[0]
+    buf = (jnp.zeros((Sp, layout.buffer_len, Np, p), fdt),
+           jnp.zeros((Sp, layout.buffer_len, Np, p), fdt))
+    carry = (state, buf, jnp.zeros(Sp, jnp.int32), jnp.zeros(Sp, jnp.int32),
+             jnp.zeros(Sp, bool), e0, size0)
+    b, carry = _shard((b, carry), n_dev)
+    es, ys = [np.asarray(e0)[:, None]], [np.asarray(y0)[:, None]] if record_y else []
+    wall = 0.0
+    done = 0
+    for c in range(n_chunks):
+        t0 = _time.perf_counter()
+        carry, rec = _run_chunk(layout, stride, per, record_y, h, params, b, carry)
+        jax.block_until_ready(carry)
+        wall += _time.perf_counter() - t0
+        es.append(np.asarray(rec[0]))
+        if record_y:
+            ys.append(np.asarray(rec[1]))
+        done += per
+        if progress:
+            rate = S * Np * min(done, K) * stride / max(wall, 1e-9)
+            print(f"\r{label}: chunk {c + 1}/{n_chunks}, t = {min(done, K) * stride * h:.6g}"
+                  f" of {n_steps * h:.6g}, {rate:.3g} agent-steps/s", end="", file=sys.stderr,
+                  flush=True)
+    if progress:
+        print(file=sys.stderr)
+    e = np.concatenate(es, axis=1)[:S]
+    div = np.asarray(carry[4])[:S]
+    last_bad = np.asarray(carry[3])[:S]       # last step with e >= tol * e(0)
+    e0 = e[:, 0]
+    t_sync = np.where(last_bad < n_steps, (last_bad + 1) * h, np.nan)
+    t_sync = np.where(e0 == 0, 0.0, t_sync)
+    t_sync = np.where(div, np.nan, t_sync)
+    y = None
+    if record_y:
+        yall = np.concatenate(ys, axis=1)[:S]
+        Nmax = max(packed.n_agents)
+        y = np.full((S, K + 1, Nmax, p), np.nan, yall.dtype)
+        for k in range(S):
+            y[k, :, :packed.n_agents[k]] = yall[k][:, packed.order[k]]
+    t = np.arange(K + 1) * stride * h
+    return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div,
+                       sync_error_initial=e[:, 0], sync_error_final=e[:, -1],
+                       n_agents=list(packed.n_agents), wall=wall, steps=n_steps)

@@ -1,0 +1,262 @@
+"""The closed loop as data: the exact network that is simulated (``model.json``), and its
+packing into padded device arrays for a batch of samples.
+
+:class:`NetworkModel` (NumPy) holds, per agent, the compensated agent
+``x_i' = A_i x_i + B_i v_i(t - tau_i), y_i = C_i x_i`` (MATH.md section 2, paper eq.
+`sys_homo-d-con` with the precompensator folded in), the protocol `pscp-con` / `pscp3`
+(target A, B, C, observer gain F, gain K with ``v_i = -K chi_i``), the graph and the delays.
+Anyone can re-simulate it from ``model.json`` with MATH.md section 5.
+
+:func:`pack` lays a batch of such models out for the simulator: agents sorted by type,
+each type block padded to the largest count in the batch (so local dynamics are dense
+per-type matrix products), the graph as a padded edge list (padded edges have weight 0),
+and per-agent, per-RK-stage history look-up tables for the delays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..errors import ScenarioError
+
+# RK4 stage abscissae that need a delayed input: c = 0 (stage 1), 1/2 (stages 2, 3), 1.
+STAGES = (0.0, 0.5, 1.0)
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkModel:
+    """The exact closed loop of one network (the content of ``model.json``)."""
+
+    time: str
+    types: tuple[str, ...]                       # agent type name per agent
+    type_models: dict                            # name -> (A_c, B_c, C_c) compensated agent
+    x0: tuple[np.ndarray, ...]                   # per agent, compensated initial state
+    A: np.ndarray                                # protocol / target model
+    B: np.ndarray
+    C: np.ndarray
+    F: np.ndarray
+    K: np.ndarray                                # v_i = -K chi_i
+    edges: np.ndarray                            # (E, 3): j, i, a_ij
+    delays: np.ndarray                           # (N,)
+    xhat0: np.ndarray                            # (N, n)
+    chi0: np.ndarray                             # (N, n)
+
+    @property
+    def N(self) -> int:
+        return len(self.types)
+
+    @property
+    def p(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    def to_json(self) -> dict:
+        """``model.json`` of ARCHITECTURE.md section 2 (``agents[i]`` compensated)."""
+        agents = []
+        for name, x0 in zip(self.types, self.x0):
+            Ac, Bc, Cc = self.type_models[name]
+            agents.append({"type": name, "A": Ac.tolist(), "B": Bc.tolist(), "C": Cc.tolist(),
+                           "x0": x0.tolist()})
+        return {"time": self.time, "agents": agents,
+                "protocol": {"A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(),
+                             "F": self.F.tolist(), "K": self.K.tolist()},
+                "edges": [[int(j), int(i), float(a)] for j, i, a in self.edges],
+                "delays": [float(d) for d in self.delays],
+                "protocol_x0": {"xhat": self.xhat0.tolist(), "chi": self.chi0.tolist()}}
+
+    @staticmethod
+    def from_json(d: dict) -> "NetworkModel":
+        """Inverse of :meth:`to_json` (agent types are recovered from identical matrices)."""
+        type_models: dict = {}
+        types, x0 = [], []
+        for k, a in enumerate(d["agents"]):
+            name = a.get("type", f"agent{k}")
+            type_models.setdefault(name, (np.array(a["A"], float), np.array(a["B"], float),
+                                          np.array(a["C"], float)))
+            types.append(name)
+            x0.append(np.array(a["x0"], float))
+        pr = d["protocol"]
+        return NetworkModel(time=d["time"], types=tuple(types), type_models=type_models,
+                            x0=tuple(x0), A=np.array(pr["A"], float), B=np.array(pr["B"], float),
+                            C=np.array(pr["C"], float), F=np.array(pr["F"], float),
+                            K=np.array(pr["K"], float),
+                            edges=np.array(d["edges"], float).reshape(-1, 3),
+                            delays=np.array(d["delays"], float),
+                            xhat0=np.array(d["protocol_x0"]["xhat"], float),
+                            chi0=np.array(d["protocol_x0"]["chi"], float))
+
+
+def initial_states(type_orders: Sequence[int], seed: int) -> tuple[np.ndarray, ...]:
+    """Agent and precompensator initial states U[-1, 1] from ``seed`` (ARCHITECTURE.md)."""
+    rng = np.random.default_rng(seed)
+    return tuple(rng.uniform(-1.0, 1.0, size=k) for k in type_orders)
+
+
+def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.ndarray,
+             seed: int = 0, xhat0: np.ndarray | None = None,
+             chi0: np.ndarray | None = None) -> NetworkModel:
+    """Closed loop of a network from a :class:`~jaxsync.design.scenario_design.Design`."""
+    pr = design.protocol
+    if pr is None:
+        raise ScenarioError("the design has no protocol; call design(scenario) with "
+                            "protocol=True")
+    # every designed type (not only those present), so batches share one layout
+    type_models = {name: (ca.A, ca.B, ca.C) for name, ca in design.agents.items()}
+    x0 = initial_states([design.agents[t].order for t in types], seed)
+    N, n = len(types), design.target.n
+    return NetworkModel(
+        time=design.time, types=tuple(types), type_models=type_models, x0=x0,
+        A=design.target.A, B=design.target.B, C=design.target.C,
+        F=np.asarray(pr.F, float), K=np.asarray(pr.K, float),
+        edges=np.asarray(edges, float).reshape(-1, 3), delays=np.asarray(delays, float),
+        xhat0=np.zeros((N, n)) if xhat0 is None else np.asarray(xhat0, float),
+        chi0=np.zeros((N, n)) if chi0 is None else np.asarray(chi0, float))
+
+
+# --------------------------------------------------------------------------- packing
+
+@dataclass(frozen=True)
+class Layout:
+    """Static (hashable) shape information of a packed batch: one compiled program each."""
+
+    time: str
+    type_names: tuple[str, ...]
+    type_orders: tuple[int, ...]     # state dimension per type
+    type_slots: tuple[int, ...]      # padded agent count per type
+    n_edges: int
+    buffer_len: int                  # ring-buffer slots
+
+    @property
+    def n_agents(self) -> int:
+        return sum(self.type_slots)
+
+    @property
+    def offsets(self) -> tuple[int, ...]:
+        return tuple(int(v) for v in np.concatenate([[0], np.cumsum(self.type_slots)[:-1]]))
+
+
+@dataclass(frozen=True, eq=False)
+class Packed:
+    """A batch laid out for the simulator: ``params`` shared, ``batch`` with a leading
+    sample axis, ``order`` maps back to each sample's own agent numbering."""
+
+    layout: Layout
+    params: dict
+    batch: dict
+    order: list = field(default_factory=list)     # per sample: slot of agent i
+    n_agents: list = field(default_factory=list)  # per sample: N
+
+
+def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray):
+    """Per agent and RK4 stage c in (0, 1/2, 1): base offset b (interval [n+b, n+b+1] of
+    the step grid), local coordinate u in [0, 2) and flags (exact: tau = 0; birkhoff: stage
+    1 with 0 < tau <= dt, see integrate.py). Delays that are integer multiples of dt up to
+    1e-9 relative are snapped to the grid, so 0.3 / 0.01 gives exactly 30 steps."""
+    r = delays / dt
+    snap = np.abs(r - np.round(r)) < 1e-9 * np.maximum(1.0, r)
+    r = np.where(snap, np.round(r), r)
+    base, u = [], []
+    for c in STAGES:
+        q = c - r
+        off = np.floor(q)
+        b = np.minimum(off, -1.0)
+        base.append(b)
+        u.append(q - b)
+    exact = (delays == 0) & valid
+    birk = (base[0] == -1) & ~exact
+    return (np.stack(base, -1).astype(np.int32), np.stack(u, -1), exact, birk)
+
+
+def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None,
+         type_slots: Sequence[int] | None = None, n_edges: int | None = None,
+         type_names: Sequence[str] | None = None) -> Packed:
+    """Lay out a batch of networks (same agent types and protocol) for the simulator.
+
+    ``type_names``, ``type_slots``, ``n_edges`` and ``tau_max`` fix the layout (and so the
+    compiled program) independently of the batch's content; by default they are the
+    smallest that fit.
+    """
+    if not models:
+        raise ScenarioError("pack: empty batch; give at least one network")
+    m0 = models[0]
+    time = m0.time
+    names = tuple(dict.fromkeys(t for m in models for t in m.types)) if type_names is None \
+        else tuple(type_names)
+    tm = {}
+    for m in models:
+        for k, v in m.type_models.items():
+            tm.setdefault(k, v)
+    missing = [k for k in names if k not in tm]
+    if missing:
+        raise ScenarioError(f"pack: no model for agent types {missing}; give type_names of "
+                            f"types present in the batch")
+    orders = tuple(tm[k][0].shape[0] for k in names)
+    counts = np.array([[sum(1 for t in m.types if t == k) for k in names] for m in models])
+    slots = tuple(int(v) for v in (counts.max(0) if type_slots is None else type_slots))
+    E = int(max(len(m.edges) for m in models)) if n_edges is None else int(n_edges)
+    E = max(E, 1)
+    taus = max(float(np.max(m.delays)) for m in models) if tau_max is None else float(tau_max)
+    h = 1.0 if time == "discrete" else dt
+    buffer_len = int(math.ceil(taus / h - 1e-9)) + 3
+    layout = Layout(time=time, type_names=names, type_orders=orders, type_slots=slots,
+                    n_edges=E, buffer_len=buffer_len)
+    Ntot = layout.n_agents
+    n, p = m0.n, m0.p
+    offs = dict(zip(names, layout.offsets))
+    B = len(models)
+    x0 = [np.zeros((B, s, o)) for s, o in zip(slots, orders)]
+    valid = np.zeros((B, Ntot), bool)
+    tau = np.zeros((B, Ntot))
+    src = np.zeros((B, E), np.int32)
+    # padded edges (weight 0) point at the last slot, so dst stays sorted
+    dst = np.full((B, E), Ntot - 1, np.int32)
+    wgt = np.zeros((B, E))
+    deg = np.zeros((B, Ntot))
+    xhat0 = np.zeros((B, Ntot, n))
+    chi0 = np.zeros((B, Ntot, n))
+    order_all = []
+    for b, m in enumerate(models):
+        if m.time != time or m.n != n or m.p != p:
+            raise ScenarioError("pack: all networks of a batch must share time and target")
+        fill = dict.fromkeys(names, 0)
+        slot = np.zeros(m.N, np.int64)
+        for i, t in enumerate(m.types):
+            k = names.index(t)
+            if fill[t] >= slots[k]:
+                raise ScenarioError(f"pack: sample {b} has more '{t}' agents than slots")
+            slot[i] = offs[t] + fill[t]
+            x0[k][b, fill[t]] = m.x0[i]
+            fill[t] += 1
+        valid[b, slot] = True
+        tau[b, slot] = m.delays
+        xhat0[b, slot] = m.xhat0
+        chi0[b, slot] = m.chi0
+        e = m.edges
+        j, i, a = e[:, 0].astype(int), e[:, 1].astype(int), e[:, 2]
+        d_in = np.bincount(i, weights=a, minlength=m.N)
+        if time == "discrete":
+            a = a / (1.0 + d_in[i])          # d_ij of `hodt-LDa`
+            d_in = np.bincount(i, weights=a, minlength=m.N)
+        srt = np.argsort(slot[i], kind="stable")
+        src[b, :len(e)] = slot[j][srt]
+        dst[b, :len(e)] = slot[i][srt]
+        wgt[b, :len(e)] = a[srt]
+        deg[b, slot] = d_in
+        order_all.append(slot)
+    base, u, exact, birk = delay_table(tau, h, valid)
+    disc_tau = np.round(tau).astype(np.int32)
+    params = {"A": m0.A, "B": m0.B, "C": m0.C, "F": m0.F, "K": m0.K,
+              "Ak": tuple(tm[k][0] for k in names), "Bk": tuple(tm[k][1] for k in names),
+              "Ck": tuple(tm[k][2] for k in names)}
+    batch = {"x0": tuple(x0), "xhat0": xhat0, "chi0": chi0, "valid": valid, "src": src,
+             "dst": dst, "w": wgt, "deg": deg, "base": base, "u": u, "exact": exact,
+             "birk": birk, "tau_steps": disc_tau}
+    return Packed(layout=layout, params=params, batch=batch, order=order_all,
+                  n_agents=[m.N for m in models])

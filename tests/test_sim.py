@@ -1,0 +1,271 @@
+"""The JAX simulator against independent references (tests/reference.py: adaptive
+method-of-steps DDE solves and a plain NumPy recursion, written without jaxsync), its
+own convergence order, batching, sharding, recompilation and divergence handling."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from importlib import resources
+
+import numpy as np
+import pytest
+
+import jaxsync
+from jaxsync.design.scenario_design import design
+from jaxsync.sim import batch as sim_batch
+from jaxsync.sim.batch import run_batch
+from jaxsync.sim.network import NetworkModel, assemble, pack
+
+from reference import (simulate_reference_continuous, simulate_reference_discrete,
+                       sync_error as ref_sync_error)
+
+
+def paper(case=2):
+    with resources.as_file(resources.files("jaxsync") / "scenarios" /
+                           f"paper_case{case}.toml") as f:
+        return jaxsync.load_scenario(f)
+
+
+@pytest.fixture(scope="module")
+def case2():
+    s = paper(2)
+    return s, design(s)
+
+
+def rel_err(y, yref):
+    return np.max(np.abs(y - yref)) / np.max(np.abs(yref))
+
+
+def test_case2_against_reference_dde(case2):
+    """Paper Case 2 at the default dt = 0.01: outputs agree with an adaptive (rtol 1e-11)
+    method-of-steps solve to 1e-5 of their scale over the whole horizon."""
+    s, d = case2
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=0)
+    T = 40.0
+    r = run_batch(pack([m], 0.01), T, 0.01, points=401)
+    yref = simulate_reference_continuous(json.loads(json.dumps(m.to_json())), T, r.t)
+    assert rel_err(r.y[0], yref) < 1e-5
+    np.testing.assert_allclose(r.sync_error[0], ref_sync_error(yref),
+                               atol=1e-5 * np.max(np.abs(yref)))
+
+
+def test_zero_and_substep_delays_against_reference(case2):
+    """Delays 0, below one step (0.003, 0.0071) and off-grid (0.3456): still 1e-5."""
+    s, d = case2
+    delays = np.array([0.0, 0.003, 0.0071, 0.3456, 0.6])
+    m = assemble(d, s.network.agents, s.network.edges, delays, seed=3)
+    T = 12.0
+    r = run_batch(pack([m], 0.01), T, 0.01, points=121)
+    yref = simulate_reference_continuous(m.to_json(), T, r.t)
+    assert rel_err(r.y[0], yref) < 1e-5
+
+
+@pytest.mark.parametrize("delays", [[0.1, 0.2, 0.3, 0.4, 0.5], [0.0, 0.003, 0.0071, 0.35, 0.6]])
+def test_convergence_order_at_least_3(case2, delays):
+    """Self-convergence from halved steps: log2 of successive difference ratios >= 3."""
+    s, d = case2
+    m = assemble(d, s.network.agents, s.network.edges, np.array(delays), seed=0)
+    ys = [run_batch(pack([m], h), 10.0, h, points=51).y[0] for h in (0.04, 0.02, 0.01, 0.005)]
+    diffs = [np.max(np.abs(a - b)) for a, b in zip(ys, ys[1:])]
+    orders = np.log2(np.array(diffs[:-1]) / np.array(diffs[1:]))
+    assert np.all(orders >= 3.0), orders
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_paper_cases_synchronise(case):
+    s = paper(case)
+    res = jaxsync.simulate(s)
+    assert not res.diverged and res.converged
+    assert res.sync_error[-1] < 1e-6 * res.sync_error[0]
+    assert res.y.shape == (res.t.size, s.network.N, 1) and res.t[0] == 0 and res.t[-1] == 100
+
+
+def random_network(rng, N, types, tau_bar, time="continuous"):
+    """Random spanning tree rooted at 0 plus extra edges (independent of jaxsync.graphs)."""
+    edges = {}
+    for i in range(1, N):
+        edges[(int(rng.integers(0, i)), i)] = rng.uniform(0.5, 1.5)
+    for _ in range(N):
+        j, i = rng.integers(0, N, 2)
+        if i != j:
+            edges[(int(j), int(i))] = rng.uniform(0.5, 1.5)
+    perm = rng.permutation(N)   # relabel so the root is anywhere
+    e = np.array([[perm[j], perm[i], w] for (j, i), w in edges.items()])
+    if time == "discrete":
+        delays = rng.integers(0, tau_bar + 1, N).astype(float)
+    else:
+        delays = rng.uniform(0, tau_bar, N)
+    return [types[k] for k in rng.integers(0, len(types), N)], e, delays
+
+
+def test_batch_equals_separate_runs_and_no_recompilation(case2):
+    """64 samples with N in 2..9, random graphs and delays: the batch equals 64 separate
+    runs to 1e-12, and a second batch of the same shapes is not traced again."""
+    s, d = case2
+    rng = np.random.default_rng(5)
+    models = []
+    for k in range(64):
+        types, e, delays = random_network(rng, int(rng.integers(2, 10)), ["a1", "a2", "a3"],
+                                          0.6)
+        models.append(assemble(d, types, e, delays, seed=k))
+    slots = (9, 9, 9)
+    E = max(len(m.edges) for m in models)
+    pk = pack(models, 0.01, tau_max=0.6, type_slots=slots, n_edges=E)
+    T = 5.0
+    rb = run_batch(pk, T, 0.01, points=51)
+    # every sample alone (same padded layout: one compiled program), and a few with their
+    # own natural (unpadded) layout
+    for k in range(64):
+        alone = [pack([models[k]], 0.01, tau_max=0.6, type_slots=slots, n_edges=E,
+                       type_names=pk.layout.type_names)]
+        if k % 20 == 0:
+            alone.append(pack([models[k]], 0.01))
+        for pk1 in alone:
+            r1 = run_batch(pk1, T, 0.01, points=51)
+            N = models[k].N
+            np.testing.assert_allclose(rb.y[k, :, :N], r1.y[0, :, :N], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(rb.sync_error[k], r1.sync_error[0], rtol=0, atol=1e-12)
+            assert rb.t_sync[k] == r1.t_sync[0] or (np.isnan(rb.t_sync[k]) and
+                                                     np.isnan(r1.t_sync[0]))
+    # same shapes, new values: no new trace
+    before = sim_batch.TRACE_COUNT["chunk"]
+    models2 = [assemble(d, m.types, m.edges, m.delays[::-1].copy(), seed=100 + k)
+               for k, m in enumerate(models)]
+    run_batch(pack(models2, 0.01, tau_max=0.6, type_slots=slots, n_edges=E,
+                   type_names=pk.layout.type_names), T, 0.01, points=51)
+    assert sim_batch.TRACE_COUNT["chunk"] == before
+
+
+def test_sharded_equals_unsharded(tmp_path):
+    """With two host devices the sharded batch equals the unsharded one."""
+    script = tmp_path / "shard.py"
+    script.write_text(textwrap.dedent("""
+        import json, sys
+        import numpy as np, jax
+        import jaxsync
+        from importlib import resources
+        from jaxsync.sim.network import assemble, pack
+        from jaxsync.sim.batch import run_batch
+        assert len(jax.devices()) == 2, jax.devices()
+        with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+            s = jaxsync.load_scenario(f)
+        d = jaxsync.design(s)
+        rng = np.random.default_rng(0)
+        ms = [assemble(d, s.network.agents, s.network.edges, rng.uniform(0, 0.6, 5), seed=k)
+              for k in range(5)]
+        pk = pack(ms, 0.01, tau_max=0.6)
+        a = run_batch(pk, 3.0, 0.01, points=31, shard=True)
+        b = run_batch(pk, 3.0, 0.01, points=31, shard=False)
+        print(json.dumps({"diff": float(np.max(np.abs(a.y - b.y))),
+                          "scale": float(np.max(np.abs(b.y)))}))
+    """))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["diff"] <= 1e-12 * res["scale"]
+
+
+def test_uncertified_design_diverges_without_spoiling_the_batch(case2, tmp_path):
+    """rho = 1, eps = 3 has delay margin 0.397 (MATH.md section 6): with delays up to 0.5
+    it blows up; it is flagged, and a certified sample in the same batch is untouched."""
+    s, d = case2
+    s_bad = dataclasses.replace(s, design=dataclasses.replace(s.design, rho=1.0, eps=3.0))
+    with pytest.warns(UserWarning, match="(?i)not certified"):
+        d_bad = design(s_bad)
+    m_bad = assemble(d_bad, s.network.agents, s.network.edges, s.network.delays, seed=0)
+    m_ok = assemble(d_bad, s.network.agents, s.network.edges, np.full(5, 0.1), seed=0)
+    r = run_batch(pack([m_bad, m_ok], 0.01), 100.0, 0.01, points=101)
+    assert r.diverged.tolist() == [True, False]
+    assert np.isnan(r.t_sync[0]) and np.isfinite(r.t_sync[1])
+    assert np.all(np.isfinite(r.y[1])) and np.all(np.isfinite(r.sync_error[1]))
+    r1 = run_batch(pack([m_ok], 0.01), 100.0, 0.01, points=101)
+    np.testing.assert_allclose(r.y[1], r1.y[0], rtol=0, atol=1e-12)
+    # the command line reports it in result.json, with a warning
+    f = tmp_path / "bad.toml"
+    text = resources.files("jaxsync").joinpath("scenarios/paper_case2.toml").read_text()
+    f.write_text(text.replace("F = [[30], [30], [10]]", "F = [[30], [30], [10]]\nrho = 1.0\n"
+                              "eps = 3.0"))
+    out = subprocess.run([sys.executable, "-m", "jaxsync", "simulate", str(f), "--out",
+                          str(tmp_path / "o"), "--no-plot", "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "warning:" in out.stderr and "not certified" in out.stderr.lower()
+    rj = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert rj["diverged"] is True and rj["converged"] is False and rj["t_sync"] is None
+
+
+def discrete_scenario():
+    """A discrete network; target eigenvalues 1, exp(+-0.3j) (omega_max = 0.3)."""
+    c = float(1 + 2 * np.cos(0.3))
+    text = f"""
+    time = "discrete"
+    tau_bar = 3
+    [target]
+    A = [[0, 1, 0], [0, 0, 1], [1, {-c!r}, {c!r}]]
+    B = [[0], [0], [1]]
+    C = [[1, 0, 0]]
+    [agents.a1]
+    A = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
+    B = [[0, 1], [0, 0], [1, 0], [0, 1]]
+    C = [[1, 0, 0, 0]]
+    [agents.a2]
+    A = [[1, 1, 0], [0, 1, 1], [0, 0, 1]]
+    B = [[0], [0], [1]]
+    C = [[1, 0, 0]]
+    Cm = [[1, 0, 0], [0, 0, 1]]
+    [network]
+    agents = ["a1", "a2", "a1", "a2"]
+    edges = [[3, 0, 1.0], [0, 1, 0.5], [1, 2, 2.0], [2, 3, 1.0], [0, 2, 1.0]]
+    delays = [0, 1, 2, 3]
+    [simulation]
+    T = 400
+    seed = 4
+    """
+    return jaxsync.scenario_from_dict(__import__("tomllib").loads(textwrap.dedent(text)))
+
+
+def test_discrete_equals_numpy_recursion():
+    s = discrete_scenario()
+    d = design(s)
+    assert d.protocol.certified
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=4)
+    r = run_batch(pack([m], 1.0), 400, points=401)
+    yref = simulate_reference_discrete(m.to_json(), 400)
+    np.testing.assert_allclose(r.y[0], yref, rtol=0, atol=1e-12 * np.max(np.abs(yref)))
+    assert r.sync_error[0, -1] < 1e-6 * r.sync_error[0, 0]
+
+
+def test_model_json_roundtrip(case2):
+    s, d = case2
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=0)
+    m2 = NetworkModel.from_json(json.loads(json.dumps(m.to_json())))
+    assert m2.types == m.types
+    for a, b in zip(m.x0, m2.x0):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(m2.K, m.K)
+
+
+def test_simulate_command_files(tmp_path):
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case1.toml") as f:
+        out = subprocess.run([sys.executable, "-m", "jaxsync", "simulate", str(f), "--out",
+                              str(tmp_path), "--quiet"], capture_output=True, text=True,
+                             timeout=300)
+    assert out.returncode == 0, out.stderr
+    rj = json.loads((tmp_path / "result.json").read_text())
+    for k in ("sync_error_initial", "sync_error_final", "t_sync", "converged", "diverged",
+              "N", "T", "dt"):
+        assert k in rj
+    assert rj["N"] == 3 and rj["T"] == 100 and rj["dt"] == 0.01 and rj["converged"]
+    tr = np.load(tmp_path / "trajectories.npz")
+    assert tr["t"][0] == 0 and tr["y"].shape == (tr["t"].size, 3, 1)
+    # model.json re-simulated independently reproduces trajectories.npz
+    model = json.loads((tmp_path / "model.json").read_text())
+    t = tr["t"][tr["t"] <= 20]
+    yref = simulate_reference_continuous(model, 20.0, t)
+    assert rel_err(tr["y"][:t.size], yref) < 1e-5
+    assert (tmp_path / "outputs.png").stat().st_size > 10_000
