@@ -57,41 +57,52 @@ def _init_carry(layout: Layout, b, dtype):
 
 def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
            params, b, carry):
-    """Advance one sample by n_out * stride steps, recording every stride steps."""
+    """Advance every sample by n_out * stride steps, recording every stride steps.
+
+    The step counter n is shared by the batch (it is not vmapped), so the ring-buffer
+    writes are in-place dynamic-update-slices rather than batched scatters.
+    """
     TRACE_COUNT["chunk"] += 1
     discrete = layout.time == "discrete"
 
-    def one_step(c, _):
-        state, buf, n, last_bad, div, e0, size0 = c
+    def step1(bb, st, bu, n):
         if discrete:
-            new, buf = discrete_step(layout, params, b, state, buf, n)
-        else:
-            new, buf = rk4_step(layout, params, b, state, buf, n, h)
-        y = outputs(layout, params, new["x"])
-        e = sync_error(y, b["valid"])
-        size = state_size(new)
-        bad = ~jnp.isfinite(size) | (size > GROWTH * jnp.maximum(size0, 1.0))
-        div = div | bad
-        # a diverged sample is frozen at zero so it stays finite; its flag tells
-        new = jax.tree_util.tree_map(lambda s: jnp.where(div, jnp.zeros_like(s), s), new)
-        last_bad = jnp.where(e >= b["tol"] * e0, n + 1, last_bad)
-        return (new, buf, n + 1, last_bad, div, e0, size0), None
+            return discrete_step(layout, params, bb, st, bu, n)
+        return rk4_step(layout, params, bb, st, bu, n, h)
+
+    vstep = jax.vmap(step1, in_axes=(0, 0, 0, None))
+    vout = jax.vmap(lambda x: outputs(layout, params, x))
+    verr = jax.vmap(sync_error)
+
+    def one_step(c, _):
+        state, buf, n = c
+        state, buf = vstep(b, state, buf, n)
+        return (state, buf, n + 1), None
 
     def one_out(c, _):
-        c, _ = jax.lax.scan(one_step, c, None, length=stride)
-        state = c[0]
-        y = outputs(layout, params, state["x"])
-        e = jnp.where(c[4], jnp.nan, sync_error(y, b["valid"]))
-        return c, ((e, y) if record_y else (e,))
+        state, buf, n, last_bad, div, e0, size0 = c
+        (state, buf, n), _ = jax.lax.scan(one_step, (state, buf, n), None, length=stride)
+        size = jax.vmap(state_size)(state)
+        div = div | ~jnp.isfinite(size) | (size > GROWTH * jnp.maximum(size0, 1.0))
+        # a diverged sample is frozen at zero so it stays finite; its flag tells
+        freeze = lambda s: jnp.where(div.reshape((-1,) + (1,) * (s.ndim - 1)),  # noqa: E731
+                                     jnp.zeros_like(s), s)
+        state = jax.tree_util.tree_map(freeze, state)
+        buf = jax.tree_util.tree_map(freeze, buf)
+        y = vout(state["x"])
+        e = jnp.where(div, jnp.nan, verr(y, b["valid"]))
+        # t_sync is decided on the output grid (the contract's "first output time")
+        last_bad = jnp.where(e >= b["tol"] * e0, n // stride, last_bad)
+        return (state, buf, n, last_bad, div, e0, size0), ((e, y) if record_y else (e,))
 
     carry, rec = jax.lax.scan(one_out, carry, None, length=n_out)
-    return carry, rec
+    # outputs come time-major from the scan: make them sample-major
+    return carry, tuple(jnp.swapaxes(r, 0, 1) for r in rec)
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
 def _run_chunk(layout, stride, n_out, record_y, h, params, batch, carry):
-    f = partial(_chunk, layout, stride, n_out, record_y, h)
-    return jax.vmap(f, in_axes=(None, 0, 0))(params, batch, carry)
+    return _chunk(layout, stride, n_out, record_y, h, params, batch, carry)
 
 
 def _divisor_stride(n_steps: int, points: int) -> int:
@@ -108,7 +119,8 @@ def _shard(tree, n_dev: int):
         return tree
     mesh = Mesh(np.array(jax.devices()), ("batch",))
     sh = NamedSharding(mesh, PartitionSpec("batch"))
-    return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh), tree)
+    rep = NamedSharding(mesh, PartitionSpec())   # scalars (the shared step counter)
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh if a.ndim else rep), tree)
 
 
 def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
@@ -150,9 +162,9 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     Sp = S + pad
     Np = layout.n_agents
     p = params["C"].shape[0]
-    buf = (jnp.zeros((Sp, layout.buffer_len, Np, p), fdt),
-           jnp.zeros((Sp, layout.buffer_len, Np, p), fdt))
-    carry = (state, buf, jnp.zeros(Sp, jnp.int32), jnp.zeros(Sp, jnp.int32),
+    width = p if discrete else 2 * p          # v, and h v' for the Hermite history
+    buf = jnp.zeros((Sp, layout.buffer_len, Np, width), fdt)
+    carry = (state, buf, jnp.zeros((), jnp.int32), jnp.zeros(Sp, jnp.int32),
              jnp.zeros(Sp, bool), e0, size0)
     b, carry = _shard((b, carry), n_dev)
     es, ys = [np.asarray(e0)[:, None]], [np.asarray(y0)[:, None]] if record_y else []
@@ -176,9 +188,9 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
         print(file=sys.stderr)
     e = np.concatenate(es, axis=1)[:S]
     div = np.asarray(carry[4])[:S]
-    last_bad = np.asarray(carry[3])[:S]       # last step with e >= tol * e(0)
+    last_bad = np.asarray(carry[3])[:S]       # last output index with e >= tol * e(0)
     e0 = e[:, 0]
-    t_sync = np.where(last_bad < n_steps, (last_bad + 1) * h, np.nan)
+    t_sync = np.where(last_bad < K, (last_bad + 1) * stride * h, np.nan)
     t_sync = np.where(e0 == 0, 0.0, t_sync)
     t_sync = np.where(div, np.nan, t_sync)
     y = None

@@ -64,27 +64,24 @@ def _hermite(u, v0, m0, v1, m1):
             + (u3 - u2) * m1)
 
 
-def delayed(layout: Layout, b, buf, n, ci: int, v_now, h):
-    """w_i = v_i(t_n + c h - tau_i) for RK4 stage abscissa index ci (0: c=0, 1: c=1/2, 2: c=1)."""
-    L = layout.buffer_len
-    vb, dvb = buf
-    idx = jnp.arange(v_now.shape[0])
+def _interp(b, buf, n, ci: int, p: int):
+    """Hermite value of the history at stage abscissa index ci (0: c=0, 1: c=1/2, 2: c=1),
+    the slot data g0 of the interval start, and the mask of queries before t = 0.
+
+    ``buf[k % L, i] = (v_i(t_k), h v_i'(t_k))``: one gather per interval end.
+    """
+    L = buf.shape[0]
+    idx = jnp.arange(buf.shape[1])
     base, u = b["base"][:, ci], b["u"][:, ci]
     k0 = n + base
-    v0, m0 = vb[k0 % L, idx], h * dvb[k0 % L, idx]
-    v1, m1 = vb[(k0 + 1) % L, idx], h * dvb[(k0 + 1) % L, idx]
-    w = _hermite(u, v0, m0, v1, m1)
-    if ci == 0:
-        # 0 < tau <= h: interval [n-1, n] lacks v'(t_n); use v(n-2), v(n-1), v'(n-1), v(n)
-        vm = vb[(k0 - 1) % L, idx]
-        a, g = v0, m0
-        c2 = 0.5 * (v_now + vm) - a
-        d3 = 0.5 * (v_now - vm) - g
-        uu = u[:, None]
-        wb = a + g * uu + c2 * uu ** 2 + d3 * uu ** 3
-        w = jnp.where(b["birk"][:, None], wb, w)
+    g0, g1 = buf[k0 % L, idx], buf[(k0 + 1) % L, idx]
+    w = _hermite(u, g0[:, :p], g0[:, p:], g1[:, :p], g1[:, p:])
+    before = (k0 + u) < 0            # query time before 0: nothing has arrived
+    return w, g0, before
+
+
+def _finish(b, w, v_now, before):
     w = jnp.where(b["exact"][:, None], v_now, w)
-    before = (n + base + u) < 0            # query time before 0: nothing has arrived
     return jnp.where(before[:, None], 0.0, w)
 
 
@@ -93,36 +90,51 @@ def _axpy(a, X, Y):
 
 
 def rk4_step(layout: Layout, params, b, state, buf, n, h):
-    """One RK4 step t_n -> t_n + h; returns (new state, new buffer)."""
+    """One RK4 step t_n -> t_n + h; returns (new state, new buffer).
+
+    Stage 1 (c = 0) reads intervals ending at t_n at the latest; for 0 < tau <= h, whose
+    interval [t_{n-1}, t_n] still lacks v'(t_n), the cubic through v(t_{n-2}), v(t_{n-1}),
+    v'(t_{n-1}), v(t_n) is used. Then (v_n, h v'_n) is written, and stages 2-4 may read
+    the interval [t_{n-1}, t_n] or extrapolate its Hermite cubic (delays below one step).
+    Stages 2 and 3 share abscissa c = 1/2, hence one history look-up.
+    """
     K = params["K"]
+    p = K.shape[0]
+    L = buf.shape[0]
     v_n = -state["chi"] @ K.T
-    k1 = rhs(layout, params, b, state, delayed(layout, b, buf, n, 0, v_n, h))
-    L = layout.buffer_len
-    vb, dvb = buf
-    buf = (vb.at[n % L].set(v_n), dvb.at[n % L].set(-k1["chi"] @ K.T))
+    w1, g0, before = _interp(b, buf, n, 0, p)
+    idx = jnp.arange(buf.shape[1])
+    vm = buf[(n + b["base"][:, 0] - 1) % L, idx, :p]
+    a, g = g0[:, :p], g0[:, p:]
+    uu = b["u"][:, 0][:, None]
+    wb = a + g * uu + (0.5 * (v_n + vm) - a) * uu ** 2 + (0.5 * (v_n - vm) - g) * uu ** 3
+    w1 = _finish(b, jnp.where(b["birk"][:, None], wb, w1), v_n, before)
+    k1 = rhs(layout, params, b, state, w1)
+    buf = buf.at[n % L].set(jnp.concatenate([v_n, -h * (k1["chi"] @ K.T)], axis=1))
+    w23, _, before = _interp(b, buf, n, 1, p)
     s2 = _axpy(h / 2, k1, state)
-    k2 = rhs(layout, params, b, s2, delayed(layout, b, buf, n, 1, -s2["chi"] @ K.T, h))
+    k2 = rhs(layout, params, b, s2, _finish(b, w23, -s2["chi"] @ K.T, before))
     s3 = _axpy(h / 2, k2, state)
-    k3 = rhs(layout, params, b, s3, delayed(layout, b, buf, n, 1, -s3["chi"] @ K.T, h))
+    k3 = rhs(layout, params, b, s3, _finish(b, w23, -s3["chi"] @ K.T, before))
     s4 = _axpy(h, k3, state)
-    k4 = rhs(layout, params, b, s4, delayed(layout, b, buf, n, 2, -s4["chi"] @ K.T, h))
+    w4, _, before = _interp(b, buf, n, 2, p)
+    k4 = rhs(layout, params, b, s4, _finish(b, w4, -s4["chi"] @ K.T, before))
     new = jax.tree_util.tree_map(lambda y, a, bb, c, d: y + (h / 6) * (a + 2 * bb + 2 * c + d),
                                  state, k1, k2, k3, k4)
     return new, buf
 
 
 def discrete_step(layout: Layout, params, b, state, buf, n):
-    """`pscp3` and the compensated agents, t -> t + 1, integer delays."""
+    """`pscp3` and the compensated agents, t -> t + 1, integer delays; ``buf[k % L] = v(k)``."""
     x, xhat, chi = state["x"], state["xhat"], state["chi"]
     A, B, C, F, K = params["A"], params["B"], params["C"], params["F"], params["K"]
     p, nn = C.shape
-    L = layout.buffer_len
-    vb, dvb = buf
+    L = buf.shape[0]
     v = -chi @ K.T
-    vb = vb.at[n % L].set(v)
+    buf = buf.at[n % L].set(v)
     idx = jnp.arange(v.shape[0])
     k = n - b["tau_steps"]
-    w = jnp.where((k >= 0)[:, None], vb[k % L, idx], 0.0)
+    w = jnp.where((k >= 0)[:, None], buf[k % L, idx], 0.0)
     y = outputs(layout, params, x)
     Z = graph_diff(jnp.concatenate([y, chi, w], axis=1), b)
     zeta, zh1, zh2 = Z[:, :p], Z[:, p:p + nn], Z[:, p + nn:]
@@ -130,4 +142,4 @@ def discrete_step(layout: Layout, params, b, state, buf, n):
                       zip(x, _split(layout, w), params["Ak"], params["Bk"])),
            "xhat": xhat @ A.T + zh2 @ B.T + (zeta - xhat @ C.T) @ F.T,
            "chi": chi @ A.T + w @ B.T + xhat @ A.T - zh1 @ A.T}
-    return new, (vb, dvb)
+    return new, buf

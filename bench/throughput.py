@@ -1,0 +1,178 @@
+"""Throughput of the continuous-time simulator: agent-steps per second, jaxsync (JAX, one
+jitted scan) side by side with a vectorised NumPy RK4 loop of the same model, the same step
+and the same Hermite history, in one run. Medians over repeats; ratios recorded.
+
+    python bench/throughput.py [--N 2000] [--steps 2000] [--repeats 5] [--dtype float64]
+
+Writes bench/results/throughput.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+import jaxsync
+from jaxsync.design.scenario_design import design
+from jaxsync.sim.batch import run_batch
+from jaxsync.sim.network import NetworkModel, assemble, delay_table, pack
+
+HERE = Path(__file__).parent
+
+
+def paper_mix_network(d, N: int, seed: int = 0):
+    """The paper's agent mix (types a1, a2, a3, a2, a3 repeated), a random spanning tree
+    plus N random extra edges, delays U[0, tau_bar]."""
+    rng = np.random.default_rng(seed)
+    types = [("a1", "a2", "a3", "a2", "a3")[k % 5] for k in range(N)]
+    edges = {(int(rng.integers(0, i)), i): 1.0 for i in range(1, N)}
+    for _ in range(N):
+        j, i = (int(v) for v in rng.integers(0, N, 2))
+        if i != j:
+            edges[(j, i)] = float(rng.uniform(0.5, 1.5))
+    e = np.array([[j, i, w] for (j, i), w in edges.items()])
+    return assemble(d, types, e, rng.uniform(0, d.tau_bar, N), seed=seed)
+
+
+class NumpyRK4:
+    """The same RK4 + cubic-Hermite ring buffer as jaxsync.sim.integrate, in NumPy:
+    per-type dense matrix products, the graph as a sparse Laplacian."""
+
+    def __init__(self, m: NetworkModel, h: float):
+        self.h = h
+        self.A, self.B, self.C, self.F, self.K = m.A, m.B, m.C, m.F, m.K
+        names = list(dict.fromkeys(m.types))
+        self.groups = []
+        for t in names:
+            idx = np.array([i for i, tt in enumerate(m.types) if tt == t])
+            Ak, Bk, Ck = m.type_models[t]
+            self.groups.append((idx, Ak, Bk, Ck, np.stack([m.x0[i] for i in idx])))
+        N = m.N
+        j, i, a = m.edges[:, 0].astype(int), m.edges[:, 1].astype(int), m.edges[:, 2]
+        Adj = sp.csr_matrix((a, (i, j)), shape=(N, N))
+        self.L = (sp.diags(np.asarray(Adj.sum(1)).ravel()) - Adj).tocsr()
+        self.base, self.u, self.exact, self.birk = delay_table(m.delays, h, np.ones(N, bool))
+        self.Lbuf = int(np.ceil(m.delays.max() / h - 1e-9)) + 3
+        self.N, self.p = N, m.p
+        self.xhat, self.chi = m.xhat0.copy(), m.chi0.copy()
+
+    def rhs(self, xs, xhat, chi, w):
+        y = np.zeros((self.N, self.p))
+        for (idx, Ak, Bk, Ck, _), x in zip(self.groups, xs):
+            y[idx] = x @ Ck.T
+        Z = self.L @ np.hstack([y, chi, w])
+        p, n = self.p, chi.shape[1]
+        zeta, zh1, zh2 = Z[:, :p], Z[:, p:p + n], Z[:, p + n:]
+        dxhat = xhat @ self.A.T + zh2 @ self.B.T + (zeta - xhat @ self.C.T) @ self.F.T
+        dchi = chi @ self.A.T + w @ self.B.T + xhat - zh1
+        dxs = [x @ Ak.T + w[idx] @ Bk.T for (idx, Ak, Bk, Ck, _), x in zip(self.groups, xs)]
+        return dxs, dxhat, dchi
+
+    def delayed(self, vb, dvb, n, ci, v_now):
+        Lb, h = self.Lbuf, self.h
+        r = np.arange(self.N)
+        k0 = n + self.base[:, ci]
+        u = self.u[:, ci][:, None]
+        v0, m0 = vb[k0 % Lb, r], h * dvb[k0 % Lb, r]
+        v1, m1 = vb[(k0 + 1) % Lb, r], h * dvb[(k0 + 1) % Lb, r]
+        w = ((2 * u ** 3 - 3 * u ** 2 + 1) * v0 + (u ** 3 - 2 * u ** 2 + u) * m0
+             + (-2 * u ** 3 + 3 * u ** 2) * v1 + (u ** 3 - u ** 2) * m1)
+        if ci == 0:
+            vm = vb[(k0 - 1) % Lb, r]
+            c2 = 0.5 * (v_now + vm) - v0
+            d3 = 0.5 * (v_now - vm) - m0
+            wb = v0 + m0 * u + c2 * u ** 2 + d3 * u ** 3
+            w = np.where(self.birk[:, None], wb, w)
+        w = np.where(self.exact[:, None], v_now, w)
+        return np.where(((n + self.base[:, ci] + self.u[:, ci]) < 0)[:, None], 0.0, w)
+
+    def run(self, steps: int):
+        h, K = self.h, self.K
+        xs = [g[4].copy() for g in self.groups]
+        xhat, chi = self.xhat.copy(), self.chi.copy()
+        vb = np.zeros((self.Lbuf, self.N, self.p))
+        dvb = np.zeros_like(vb)
+        for n in range(steps):
+            v_n = -chi @ K.T
+            k1 = self.rhs(xs, xhat, chi, self.delayed(vb, dvb, n, 0, v_n))
+            vb[n % self.Lbuf], dvb[n % self.Lbuf] = v_n, -k1[2] @ K.T
+
+            def stage(k, a, ci):
+                xs_ = [x + a * dx for x, dx in zip(xs, k[0])]
+                xh_, ch_ = xhat + a * k[1], chi + a * k[2]
+                return self.rhs(xs_, xh_, ch_, self.delayed(vb, dvb, n, ci, -ch_ @ K.T))
+            k2 = stage(k1, h / 2, 1)
+            k3 = stage(k2, h / 2, 1)
+            k4 = stage(k3, h, 2)
+            xs = [x + h / 6 * (a + 2 * b + 2 * c + d)
+                  for x, a, b, c, d in zip(xs, k1[0], k2[0], k3[0], k4[0])]
+            xhat = xhat + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            chi = chi + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        y = np.zeros((self.N, self.p))
+        for (idx, Ak, Bk, Ck, _), x in zip(self.groups, xs):
+            y[idx] = x @ Ck.T
+        return y
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--N", type=int, default=2000)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--numpy-steps", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--dtype", default="float64")
+    ap.add_argument("--out", default=str(HERE / "results" / "throughput.json"))
+    args = ap.parse_args()
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+        s = jaxsync.load_scenario(f)
+    d = design(s)
+    m = paper_mix_network(d, args.N)
+    h = 0.01
+    pk = pack([m], h)
+    T = args.steps * h
+    t0 = time.perf_counter()
+    run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype)
+    compile_and_first = time.perf_counter() - t0
+    jax_times = []
+    for _ in range(args.repeats):
+        r = run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype)
+        jax_times.append(r.wall)
+    np_sim = NumpyRK4(m, h)
+    np_times = []
+    for _ in range(max(1, args.repeats // 2)):
+        t0 = time.perf_counter()
+        y_np = np_sim.run(args.numpy_steps)
+        np_times.append(time.perf_counter() - t0)
+    # same model, same step: the two agree (a correctness guard for the comparison)
+    r_short = run_batch(pk, args.numpy_steps * h, h, points=2, record_y=True, dtype="float64")
+    agree = float(np.max(np.abs(r_short.y[0, -1] - y_np)))
+    jax_rate = args.N * args.steps / statistics.median(jax_times)
+    np_rate = args.N * args.numpy_steps / statistics.median(np_times)
+    rec = {"benchmark": "throughput", "N": args.N, "dt": h, "dtype": args.dtype,
+           "edges": int(len(m.edges)), "jax_steps": args.steps, "numpy_steps": args.numpy_steps,
+           "jax_wall_s": jax_times, "numpy_wall_s": np_times,
+           "jax_compile_plus_first_run_s": compile_and_first,
+           "jax_agent_steps_per_s": jax_rate, "numpy_agent_steps_per_s": np_rate,
+           "ratio_jax_over_numpy": jax_rate / np_rate,
+           "max_abs_difference_jax_vs_numpy": agree,
+           "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                       "python": platform.python_version(),
+                       "devices": [str(dv) for dv in __import__("jax").devices()]}}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(rec, indent=2) + "\n")
+    print(f"N = {args.N}: jaxsync {jax_rate:.3g} agent-steps/s (median of {args.repeats}), "
+          f"NumPy RK4 {np_rate:.3g} agent-steps/s, ratio {jax_rate / np_rate:.1f}x; "
+          f"max |y_jax - y_numpy| = {agree:.2e}; wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
