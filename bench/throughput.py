@@ -4,7 +4,7 @@ and the same Hermite history, in one run. Medians over repeats; ratios recorded.
 
     python bench/throughput.py [--N 2000] [--steps 2000] [--repeats 5] [--dtype float64]
 
-Writes bench/results/throughput.json.
+Writes bench/results/throughput_N<N>.json.
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ def main() -> None:
     ap.add_argument("--numpy-steps", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--dtype", default="float64")
-    ap.add_argument("--out", default=str(HERE / "results" / "throughput.json"))
+    ap.add_argument("--out", default=None, help="default bench/results/throughput_N<N>.json")
     args = ap.parse_args()
     with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
         s = jaxsync.load_scenario(f)
@@ -166,7 +166,7 @@ def main() -> None:
            "machine": {"platform": platform.platform(), "processor": platform.processor(),
                        "python": platform.python_version(),
                        "devices": [str(dv) for dv in __import__("jax").devices()]}}
-    out = Path(args.out)
+    out = Path(args.out or HERE / "results" / f"throughput_N{args.N}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rec, indent=2) + "\n")
     print(f"N = {args.N}: jaxsync {jax_rate:.3g} agent-steps/s (median of {args.repeats}), "
