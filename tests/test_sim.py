@@ -269,3 +269,20 @@ def test_simulate_command_files(tmp_path):
     yref = simulate_reference_continuous(model, 20.0, t)
     assert rel_err(tr["y"][:t.size], yref) < 1e-5
     assert (tmp_path / "outputs.png").stat().st_size > 10_000
+
+
+def test_step_too_large_is_reported(case2):
+    """dt = 0.1 puts the observer mode of A - F C (|lambda| = 28.98, the paper's F) outside
+    RK4's stability interval: simulate warns, and the run indeed blows up."""
+    s, d = case2
+    lam = np.max(np.abs(np.linalg.eigvals(d.target.A - d.protocol.F @ d.target.C)))
+    assert lam == pytest.approx(28.978, abs=1e-3)
+    sim = dataclasses.replace(s.simulation, dt=0.1, T=60.0)
+    with pytest.warns(UserWarning, match="dt = 0.1 is too large"):
+        res = jaxsync.simulate(dataclasses.replace(s, simulation=sim), design=d)
+    assert res.diverged
+    ok = dataclasses.replace(s.simulation, dt=0.05, T=60.0)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert jaxsync.simulate(dataclasses.replace(s, simulation=ok), design=d).converged

@@ -87,6 +87,39 @@ def certificate_warnings(d: Design, delays: np.ndarray) -> list[str]:
     return msgs
 
 
+#: RK4's stability interval on the negative real axis is about [-2.785, 0]
+RK4_LIMIT = 2.5
+
+
+def fastest_mode(d: Design, model: NetworkModel) -> float:
+    """A bound on |lambda| of the fastest closed-loop mode (MATH.md section 7): the
+    observer A - F C, the compensated agents, and the copy errors A - lambda(L) with
+    |lambda(L)| <= 2 max in-degree (Gershgorin)."""
+    pr = d.protocol
+    A, C = d.target.A, d.target.C
+    lam = [np.max(np.abs(np.linalg.eigvals(A - pr.F @ C)))]
+    lam += [np.max(np.abs(np.linalg.eigvals(ca.A))) for ca in d.agents.values()]
+    e = model.edges
+    if len(e):
+        din = np.bincount(e[:, 1].astype(int), weights=e[:, 2], minlength=model.N)
+        if model.time == "discrete":
+            return float(max(lam))
+        lam.append(2 * din.max() + np.linalg.norm(A, 2))
+    return float(max(lam))
+
+
+def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
+    """A warning when dt is too large for RK4 on the fastest mode (continuous time)."""
+    if model.time == "discrete":
+        return None
+    lam = fastest_mode(d, model)
+    if dt * lam > RK4_LIMIT:
+        return (f"dt = {dt:g} is too large for the fastest closed-loop mode (|lambda| up to "
+                f"{lam:.3g}, dt |lambda| = {dt * lam:.2f} > {RK4_LIMIT}): RK4 may blow up; "
+                f"choose dt <= {RK4_LIMIT / lam:.3g}")
+    return None
+
+
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
              points: int | None = None, progress: bool = False) -> SimulationResult:
     """Design (unless given) and simulate ``scenario``'s [network] over [simulation]."""
@@ -99,6 +132,9 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
     model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)
     dt = 1.0 if scenario.discrete else sim.dt
+    msg = step_warning(d, model, dt)
+    if msg:
+        warnings.warn(msg, UserWarning, stacklevel=2)
     res: BatchResult = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol,
                                  points=points or sim.points or 1001,
                                  dtype=dtype or sim.dtype, progress=progress)
