@@ -8,6 +8,9 @@ The public API, re-exported once here:
 * design:  :func:`analyse` (structure of one agent), :func:`design_precompensator`,
   :func:`design` (a whole scenario: precompensators, protocol, certificate)
 * simulate: :func:`simulate` (one scenario, JAX; imported on first use)
+* graphs:  :func:`generate` (families in :data:`FAMILIES`), :func:`as_edges`,
+  :func:`has_spanning_tree`, :func:`check_spanning_tree`
+* study:   :func:`run_study`, :func:`export_csv`
 """
 
 from .errors import DesignError, JaxsyncError, NumericalWarning, ScenarioError, StructureError
@@ -24,9 +27,14 @@ __all__ = [
     "Structure", "analyse", "check_target",
     "CompensatedAgent", "Precompensator", "design_precompensator",
     "Design", "design", "simulate",
+    "FAMILIES", "generate", "as_edges", "has_spanning_tree", "check_spanning_tree",
+    "run_study", "export_csv",
 ]
 
 __version__ = "0.1.0"
+
+
+from .graphs import FAMILIES, as_edges, check_spanning_tree, generate, has_spanning_tree
 
 
 def __getattr__(name):
@@ -34,4 +42,7 @@ def __getattr__(name):
     if name in ("simulate", "SimulationResult"):
         from .sim import api
         return getattr(api, name)
+    if name in ("run_study", "export_csv"):
+        from . import study
+        return getattr(study, name)
     raise AttributeError(f"module 'jaxsync' has no attribute {name!r}")

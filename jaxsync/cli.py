@@ -71,6 +71,31 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study(args: argparse.Namespace) -> int:
+    from .models import load_scenario
+    from .study import export_csv, run_study
+
+    scenario = load_scenario(args.file)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            summary = run_study(scenario, args.out, batch_size=args.batch_size,
+                                progress=not args.quiet)
+        except KeyboardInterrupt:
+            print(f"error: interrupted; finished batches are saved in {args.out}/"
+                  f"results.sqlite: rerun the same command to resume", file=sys.stderr)
+            return 130
+    _print_warnings(caught)
+    n = sum(g["samples"] for g in summary["groups"])
+    ok = sum(g["samples"] * g["success_rate"] for g in summary["groups"])
+    print(f"{scenario.name}: {n} samples, {ok:.0f} synchronised; certified delay scale "
+          f"{summary['certified_delay_scale']}, empirical {summary['empirical_delay_scale']}")
+    if args.export == "csv":
+        print(f"wrote {export_csv(args.out)}")
+    print(f"wrote {args.out}/results.sqlite, {args.out}/summary.json and plots")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxsync",
@@ -87,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plot", action="store_true", help="skip outputs.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
+    p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")
+    p.add_argument("file", help="study TOML file with a [study] table")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for results (resumable)")
+    p.add_argument("--export", choices=["csv"], help="also write samples.csv")
+    p.add_argument("--batch-size", type=int, default=None, help="samples per compiled batch")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_study)
     p = sub.add_parser("reproduce", help="the paper's Case 1 and Case 2: figure and report")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

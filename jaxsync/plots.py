@@ -52,3 +52,92 @@ def plot_cases(results: dict, path: str | Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
+    """The study figures: sync error against time (median and quartile band) per family,
+    t_sync against N per family (log-log), success rate against delay scale with the
+    certified boundary, histogram of t_sync. Returns the files written."""
+    from .study import load_traces
+
+    out = Path(out)
+    groups = summary["groups"]
+    families = sorted({g["family"] for g in groups})
+    scales = sorted({g["delay_scale"] for g in groups})
+    ref = min(scales, key=lambda s: abs(s - 1.0))      # the delay scale closest to 1
+    files = []
+    t, traces = load_traces(con)
+    if t is not None and traces:
+        fig, axes = plt.subplots(1, len(families), figsize=(4.2 * len(families), 3.6),
+                                 squeeze=False, sharey=True)
+        for ax, fam in zip(axes[0], families):
+            for (f, N, s), tr in sorted(traces.items()):
+                if f != fam or s != ref:
+                    continue
+                rel = tr / np.maximum(tr[:, :1], 1e-300)
+                with np.errstate(invalid="ignore"):
+                    med = np.nanmedian(rel, axis=0)
+                    lo, hi = np.nanquantile(rel, 0.25, axis=0), np.nanquantile(rel, 0.75, axis=0)
+                ax.semilogy(t, med, label=f"N = {N}")
+                ax.fill_between(t, np.maximum(lo, 1e-17), np.maximum(hi, 1e-17), alpha=0.25)
+            ax.set_title(f"{fam} (delay scale {ref:g})")
+            ax.set_xlabel("t")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=8)
+        axes[0][0].set_ylabel("sync error / initial (median, IQR)")
+        fig.tight_layout()
+        files.append(out / "sync_error.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for fam in families:
+        g = sorted((x for x in groups if x["family"] == fam and x["delay_scale"] == ref
+                    and x["t_sync_median"] is not None), key=lambda x: x["N"])
+        if g:
+            N = np.array([x["N"] for x in g])
+            med = np.array([x["t_sync_median"] for x in g])
+            err = np.array([[x["t_sync_median"] - x["t_sync_q25"] for x in g],
+                            [x["t_sync_q75"] - x["t_sync_median"] for x in g]])
+            ax.errorbar(N, med, yerr=err, marker="o", capsize=3, label=fam)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("N")
+    ax.set_ylabel("t_sync (median, quartiles)")
+    ax.set_title(f"t_sync against N (delay scale {ref:g})")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out / "t_sync_vs_N.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for fam in families:
+        rates = [np.mean([x["success_rate"] for x in groups
+                          if x["family"] == fam and x["delay_scale"] == s]) for s in scales]
+        ax.plot(scales, rates, marker="o", label=fam)
+    if summary.get("certified_delay_scale"):
+        ax.axvline(summary["certified_delay_scale"], color="k", ls="--",
+                   label=f"certified (margin {summary['delay_margin']:.3g})")
+    ax.set_xlabel("delay scale (delays U[0, scale * tau_bar])")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out / "success_vs_delay.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for fam in families:
+        v = [r[0] for r in con.execute("SELECT t_sync FROM samples WHERE family = ? AND "
+                                       "t_sync IS NOT NULL", (fam,))]
+        if v:
+            ax.hist(v, bins=30, alpha=0.5, label=fam)
+    ax.set_xlabel("t_sync")
+    ax.set_ylabel("samples")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out / "t_sync_hist.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    return files

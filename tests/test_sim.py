@@ -286,3 +286,21 @@ def test_step_too_large_is_reported(case2):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert jaxsync.simulate(dataclasses.replace(s, simulation=ok), design=d).converged
+
+
+def test_simulate_refuses_graph_without_spanning_tree(tmp_path):
+    text = resources.files("jaxsync").joinpath("scenarios/paper_case2.toml").read_text()
+    # drop the ring edge 4 -> 0: a path 0 -> 1 -> 2 -> 3 -> 4 remains (still a tree);
+    # drop 1 -> 2 as well: 0 -> 1 and 2 -> 3 -> 4 are apart; agent 2 reaches the most
+    # (3 of 5), so agents 0 and 1 are the ones no such root reaches
+    text = text.replace("[[4, 0, 1.0], [0, 1, 1.0], [1, 2, 1.0], [2, 3, 1.0], [3, 4, 1.0]]",
+                        "[[0, 1, 1.0], [2, 3, 1.0], [3, 4, 1.0]]")
+    f = tmp_path / "split.toml"
+    f.write_text(text)
+    out = subprocess.run([sys.executable, "-m", "jaxsync", "simulate", str(f), "--out",
+                          str(tmp_path / "o"), "--quiet"], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 2
+    line = out.stderr.strip()
+    assert "\n" not in line and "no directed spanning tree" in line
+    assert "agents [0, 1]" in line and "agent 2 reaches 3 of 5" in line

@@ -126,8 +126,10 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     if scenario.network is None or scenario.simulation is None:
         raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; simulate "
                             f"needs a scenario file (a [study] file goes to 'jaxsync study')")
-    d = design or design_scenario(scenario)
     net, sim = scenario.network, scenario.simulation
+    from ..graphs import check_spanning_tree
+    check_spanning_tree(net.edges, net.N, name=f"{scenario.source}: [network]")
+    d = design or design_scenario(scenario)
     for msg in certificate_warnings(d, net.delays):
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
     model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)

@@ -1,0 +1,281 @@
+"""Monte-Carlo scale-free studies: sample networks, simulate them in batches, store every
+result safely (SQLite, committed batch by batch), summarise and plot.
+
+Sampling is deterministic from the study seed and each sample's coordinates
+(family, N, delay scale, sample index), through ``numpy.random.SeedSequence``, so the
+same seed gives the same results whatever the batching or an interruption in between.
+An interrupted study rerun with the same command resumes: finished rows are kept, none is
+computed twice (the primary key forbids duplicates).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import sqlite3
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .design.scenario_design import Design, design as design_scenario
+from .errors import ScenarioError
+from .graphs import FAMILIES, generate
+from .models import Scenario, StudySpec
+from .sim.batch import run_batch
+from .sim.network import assemble, pack
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS samples (
+    family TEXT NOT NULL, N INTEGER NOT NULL, sample INTEGER NOT NULL, seed INTEGER NOT NULL,
+    delay_scale REAL NOT NULL, max_delay REAL NOT NULL,
+    sync_error_initial REAL, sync_error_final REAL, t_sync REAL,
+    converged INTEGER NOT NULL, diverged INTEGER NOT NULL,
+    PRIMARY KEY (family, N, delay_scale, sample));
+CREATE TABLE IF NOT EXISTS traces (
+    family TEXT NOT NULL, N INTEGER NOT NULL, sample INTEGER NOT NULL,
+    delay_scale REAL NOT NULL, trace BLOB NOT NULL,
+    PRIMARY KEY (family, N, delay_scale, sample));
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+"""
+
+
+@dataclass(frozen=True)
+class SampleKey:
+    family: str
+    N: int
+    delay_scale: float
+    sample: int
+
+
+def study_fingerprint(scenario: Scenario) -> str:
+    """Hash of everything that determines the results (so a changed file is not resumed)."""
+    st = scenario.study
+    blob = json.dumps({"study": asdict(st), "time": scenario.time, "tau_bar": scenario.tau_bar,
+                       "target": [scenario.target.A.tolist(), scenario.target.B.tolist(),
+                                  scenario.target.C.tolist()],
+                       "agents": {k: [a.A.tolist(), a.B.tolist(), a.C.tolist(), a.Cm.tolist()]
+                                  for k, a in scenario.agents.items()},
+                       "design": [scenario.design.rho, scenario.design.eps,
+                                  None if scenario.design.F is None
+                                  else scenario.design.F.tolist()]}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def all_keys(st: StudySpec) -> list[SampleKey]:
+    return [SampleKey(f, N, float(s), k) for f in st.families for N in st.sizes
+            for s in st.delay_scale for k in range(st.samples)]
+
+
+def sample_seed(st: StudySpec, key: SampleKey) -> int:
+    fam = st.families.index(key.family)
+    sc = st.delay_scale.index(key.delay_scale)
+    ss = np.random.SeedSequence([st.seed, fam, key.N, sc, key.sample])
+    return int(ss.generate_state(1, dtype=np.uint64)[0] % (2 ** 62))
+
+
+def draw_network(scenario: Scenario, key: SampleKey, seed: int):
+    """Graph, agent types and delays of one sample (deterministic from ``seed``)."""
+    st = scenario.study
+    rng = np.random.default_rng(seed)
+    edges = generate(key.family, key.N, rng, weights=st.weights)
+    types = [st.agent_types[k] for k in rng.integers(0, len(st.agent_types), key.N)]
+    hi = key.delay_scale * scenario.tau_bar
+    if scenario.discrete:
+        delays = rng.integers(0, int(math.floor(hi + 1e-9)) + 1, key.N).astype(float)
+    else:
+        delays = rng.uniform(0.0, hi, key.N)
+    return types, edges, delays, int(rng.integers(0, 2 ** 31))
+
+
+def _round_up(v: int, q: int) -> int:
+    return int(math.ceil(v / q) * q)
+
+
+class Progress:
+    """One status line: samples done, rate, ETA."""
+
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.total, self.start_done, self.done = total, done, done
+        self.t0 = time.perf_counter()
+        self.enabled = enabled
+
+    def update(self, k: int) -> None:
+        self.done += k
+        if not self.enabled:
+            return
+        dt = time.perf_counter() - self.t0
+        rate = (self.done - self.start_done) / max(dt, 1e-9)
+        left = (self.total - self.done) / rate if rate > 0 else float("inf")
+        print(f"\rstudy: {self.done}/{self.total} samples, {rate:.3g} samples/s, "
+              f"ETA {left:.0f} s   ", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled:
+            print(file=sys.stderr)
+
+
+def open_store(path: Path, fingerprint: str) -> sqlite3.Connection:
+    con = sqlite3.connect(path)
+    con.executescript(SCHEMA)
+    row = con.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
+    if row is None:
+        con.execute("INSERT INTO meta VALUES ('fingerprint', ?)", (fingerprint,))
+        con.commit()
+    elif row[0] != fingerprint:
+        con.close()
+        raise ScenarioError(f"{path} holds results of a different study (the study file "
+                            f"changed); use another --out folder or delete it")
+    return con
+
+
+def done_keys(con: sqlite3.Connection) -> set:
+    return {(f, int(N), float(s), int(k)) for f, N, s, k in
+            con.execute("SELECT family, N, delay_scale, sample FROM samples")}
+
+
+def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = None,
+              progress: bool = True, design: Design | None = None) -> dict:
+    """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary."""
+    st = scenario.study
+    if st is None:
+        raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync study' needs "
+                            f"a study file")
+    bad = [f for f in st.families if f not in FAMILIES]
+    if bad:
+        raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; use "
+                            f"some of {', '.join(FAMILIES)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    d = design or design_scenario(scenario)
+    con = open_store(out / "results.sqlite", study_fingerprint(scenario))
+    keys = all_keys(st)
+    have = done_keys(con)
+    todo = [k for k in keys if (k.family, k.N, k.delay_scale, k.sample) not in have]
+    bar = Progress(len(keys), len(keys) - len(todo), progress)
+    dt = 1.0 if scenario.discrete else st.dt
+    points = st.points or 201
+    try:
+        for N in st.sizes:
+            group = [k for k in todo if k.N == N]
+            bs = batch_size or st.batch_size or max(1, min(256, 20000 // N))
+            for start in range(0, len(group), bs):
+                chunk = group[start:start + bs]
+                models, meta = [], []
+                for k in chunk:
+                    seed = sample_seed(st, k)
+                    types, edges, delays, x0seed = draw_network(scenario, k, seed)
+                    models.append(assemble(d, types, edges, delays, seed=x0seed))
+                    meta.append((k, seed, float(np.max(delays))))
+                # quantised layout: few distinct shapes, few compilations
+                slots = tuple(_round_up(max(1, max(sum(1 for t in m.types if t == name)
+                                                   for m in models)), 8)
+                              for name in st.agent_types)
+                E = _round_up(max(len(m.edges) for m in models), 64)
+                pk = pack(models, dt, tau_max=max(st.delay_scale) * scenario.tau_bar,
+                          type_slots=slots, n_edges=E, type_names=st.agent_types)
+                r = run_batch(pk, st.T, dt, tol=st.tol, points=points, record_y=False,
+                              dtype=st.dtype, progress=False)
+                rows, traces = [], []
+                for b, (k, seed, mx) in enumerate(meta):
+                    ts = r.t_sync[b]
+                    conv = bool(np.isfinite(ts)) and not bool(r.diverged[b])
+                    ef = r.sync_error_final[b]
+                    rows.append((k.family, k.N, k.sample, seed, k.delay_scale, mx,
+                                 float(r.sync_error_initial[b]),
+                                 float(ef) if np.isfinite(ef) else None,
+                                 float(ts) if conv else None, int(conv), int(r.diverged[b])))
+                    traces.append((k.family, k.N, k.sample, k.delay_scale,
+                                   r.sync_error[b].astype(np.float32).tobytes()))
+                with con:   # one transaction per batch: all rows of it or none
+                    con.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?)", rows)
+                    con.executemany("INSERT INTO traces VALUES (?,?,?,?,?)", traces)
+                    con.execute("INSERT OR REPLACE INTO meta VALUES ('t_grid', ?)",
+                                (json.dumps(r.t.tolist()),))
+                bar.update(len(chunk))
+    finally:
+        bar.close()
+    summary = summarise(con, scenario, d)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    from .plots import plot_study
+    plot_study(con, summary, out)
+    con.close()
+    return summary
+
+
+def _q(v: np.ndarray, q: float):
+    return float(np.quantile(v, q)) if v.size else None
+
+
+def summarise(con: sqlite3.Connection, scenario: Scenario, d: Design) -> dict:
+    """Per (family, N, delay_scale): samples, success rate, t_sync median and quartiles,
+    final error quantiles; plus the certified and empirical delay bounds."""
+    rows = con.execute("SELECT family, N, delay_scale, t_sync, converged, diverged, "
+                       "sync_error_initial, sync_error_final FROM samples").fetchall()
+    groups = {}
+    for f, N, s, ts, conv, div, e0, e1 in rows:
+        groups.setdefault((f, int(N), float(s)), []).append((ts, conv, div, e0, e1))
+    out = []
+    for (f, N, s), g in sorted(groups.items()):
+        ts = np.array([r[0] for r in g if r[0] is not None], float)
+        conv = np.array([r[1] for r in g])
+        ratio = np.array([(r[4] / r[3]) if (r[4] is not None and r[3]) else np.inf for r in g])
+        fin = ratio[np.isfinite(ratio)]
+        out.append({"family": f, "N": N, "delay_scale": s, "samples": len(g),
+                    "success_rate": float(conv.mean()),
+                    "diverged": int(sum(r[2] for r in g)),
+                    "t_sync_median": _q(ts, 0.5), "t_sync_q25": _q(ts, 0.25),
+                    "t_sync_q75": _q(ts, 0.75),
+                    "final_error_ratio_median": _q(fin, 0.5),
+                    "final_error_ratio_q90": _q(fin, 0.9),
+                    "final_error_ratio_max": float(fin.max()) if fin.size else None})
+    pr = d.protocol
+    margin = pr.to_json()["delay_margin"]
+    scales = sorted({g["delay_scale"] for g in out})
+    ok = [s for s in scales if all(g["success_rate"] == 1.0 for g in out
+                                   if g["delay_scale"] == s)]
+    # the largest scale up to which every tested scale succeeded
+    emp = None
+    for s in scales:
+        if s in ok:
+            emp = s
+        else:
+            break
+    return {"groups": out, "tau_bar": scenario.tau_bar, "delay_margin": margin,
+            "certified_delay_scale": (margin / scenario.tau_bar) if margin and
+            scenario.tau_bar else None,
+            "empirical_delay_scale": emp,
+            "empirical_max_delay": emp * scenario.tau_bar if emp is not None else None,
+            "rho": pr.rho, "eps": pr.eps, "certified": pr.certified}
+
+
+def export_csv(out: str | Path) -> Path:
+    """``results.sqlite`` table ``samples`` as ``samples.csv``."""
+    out = Path(out)
+    db = out / "results.sqlite"
+    if not db.exists():
+        raise ScenarioError(f"{db} does not exist; run the study first")
+    con = sqlite3.connect(db)
+    cur = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample")
+    path = out / "samples.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([c[0] for c in cur.description])
+        w.writerows(cur)
+    con.close()
+    return path
+
+
+def load_traces(con: sqlite3.Connection):
+    """(t grid, {(family, N, scale): array (samples, K)}) from the traces table."""
+    row = con.execute("SELECT value FROM meta WHERE key = 't_grid'").fetchone()
+    t = np.array(json.loads(row[0])) if row else None
+    out: dict = {}
+    for f, N, s, k, blob in con.execute("SELECT family, N, delay_scale, sample, trace FROM "
+                                        "traces ORDER BY family, N, delay_scale, sample"):
+        out.setdefault((f, int(N), float(s)), []).append(np.frombuffer(blob, np.float32))
+    return t, {k: np.stack(v) for k, v in out.items()}

@@ -1,0 +1,144 @@
+"""Monte-Carlo studies: determinism, safe storage, resume after a kill, summary facts."""
+
+import json
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxsync
+from jaxsync.study import all_keys, draw_network, export_csv, run_study, sample_seed
+
+SMALL = """
+[study]
+families = ["erdos_renyi", "star", "k_out"]
+sizes = [4, 9]
+samples = 6
+delay_scale = [1.0, 2.5]
+agent_types = ["a1", "a2", "a3"]
+weights = [0.5, 1.5]
+seed = 7
+T = 60.0
+dt = 0.02
+tol = 1e-2
+points = 31
+batch_size = 4
+"""
+
+
+def small_study(tmp_path: Path) -> Path:
+    text = resources.files("jaxsync").joinpath("scenarios/paper_study.toml").read_text()
+    text = text[:text.index("[study]")] + SMALL
+    f = tmp_path / "small.toml"
+    f.write_text(text)
+    return f
+
+
+def table(db: Path):
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample").fetchall()
+    n_tr = con.execute("SELECT COUNT(*) FROM traces").fetchone()[0]
+    con.close()
+    return rows, n_tr
+
+
+def test_sampling_is_deterministic_and_independent_of_order(tmp_path):
+    s = jaxsync.load_scenario(small_study(tmp_path))
+    keys = all_keys(s.study)
+    assert len(keys) == 3 * 2 * 2 * 6
+    a = [draw_network(s, k, sample_seed(s.study, k)) for k in keys]
+    b = [draw_network(s, k, sample_seed(s.study, k)) for k in reversed(keys)][::-1]
+    for (t1, e1, d1, x1), (t2, e2, d2, x2) in zip(a, b):
+        assert t1 == t2 and x1 == x2
+        np.testing.assert_array_equal(e1, e2)
+        np.testing.assert_array_equal(d1, d2)
+    # delays lie in [0, scale * tau_bar]
+    for k, (_, _, d, _) in zip(keys, a):
+        assert d.min() >= 0 and d.max() <= k.delay_scale * s.tau_bar
+    seeds = {sample_seed(s.study, k) for k in keys}
+    assert len(seeds) == len(keys)
+
+
+def test_resume_after_kill_equals_uninterrupted(tmp_path):
+    """A study killed mid-way (SIGKILL after the first committed batches) and rerun gives
+    the same table as an uninterrupted run: rows kept, none duplicated."""
+    f = small_study(tmp_path)
+    full = tmp_path / "full"
+    r = subprocess.run([sys.executable, "-m", "jaxsync", "study", str(f), "--out", str(full),
+                        "--quiet"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    want, n_tr = table(full / "results.sqlite")
+    assert len(want) == 72 and n_tr == 72
+    part = tmp_path / "part"
+    proc = subprocess.Popen([sys.executable, "-m", "jaxsync", "study", str(f), "--out",
+                             str(part), "--quiet"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    db = part / "results.sqlite"
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        if db.exists():
+            try:
+                n = sqlite3.connect(db).execute("SELECT COUNT(*) FROM samples").fetchone()[0]
+            except sqlite3.OperationalError:
+                n = 0
+            if n >= 8:
+                break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    got_partial, _ = table(db)
+    assert 8 <= len(got_partial) < 72, len(got_partial)
+    r = subprocess.run([sys.executable, "-m", "jaxsync", "study", str(f), "--out", str(part),
+                        "--quiet"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    got, n_tr = table(db)
+    assert n_tr == 72
+    assert got == want
+    # a changed study file is refused rather than mixed into old results
+    f.write_text(f.read_text().replace("seed = 7", "seed = 8"))
+    r = subprocess.run([sys.executable, "-m", "jaxsync", "study", str(f), "--out", str(part),
+                        "--quiet"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "different study" in r.stderr
+
+
+def test_summary_and_plots(tmp_path):
+    f = small_study(tmp_path)
+    s = jaxsync.load_scenario(f)
+    out = tmp_path / "o"
+    summary = run_study(s, out, progress=False)
+    rows, _ = table(out / "results.sqlite")
+    groups = {(g["family"], g["N"], g["delay_scale"]): g for g in summary["groups"]}
+    assert len(groups) == 12
+    # success rate and median recomputed from the rows
+    for (fam, N, sc), g in groups.items():
+        mine = [r for r in rows if r[0] == fam and r[1] == N and r[4] == sc]
+        assert g["samples"] == len(mine) == 6
+        assert g["success_rate"] == pytest.approx(np.mean([r[9] for r in mine]))
+        ts = [r[8] for r in mine if r[8] is not None]
+        if ts:
+            assert g["t_sync_median"] == pytest.approx(float(np.median(ts)))
+    # at delay scale 1 (inside the certificate) every sample synchronises
+    assert all(g["success_rate"] == 1.0 for g in summary["groups"] if g["delay_scale"] == 1.0)
+    margin = s.tau_bar * summary["certified_delay_scale"]
+    assert margin == pytest.approx(summary["delay_margin"])
+    for name in ("summary.json", "sync_error.png", "t_sync_vs_N.png", "success_vs_delay.png",
+                 "t_sync_hist.png"):
+        assert (out / name).stat().st_size > 1000
+    json.loads((out / "summary.json").read_text())
+    csvp = export_csv(out)
+    assert len(csvp.read_text().strip().splitlines()) == 73
+
+
+def test_unknown_family_refused(tmp_path):
+    f = small_study(tmp_path)
+    f.write_text(f.read_text().replace('"star"', '"starr"'))
+    r = subprocess.run([sys.executable, "-m", "jaxsync", "study", str(f), "--out",
+                        str(tmp_path / "x"), "--quiet"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 2 and "starr" in r.stderr and "\n" not in r.stderr.strip()
