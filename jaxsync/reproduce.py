@@ -6,7 +6,6 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
 
 from .design.scenario_design import design, format_report
 from .models import load_scenario

@@ -73,7 +73,7 @@ def random_agent(rng: np.random.Generator, time: str, p: int, orders: tuple[int,
         A = np.zeros((n, n))
         B = np.zeros((n, m))
         C = np.zeros((p, n))
-        ia, ic, id_ = slice(0, na), slice(na, na + n_c), slice(na + n_c, n)
+        ia, ic = slice(0, na), slice(na, na + n_c)
         # chain positions
         starts = na + n_c + np.concatenate([[0], np.cumsum(orders)[:-1]]).astype(int)
         out_idx = starts                      # y_k = first state of chain k

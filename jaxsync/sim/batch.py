@@ -10,7 +10,6 @@ the batch is sharded over all of them.
 
 from __future__ import annotations
 
-import math
 import sys
 import time as _time
 from dataclasses import dataclass
@@ -123,21 +122,10 @@ def _shard(tree, n_dev: int):
     return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh if a.ndim else rep), tree)
 
 
-def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
-              points: int = 1001, record_y: bool = True, dtype: str = "float64",
-              chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
-              label: str = "simulate") -> BatchResult:
-    """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk."""
+def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bool = True):
+    """Device arrays ``(params, batch, carry)`` for :func:`advance` (the batch padded to a
+    multiple of the device count and sharded over the devices)."""
     layout = packed.layout
-    discrete = layout.time == "discrete"
-    h = 1.0 if discrete else float(dt)
-    n_steps = int(round(T / h))
-    if n_steps < 1:
-        raise ValueError("T must be at least one step")
-    stride = _divisor_stride(n_steps, points)
-    K = n_steps // stride                       # outputs after t = 0
-    per = max(d for d in range(1, min(K, max(1, chunk_outputs)) + 1) if K % d == 0)
-    n_chunks = K // per
     fdt = jnp.float64 if dtype == "float64" else jnp.float32
     S = len(packed.n_agents)
     n_dev = len(jax.devices()) if shard else 1
@@ -155,18 +143,55 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     b = {k: (tuple(cast(x) for x in v) if isinstance(v, tuple) else cast(v))
          for k, v in packed.batch.items()}
     b["tol"] = cast(np.full(S, tol))
+    return (params,) + _shard(init_carry(layout, params, b), n_dev)
+
+
+def init_carry(layout: Layout, params, b):
+    """Initial scan carry (state, history buffer, step, last violation, diverged flag,
+    initial sync error, initial state size) of a packed batch ``b``: a pure function, so
+    it can be differentiated (through ``b["x0"]``, ...) and traced."""
+    fdt = b["xhat0"].dtype
     state = _init_carry(layout, b, fdt)
     y0 = jax.vmap(lambda x: outputs(layout, params, x))(state["x"])
     e0 = jax.vmap(sync_error)(y0, b["valid"])
     size0 = jax.vmap(state_size)(state)
-    Sp = S + pad
-    Np = layout.n_agents
+    Sp = b["valid"].shape[0]
     p = params["C"].shape[0]
-    width = p if discrete else 2 * p          # v, and h v' for the Hermite history
-    buf = jnp.zeros((Sp, layout.buffer_len, Np, width), fdt)
+    width = p if layout.time == "discrete" else 2 * p   # v, and h v' (Hermite history)
+    buf = jnp.zeros((Sp, layout.buffer_len, layout.n_agents, width), fdt)
     carry = (state, buf, jnp.zeros((), jnp.int32), jnp.zeros(Sp, jnp.int32),
              jnp.zeros(Sp, bool), e0, size0)
-    b, carry = _shard((b, carry), n_dev)
+    return b, carry
+
+
+def advance(layout: Layout, stride: int, n_out: int, h: float, params, b, carry,
+            record_y: bool = False):
+    """Pure (un-jitted) ``n_out * stride`` steps of every sample, recording the sync error
+    (and y) every ``stride`` steps: ``(carry, (e,))`` with e of shape (S, n_out). Safe to
+    differentiate with ``jax.jvp`` / ``jax.jacfwd`` (e.g. through ``params["K"]``)."""
+    return _chunk(layout, stride, n_out, record_y, h, params, b, carry)
+
+
+def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
+              points: int = 1001, record_y: bool = True, dtype: str = "float64",
+              chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
+              label: str = "simulate") -> BatchResult:
+    """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk."""
+    layout = packed.layout
+    discrete = layout.time == "discrete"
+    h = 1.0 if discrete else float(dt)
+    n_steps = int(round(T / h))
+    if n_steps < 1:
+        raise ValueError("T must be at least one step")
+    stride = _divisor_stride(n_steps, points)
+    K = n_steps // stride                       # outputs after t = 0
+    per = max(d for d in range(1, min(K, max(1, chunk_outputs)) + 1) if K % d == 0)
+    n_chunks = K // per
+    S = len(packed.n_agents)
+    params, b, carry = prepare(packed, tol=tol, dtype=dtype, shard=shard)
+    p = params["C"].shape[0]
+    e0 = carry[5]
+    y0 = jax.vmap(lambda x: outputs(layout, params, x))(carry[0]["x"])
     es, ys = [np.asarray(e0)[:, None]], [np.asarray(y0)[:, None]] if record_y else []
     wall = 0.0
     done = 0
@@ -180,7 +205,7 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
             ys.append(np.asarray(rec[1]))
         done += per
         if progress:
-            rate = S * Np * min(done, K) * stride / max(wall, 1e-9)
+            rate = S * layout.n_agents * min(done, K) * stride / max(wall, 1e-9)
             print(f"\r{label}: chunk {c + 1}/{n_chunks}, t = {min(done, K) * stride * h:.6g}"
                   f" of {n_steps * h:.6g}, {rate:.3g} agent-steps/s", end="", file=sys.stderr,
                   flush=True)
