@@ -81,7 +81,9 @@ def certificate_warnings(d: Design, delays: np.ndarray) -> list[str]:
     if np.max(delays) > d.tau_bar:
         msgs.append(f"delays up to {np.max(delays):g} exceed tau_bar = {d.tau_bar:g}: "
                     f"outside the certificate")
-    elif pr.certified and pr.delay_margin is not None and np.max(delays) >= pr.delay_margin:
+    elif pr.certified and pr.delay_margin is not None and (
+            np.max(delays) > pr.delay_margin if d.time == "discrete"     # integer margin:
+            else np.max(delays) >= pr.delay_margin):                    # 0..margin stable
         msgs.append(f"delays up to {np.max(delays):g} reach the delay margin "
                     f"{pr.delay_margin:g}")
     return msgs
