@@ -304,3 +304,14 @@ def test_simulate_refuses_graph_without_spanning_tree(tmp_path):
     line = out.stderr.strip()
     assert "\n" not in line and "no directed spanning tree" in line
     assert "agents [0, 1]" in line and "agent 2 reaches 3 of 5" in line
+
+
+def test_float32_option_tracks_float64(case2):
+    """float32 is a throughput option: same trajectories to single-precision accuracy."""
+    s, d = case2
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=0)
+    r64 = run_batch(pack([m], 0.01), 20.0, 0.01, points=101)
+    r32 = run_batch(pack([m], 0.01), 20.0, 0.01, points=101, dtype="float32")
+    assert r32.y.dtype == np.float32 and r64.y.dtype == np.float64
+    err = rel_err(r32.y[0].astype(np.float64), r64.y[0])
+    assert 1e-9 < err < 1e-4   # not float64 in disguise, and still accurate
