@@ -26,6 +26,8 @@ from jaxsync.design.protocol import (
 )
 from jaxsync.errors import DesignError, NumericalWarning
 
+from sweep import sweep_margin
+
 A_PAPER = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 B_PAPER = np.array([[0.0], [0.0], [1.0]])
 C_PAPER = np.array([[1.0, 0.0, 0.0]])
@@ -58,41 +60,6 @@ def block_target(blocks):
     return A, B, C
 
 
-def sweep_margin(A, Bf, Kv, n_w=20000):
-    """Delay margin of x' = A x - Bf Kv x(t - tau) by a frequency sweep of the loop
-    transfer matrix G(jw) = Kv (j w I - A)^{-1} Bf: det(j w I - A + z Bf Kv) = 0 iff
-    z = -1/lambda, lambda in eig G(jw).  Sweep w in (0, ||A|| + ||Bf Kv||], bisect each
-    change of the number of |z| < 1, tau = ((-arg z) mod 2 pi) / w; smallest tau or inf.
-    (Same construction as in test_certificate.py, repeated to keep the files independent.)
-    """
-    n = A.shape[0]
-    W = np.linalg.norm(A, 2) + np.linalg.norm(Bf @ Kv, 2)
-
-    def zvals(w):
-        w = np.atleast_1d(w)
-        M = 1j * w[:, None, None] * np.eye(n) - A
-        G = Kv @ np.linalg.solve(M, np.broadcast_to(Bf, (len(w),) + Bf.shape))
-        with np.errstate(divide="ignore"):
-            return -1.0 / np.linalg.eigvals(G)
-
-    ws = np.linspace(W / n_w, W, n_w) * (1 + 1e-9 * np.pi)  # avoid hitting eig(A) exactly
-    inside = (np.abs(zvals(ws)) < 1.0).sum(axis=1)
-    taus = []
-    for i in np.nonzero(np.diff(inside))[0]:
-        lo, hi, c_lo = ws[i], ws[i + 1], inside[i]
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            if (np.abs(zvals(mid)) < 1.0).sum() == c_lo:
-                lo = mid
-            else:
-                hi = mid
-        w = 0.5 * (lo + hi)
-        z = zvals(w)[0]
-        k = int(np.argmin(np.abs(np.abs(z) - 1.0)))
-        if abs(abs(z[k]) - 1.0) > 1e-6:
-            continue
-        taus.append(((-np.angle(z[k])) % (2 * np.pi)) / w)
-    return min(taus) if taus else math.inf
 
 
 def recursion_growth(A, Kl, tau, steps, seed=0):
