@@ -11,6 +11,7 @@ The public API, re-exported once here:
 * graphs:  :func:`generate` (families in :data:`FAMILIES`), :func:`as_edges`,
   :func:`has_spanning_tree`, :func:`check_spanning_tree`
 * study:   :func:`run_study`, :func:`export_csv`
+* tune:    :func:`run_tuning` (optax over log eps, log rho, inside the certified set)
 """
 
 from .errors import DesignError, JaxsyncError, NumericalWarning, ScenarioError, StructureError
@@ -28,7 +29,7 @@ __all__ = [
     "CompensatedAgent", "Precompensator", "design_precompensator",
     "Design", "design", "simulate",
     "FAMILIES", "generate", "as_edges", "has_spanning_tree", "check_spanning_tree",
-    "run_study", "export_csv",
+    "run_study", "export_csv", "run_tuning",
 ]
 
 __version__ = "0.1.0"
@@ -45,4 +46,7 @@ def __getattr__(name):
     if name in ("run_study", "export_csv"):
         from . import study
         return getattr(study, name)
+    if name == "run_tuning":
+        from . import tune
+        return tune.run_tuning
     raise AttributeError(f"module 'jaxsync' has no attribute {name!r}")

@@ -60,6 +60,26 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .models import load_scenario
+    from .tune import run_tuning
+
+    scenario = load_scenario(args.file)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = run_tuning(scenario, args.out, progress=not args.quiet)
+    _print_warnings(caught)
+    for key in ("initial", "final", "paper_rule", "grid_best"):
+        r = res.get(key) or {}
+        if r:
+            ts = r.get("t_sync_median")
+            print(f"{key:>10}: rho = {r.get('rho'):.4g}, eps = {r.get('eps'):.4g}, "
+                  f"t_sync median = {'never' if ts is None else f'{ts:.4g}'}, "
+                  f"certified = {r.get('certified')}")
+    print(f"wrote {args.out}/tuning.json and plots")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
@@ -119,6 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=None, help="samples per compiled batch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_study)
+    p = sub.add_parser("tune", help="tune eps and rho by gradient descent, staying certified")
+    p.add_argument("file", help="TOML file with a [study] table (the sample distribution)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for tuning.json and plots")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_tune)
     p = sub.add_parser("reproduce", help="the paper's Case 1 and Case 2: figure and report")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -18,3 +18,25 @@ AT = np.array([[0, 1, 0], [0, 0, 1], [0, -1, 0]], float)
 BT = np.array([[0], [0], [1]], float)
 CT = np.array([[1, 0, 0]], float)
 F_PAPER = np.array([[30], [30], [10]], float)
+
+
+# A discrete-time problem used by test_sim and test_tune: target eigenvalues 1, e^{+-0.3j}
+# (omega_max = 0.3), a quadruple integrator and a Jordan block at 1 measured through Cm.
+_c = float(1 + 2 * np.cos(0.3))
+DISCRETE_HEAD = f"""
+time = "discrete"
+tau_bar = 3
+[target]
+A = [[0, 1, 0], [0, 0, 1], [1, {-_c!r}, {_c!r}]]
+B = [[0], [0], [1]]
+C = [[1, 0, 0]]
+[agents.a1]
+A = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
+B = [[0, 1], [0, 0], [1, 0], [0, 1]]
+C = [[1, 0, 0, 0]]
+[agents.a2]
+A = [[1, 1, 0], [0, 1, 1], [0, 0, 1]]
+B = [[0], [0], [1]]
+C = [[1, 0, 0]]
+Cm = [[1, 0, 0], [0, 0, 1]]
+"""

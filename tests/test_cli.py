@@ -134,3 +134,9 @@ def test_design_json_contract(tmp_path):
     assert all(a["precompensator_order"] == 3 for a in ag.values())
     assert d["certified"] is True and d["delay_margin"] > 0.6
     assert "certified: yes" in res.stdout and "a3" in res.stdout
+
+
+def test_tune_needs_a_study_table():
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case1.toml") as f:
+        res = run("tune", f, "--out", "/nonexistent-never-written")
+    assert_refused(res, "[study]")

@@ -19,6 +19,7 @@ from jaxsync.sim import batch as sim_batch
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import NetworkModel, assemble, pack
 
+from paper import DISCRETE_HEAD
 from reference import (simulate_reference_continuous, simulate_reference_discrete,
                        sync_error as ref_sync_error)
 
@@ -200,33 +201,17 @@ def test_uncertified_design_diverges_without_spoiling_the_batch(case2, tmp_path)
 
 
 def discrete_scenario():
-    """A discrete network; target eigenvalues 1, exp(+-0.3j) (omega_max = 0.3)."""
-    c = float(1 + 2 * np.cos(0.3))
-    text = f"""
-    time = "discrete"
-    tau_bar = 3
-    [target]
-    A = [[0, 1, 0], [0, 0, 1], [1, {-c!r}, {c!r}]]
-    B = [[0], [0], [1]]
-    C = [[1, 0, 0]]
-    [agents.a1]
-    A = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
-    B = [[0, 1], [0, 0], [1, 0], [0, 1]]
-    C = [[1, 0, 0, 0]]
-    [agents.a2]
-    A = [[1, 1, 0], [0, 1, 1], [0, 0, 1]]
-    B = [[0], [0], [1]]
-    C = [[1, 0, 0]]
-    Cm = [[1, 0, 0], [0, 0, 1]]
-    [network]
-    agents = ["a1", "a2", "a1", "a2"]
-    edges = [[3, 0, 1.0], [0, 1, 0.5], [1, 2, 2.0], [2, 3, 1.0], [0, 2, 1.0]]
-    delays = [0, 1, 2, 3]
-    [simulation]
-    T = 400
-    seed = 4
-    """
-    return jaxsync.scenario_from_dict(__import__("tomllib").loads(textwrap.dedent(text)))
+    """A discrete network on tests/paper.py's discrete problem."""
+    text = DISCRETE_HEAD + """
+[network]
+agents = ["a1", "a2", "a1", "a2"]
+edges = [[3, 0, 1.0], [0, 1, 0.5], [1, 2, 2.0], [2, 3, 1.0], [0, 2, 1.0]]
+delays = [0, 1, 2, 3]
+[simulation]
+T = 400
+seed = 4
+"""
+    return jaxsync.scenario_from_dict(__import__("tomllib").loads(text))
 
 
 def test_discrete_equals_numpy_recursion():

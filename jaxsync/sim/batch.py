@@ -104,7 +104,7 @@ def _run_chunk(layout, stride, n_out, record_y, h, params, batch, carry):
     return _chunk(layout, stride, n_out, record_y, h, params, batch, carry)
 
 
-def _divisor_stride(n_steps: int, points: int) -> int:
+def divisor_stride(n_steps: int, points: int) -> int:
     """Largest stride <= n_steps / (points - 1) dividing n_steps (>= 1)."""
     target = max(1, n_steps // max(1, points - 1))
     for s in range(target, 0, -1):
@@ -183,7 +183,7 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     n_steps = int(round(T / h))
     if n_steps < 1:
         raise ValueError("T must be at least one step")
-    stride = _divisor_stride(n_steps, points)
+    stride = divisor_stride(n_steps, points)
     K = n_steps // stride                       # outputs after t = 0
     per = max(d for d in range(1, min(K, max(1, chunk_outputs)) + 1) if K % d == 0)
     n_chunks = K // per

@@ -1,0 +1,145 @@
+"""Issue 6: the recorded tuning comparison on the paper's agents (tau_bar = 0.6).
+
+    python bench/tune_paper.py [--out studies/tune] [--skip-cost] [--from-paper-rule]
+
+1. ``run_tuning`` on jaxsync/scenarios/paper_tune.toml (the same as ``jaxsync tune FILE
+   --out DIR``): writes DIR/tuning.json and the plots.
+2. The cost of one loss gradient on the training batch, forward mode (``jax.jvp`` over
+   the two directions, what tuning uses) against reverse mode (``jax.value_and_grad``):
+   wall time of a warm call and XLA's temporary buffer size (``memory_analysis``), and
+   the primal for reference: DIR/gradient_cost.json.
+3. With --from-paper-rule: the same tuning started at the paper's rule instead of the
+   automatic design (DIR/from_paper_rule/), to show the optimiser does the work.
+
+Prints the comparison and checks the issue's targets (exit status 1 if one fails).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from jaxsync.models import load_scenario  # noqa: E402
+from jaxsync import tune as tn  # noqa: E402
+
+
+def _timed(f, *args, reps=2):
+    jax.block_until_ready(f(*args))            # compile + first run
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def gradient_cost(prob) -> dict:
+    tr = prob.train
+    theta = jnp.log(jnp.array(tn.prob_auto(prob)))
+    args = (theta, tr.params, tr.b, tr.carry)
+    rev = jax.jit(jax.value_and_grad(prob._loss))
+    out = {"train_samples": tr.S, "agent_slots": tr.layout.n_agents,
+           "steps": prob.n_out * prob.stride, "T_loss": prob.T_loss}
+    for name, f in (("primal", prob._value), ("forward", prob._value_grad), ("reverse", rev)):
+        mem = f.lower(*args).compile().memory_analysis()
+        out[name] = {"wall_s": _timed(f, *args),
+                     "temp_bytes": int(mem.temp_size_in_bytes) if mem else None}
+    v_f, g_f = prob._value_grad(*args)
+    v_r, g_r = rev(*args)
+    out["forward_vs_reverse_max_rel_diff"] = float(jnp.max(jnp.abs(g_f - g_r))
+                                                   / jnp.max(jnp.abs(g_r)))
+    return out
+
+
+def summary(res: dict) -> list[str]:
+    lines = []
+    for k in ("initial", "final", "paper_rule", "grid_best"):
+        d = res[k]
+        ts = d["t_sync_median"]
+        lines.append(f"{k:>10}: rho = {d['rho']:.4g}, eps = {d['eps']:.4g}, t_sync median = "
+                     f"{'never' if ts is None else f'{ts:.4g}'}, loss = {d['loss']:.4f}, "
+                     f"margin = {d['delay_margin']:.4f}, certified = {d['certified']}, "
+                     f"converged {d['converged_fraction']:.0%}")
+    return lines
+
+
+def checks(res: dict) -> list[tuple[str, bool, str]]:
+    f, g, p, a = (res[k]["t_sync_median"] for k in ("final", "grid_best", "paper_rule",
+                                                    "initial"))
+    inf = math.inf
+    f, g, p, a = (inf if v is None else v for v in (f, g, p, a))
+    return [
+        ("tuned within 10% of the grid's best (or better)", f <= 1.10 * g, f"{f:.4g} vs {g:.4g}"),
+        ("tuned at least 1.5x faster than the paper's rule", 1.5 * f <= p,
+         f"{f:.4g} vs {p:.4g} (ratio {p / f:.3g})"),
+        ("tuned no slower than the automatic design", f <= a, f"{f:.4g} vs {a:.4g}"),
+        ("tuned certified (margin > tau_bar)", bool(res["final"]["certified"]) and
+         res["final"]["delay_margin"] > res["tau_bar"],
+         f"margin {res['final']['delay_margin']:.4g} > {res['tau_bar']}"),
+        ("every iterate certified", all(h["certified"] for h in res["history"]), ""),
+    ]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="studies/tune")
+    ap.add_argument("--skip-cost", action="store_true")
+    ap.add_argument("--from-paper-rule", action="store_true")
+    args = ap.parse_args()
+    out = Path(args.out)
+    path = resources.files("jaxsync").joinpath("scenarios/paper_tune.toml")
+    sc = load_scenario(str(path))
+    t0 = time.perf_counter()
+    res = tn.run_tuning(sc, out, progress=True)
+    wall = time.perf_counter() - t0
+    lines = [f"run_tuning: {wall:.0f} s wall on {platform.node() or 'this machine'} "
+             f"({os.cpu_count()} cores, {jax.devices()[0].platform})"] + summary(res)
+    prob = tn.build_problem(sc)
+    # the paper's rule rarely reaches tol within T: its t_sync over a 3x longer horizon
+    pr = res["paper_rule"]
+    long = tn.evaluate(prob, pr["rho"], pr["eps"], T=3 * prob.T, full=False)
+    fin = tn.evaluate(prob, res["final"]["rho"], res["final"]["eps"], T=3 * prob.T,
+                      full=False)
+    extra = {"T": 3 * prob.T, "paper_rule": tn._public(long), "final": tn._public(fin)}
+    (out / "long_horizon.json").write_text(json.dumps(tn._clean(extra), indent=2) + "\n")
+    lines.append(f"over T = {3 * prob.T:g}: paper rule t_sync median "
+                 f"{long['t_sync_median']}, converged {long['converged_fraction']:.0%}; "
+                 f"tuned {fin['t_sync_median']}")
+    if not args.skip_cost:
+        cost = gradient_cost(prob)
+        cost["machine"] = {"platform": platform.platform(), "cores": os.cpu_count(),
+                           "devices": [str(d) for d in jax.devices()]}
+        (out / "gradient_cost.json").write_text(json.dumps(cost, indent=2) + "\n")
+        lines.append("gradient cost (train batch, warm): " + ", ".join(
+            f"{k} {cost[k]['wall_s']:.2f} s / {cost[k]['temp_bytes'] / 2**20:.1f} MiB temp"
+            for k in ("primal", "forward", "reverse")))
+    if args.from_paper_rule:
+        r2 = tn.run_tuning(sc, out / "from_paper_rule", progress=True,
+                           options=tn.TuneOptions(start="paper_rule", steps=30))
+        lines.append("started at the paper's rule:")
+        lines += ["  " + s for s in summary(r2)]
+    ok = True
+    for name, passed, detail in checks(res):
+        ok &= passed
+        lines.append(f"[{'ok' if passed else 'FAIL'}] {name}: {detail}")
+    text = "\n".join(lines)
+    print(text)
+    (out / "summary.txt").write_text(text + "\n")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
