@@ -1,0 +1,143 @@
+"""Shared helpers of the benchmark suite (issue 7): the paper's model at any N, the tight
+reference solve, error measures, machine description and JSON records.
+
+Every timing in the records comes with ``os.getloadavg()`` taken next to it (the machine
+may be shared); compare ratios measured side by side in one run.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+RESULTS = HERE / "results"
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(ROOT))
+
+import jaxsync  # noqa: E402
+from jaxsync.design.scenario_design import design  # noqa: E402
+from throughput import NumpyRK4, paper_mix_network  # noqa: E402,F401
+
+PAPER = ROOT / "jaxsync" / "scenarios" / "paper_case2.toml"
+
+
+def load() -> list[float]:
+    """1, 5 and 15 minute load averages (recorded next to every timing)."""
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def timed(fn, *a, **kw):
+    """(result, seconds, load average right after)."""
+    t0 = time.perf_counter()
+    r = fn(*a, **kw)
+    return r, time.perf_counter() - t0, load()
+
+
+@functools.lru_cache(maxsize=None)
+def paper_design():
+    """The paper's Case 2 design (agents a1, a2, a3, protocol F = (30, 30, 10))."""
+    return design(jaxsync.load_scenario(PAPER))
+
+
+def paper_model(N: int, seed: int = 0):
+    """The paper's agent mix at N agents, as bench/throughput.py builds it."""
+    return paper_mix_network(paper_design(), N, seed=seed)
+
+
+@functools.lru_cache(maxsize=None)
+def reference_module():
+    """tests/reference.py (independent of jaxsync), imported by path."""
+    spec = importlib.util.spec_from_file_location("jaxsync_test_reference",
+                                                  ROOT / "tests" / "reference.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def reference_solve(model_json: dict, T: float, t_out, rtol: float = 1e-11,
+                    atol: float = 1e-13, breakpoint_order: int = 1) -> np.ndarray:
+    """y at t_out, (K, N, p), from the adaptive method-of-steps solver of tests/."""
+    ref = reference_module()
+    return ref.simulate_reference_continuous(model_json, T, t_out, rtol=rtol, atol=atol,
+                                             breakpoint_order=breakpoint_order)
+
+
+def errors(y, yref) -> dict:
+    """Max abs error of y over all output times, agents and components, and relative to
+    max |y_ref|."""
+    d = float(np.max(np.abs(np.asarray(y, float) - np.asarray(yref, float))))
+    return {"max_abs_error": d, "rel_error": d / float(np.max(np.abs(yref)))}
+
+
+def cpu_model() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def machine() -> dict:
+    import jax
+    import scipy
+    info = {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "jax": jax.__version__,
+            "numpy": np.__version__, "scipy": scipy.__version__,
+            "devices": [str(d) for d in jax.devices()], "load_at_start": load()}
+    try:
+        import jitcdde
+        info["jitcdde"] = getattr(jitcdde, "__version__", None) or _dist_version("jitcdde")
+    except ImportError:
+        pass
+    return info
+
+
+def _dist_version(name: str):
+    from importlib.metadata import version
+    try:
+        return version(name)
+    except Exception:
+        return None
+
+
+def max_rss_mb() -> float:
+    """Peak resident set size of this process so far (MiB; Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def write(name: str, rec: dict) -> Path:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    out = RESULTS / name
+    out.write_text(json.dumps(rec, indent=2, default=_jsonable) + "\n")
+    return out
+
+
+def _jsonable(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(type(o))
+
+
+def median(v):
+    return float(np.median(np.asarray(v, float)))

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The CPU benchmark suite of issue 7, in one go (about 20 minutes on 2 cores with the cached
+# N = 100 reference; add --fresh-reference to accuracy.py to recompute it: about 1 hour).
+# PYTHON=/path/to/venv/bin/python bash bench/run_all.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python}
+$PY bench/accuracy.py                        # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy
+$PY bench/accuracy.py --N 10 --T 20          # small network, adds ddeint
+$PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
+$PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidth ceilings
+$PY bench/montecarlo.py                      # batch of 1024 x N = 50 vs one at a time, study
+$PY bench/montecarlo.py --devices 2 --no-study   # the same batch over 2 XLA CPU devices
+$PY bench/plots.py

@@ -1,0 +1,182 @@
+"""Markdown tables of the recorded results (what BENCHMARKS.md shows).
+
+    python bench/summary.py > /tmp/tables.md
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+RES = Path(__file__).resolve().parent / "results"
+
+
+def _j(name):
+    p = RES / name
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def g(v, f=".3g"):
+    return "-" if v is None else format(v, f)
+
+
+def accuracy(name):
+    rec = _j(name)
+    if not rec:
+        return ""
+    s = rec["summary"]
+    jx = s["jaxsync_float64_dt0.01"]
+    w0 = jx["wall_s"]
+    rows = ["| contender | settings | wall [s] | compile [s] | max abs error | wall / jaxsync f64 "
+            "dt 0.01 | load (1 min) |", "|---|---|---|---|---|---|---|"]
+    for c in rec["contenders"]:
+        n = c.get("contender", "")
+        if n == "jaxsync":
+            rows.append(f"| jaxsync {c['dtype']} | RK4 dt = {c['dt']:g} | "
+                        f"{g(c['wall_median_s'])} | {g(c['compile_plus_first_run_s'], '.2g')} "
+                        f"(+ first run) | {g(c['max_abs_error'], '.2e')} | "
+                        f"{g(c['wall_median_s'] / w0, '.3g')}x | {c['load'][-1][0]} |")
+        elif n == "jitcdde":
+            for p in sorted(c["points"], key=lambda p: -p["rtol"]):
+                rows.append(f"| jitcdde | rtol {p['rtol']:.0e}, atol {p['atol']:.0e} | "
+                            f"{g(p['wall_s'])} | {g(c.get('compile_s'), '.2g')} | "
+                            f"{g(p['max_abs_error'], '.2e')} | {g(p['wall_s'] / w0, '.3g')}x | "
+                            f"{p['load'][0]} |")
+            if c.get("stopped"):
+                rows.append(f"| jitcdde | {c['stopped']} | | | | | |")
+        elif n.startswith("numpy"):
+            rows.append(f"| NumPy RK4 loop | dt = 0.01 (same algorithm) | {g(c['wall_s'])} | - | "
+                        f"{g(c['max_abs_error'], '.2e')} | {g(c['wall_s'] / w0, '.3g')}x | "
+                        f"{c['load'][0]} |")
+        elif n.startswith("scipy"):
+            w = c.get("wall_s_extrapolated", c["wall_s"])
+            ex = f" (ran to t = {c['horizon']:g}: {g(c['wall_s'])} s, x {rec['T'] / c['horizon']:g})" \
+                if c.get("extrapolated") else ""
+            err = g(c["max_abs_error"], ".2e") + (f" on [0, {c['horizon']:g}]"
+                                                  if c.get("extrapolated") else "")
+            rows.append(f"| SciPy method of steps | DOP853 rtol {c['rtol']:.0e}{ex} | "
+                        f"{g(w)} | - | {err} | {g(w / w0, '.3g')}x | {c['load'][0]} |")
+        elif n.startswith("ddeint") and "wall_s" in c:
+            rows.append(f"| ddeint | odeint, grid {c['grid_step']:g} | {g(c['wall_s'])} | - | "
+                        f"{g(c['max_abs_error'], '.2e')} | {g(c['wall_s'] / w0, '.3g')}x | "
+                        f"{c['load'][0]} |")
+    ref = rec["reference"]
+    rows.append("")
+    rows.append(f"Reference: {ref['solver']}, solve time {g(ref['solve_s'], '.4g')} s; "
+                f"max |y_ref| = {g(ref['max_abs_y'], '.3g')}; N = {rec['N']}, "
+                f"{rec['edges']} edges, T = {rec['T']:g}, error over {rec['output_times']} "
+                f"output times.")
+    if "jitcdde_interpolated_at_jaxsync_error" in s:
+        it = s["jitcdde_interpolated_at_jaxsync_error"]
+        rows.append(f"At equal error ({g(jx['max_abs_error'], '.2e')}): jitcdde "
+                    f"{g(it['wall_s'])} s (log-log interpolation between rtol "
+                    f"{it['between_rtol'][0]:.0e} and {it['between_rtol'][1]:.0e}), jaxsync "
+                    f"{g(w0)} s: **{g(s['speedup_at_equal_error'], '.3g')}x**.")
+    return "\n".join(rows)
+
+
+def scaling():
+    rec = _j("scaling.json")
+    if not rec:
+        return ""
+    pts = [p for p in rec["points"] if "error" not in p]
+    out = []
+    size = [p for p in pts if p["sweep"] == "size"]
+    Ns = sorted({p["N"] for p in size})
+
+    def find(kind, dtype, N):
+        return next((p for p in size if p["kind"] == kind and p["dtype"] == dtype
+                     and p["N"] == N), None)
+    out += ["| N | jaxsync f64 agent-steps/s | jaxsync f32 | NumPy RK4 | f64 / NumPy | "
+            "compile f64 [s] | compile f32 [s] | peak RSS f64 [MB] | NumPy peak RSS [MB] | "
+            "load |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for N in Ns:
+        a, b, c = find("jax", "float64", N), find("jax", "float32", N), find("numpy", "float64", N)
+        ratio = a["agent_steps_per_s"] / c["agent_steps_per_s"] if a and c else None
+        out.append(f"| {N:,} | {g(a and a['agent_steps_per_s'])} | "
+                   f"{g(b and b['agent_steps_per_s'])} | {g(c and c['agent_steps_per_s'])} | "
+                   f"{g(ratio, '.3g')} | {g(a and a['compile_s_est'], '.2g')} | "
+                   f"{g(b and b['compile_s_est'], '.2g')} | {g(a and a['max_rss_mb'], '.0f')} | "
+                   f"{g(c and c['max_rss_mb'], '.0f')} | {(a or c)['load'][0]} |")
+    batch = [p for p in pts if p["sweep"] == "batch"]
+    if batch:
+        Bs = sorted({p["batch"] for p in batch})
+
+        def fb(dtype, dev, B):
+            return next((p for p in batch if p["dtype"] == dtype and p.get("devices", 1) == dev
+                         and p["batch"] == B), None)
+        out += ["", "| batch (N = 50) | f64 agent-steps/s | f32 | f64, 2 CPU devices | "
+                "samples/s (T = 20) f64 | f64 2 devices | compile f64 [s] | peak RSS f64 "
+                "[MB] | load |", "|---|---|---|---|---|---|---|---|---|"]
+        for B in Bs:
+            a, b, c = fb("float64", 1, B), fb("float32", 1, B), fb("float64", 2, B)
+            out.append(f"| {B} | {g(a and a['agent_steps_per_s'])} | "
+                       f"{g(b and b['agent_steps_per_s'])} | {g(c and c['agent_steps_per_s'])} | "
+                       f"{g(a and a['samples_T20_per_s'])} | {g(c and c['samples_T20_per_s'])} | "
+                       f"{g(a and a['compile_s_est'], '.2g')} | "
+                       f"{g(a and a['max_rss_mb'], '.0f')} | {(a or b or c)['load'][0]} |")
+    return "\n".join(out)
+
+
+def roofline():
+    rec = _j("roofline.json")
+    if not rec:
+        return ""
+    out = ["| N | dtype | agent-steps/s | model FLOP / agent-step | GFLOP/s | jax dense matmul "
+           "GFLOP/s | fraction | jax thin (20000,8)@(8,8) | fraction | XLA bytes / agent-step "
+           "| achieved GB/s (XLA bytes) | load |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for p in rec["points"]:
+        dense = next(r["gflops"] for r in rec["matmul"] if r["what"].startswith("jax dense")
+                     and r["dtype"] == p["dtype"])
+        thin = next(r["gflops"] for r in rec["matmul"] if r["what"] ==
+                    "jax thin (20000, 8) @ (8, 8)" and r["dtype"] == p["dtype"])
+        out.append(f"| {p['N']:,} | {p['dtype']} | {g(p['agent_steps_per_s'])} | "
+                   f"{p['flops']['per_agent_step_model']:.0f} "
+                   f"({p['flops']['per_agent_step_all']:.0f} all) | {g(p['gflops_model'])} | "
+                   f"{dense:.1f} | {100 * p['fraction_of_dense_matmul']:.1f}% | {thin:.1f} | "
+                   f"{100 * p['fraction_of_thin_matmul']:.0f}% | "
+                   f"{p['xla_bytes_per_agent_step']:.0f} | "
+                   f"{p['achieved_bytes_per_s_xla'] / 1e9:.1f} | {p['load'][-1][0]} |")
+    out += ["", "| ceiling (same run) | dtype | rate |", "|---|---|---|"]
+    for r in rec["matmul"]:
+        out.append(f"| {r['what']} | {r['dtype']} | {r['gflops']:.2f} GFLOP/s |")
+    for r in rec["bandwidth"]:
+        out.append(f"| {r['what']} | float64 | {r['gbytes_per_s']:.1f} GB/s |")
+    return "\n".join(out)
+
+
+def montecarlo():
+    out = ["| run | samples | wall [s] | samples/s | agent-steps/s | load |",
+           "|---|---|---|---|---|---|"]
+    for name, lab in (("montecarlo.json", "1 CPU device"), ("montecarlo_dev2.json",
+                                                            "2 XLA CPU devices")):
+        rec = _j(name)
+        if not rec:
+            continue
+        b, o = rec["batch"], rec["one_at_a_time"]
+        out.append(f"| batch of {b['samples']}, N = {rec['N']}, T = {rec['T']:g} ({lab}) | "
+                   f"{b['samples']} | {g(b['wall_s'])} | {g(b['samples_per_s'])} | "
+                   f"{g(b['agent_steps_per_s'])} | {b['load'][0]} |")
+        out.append(f"| one at a time ({lab}; {o['extrapolated_from']}) | {b['samples']} | "
+                   f"{g(o['extrapolated_total_s'])} (extrapolated) | {g(o['samples_per_s'])} | "
+                   f"{g(rec['N'] * rec['T'] / rec['dt'] * o['samples_per_s'])} | "
+                   f"{o['load'][-1][0]} |")
+        out.append(f"| **batch speed-up ({lab})** | | | "
+                   f"**{g(rec['speedup_batch_over_one_at_a_time'], '.3g')}x** | | |")
+        if "study" in rec:
+            st = rec["study"]
+            out.append(f"| run_study {st['file']} (whole, compile included) | {st['samples']} | "
+                       f"{g(st['wall_s'])} | {g(st['samples_per_s'])} | - | {st['load'][0]} |")
+    return "\n".join(out)
+
+
+def main() -> None:
+    for title, body in (("Matched accuracy, N = 100", accuracy("accuracy_N100_T20.json")),
+                        ("Matched accuracy, N = 10", accuracy("accuracy_N10_T20.json")),
+                        ("Scaling", scaling()), ("Roofline", roofline()),
+                        ("Monte-Carlo", montecarlo())):
+        print(f"### {title}\n\n{body}\n")
+
+
+if __name__ == "__main__":
+    main()
