@@ -139,13 +139,13 @@ def roofline() -> list[Path]:
     x = np.logspace(-2.5, 2.5, 200)
     colors = {"float64": "C0", "float32": "C1"}
     for dtype in ("float64", "float32"):
-        dense = [r for r in rec["matmul"] if r["what"].startswith("jax dense")
-                 and r["dtype"] == dtype]
+        dense = sorted([r for r in rec["matmul"] if " dense " in r["what"]
+                        and r["dtype"] == dtype], key=lambda r: -r["gflops"])
         if dense:
             for lev, ls in (("L2", "-"), ("DRAM", ":")):
                 if lev in bws:
                     ax.loglog(x, np.minimum(dense[0]["gflops"], bws[lev] * x), color=colors[dtype],
-                              lw=1, ls=ls, label=f"roof: jax dense matmul {dtype} "
+                              lw=1, ls=ls, label=f"roof: {dense[0]['what'].split()[0]} dense matmul {dtype} "
                               f"{dense[0]['gflops']:.0f} GFLOP/s, {lev} triad "
                               f"{bws[lev]:.0f} GB/s")
         for r in rec["matmul"]:

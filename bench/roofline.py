@@ -197,11 +197,13 @@ def main() -> None:
                   "gflops_all": rate * fl["per_agent_step_all"] / 1e9,
                   "intensity_xla_flop_per_byte": xc["flops"] / xc["bytes_accessed"],
                   "xla_bytes_per_agent_step": xc["bytes_accessed"] / N}
-            dense = next(r["gflops"] for r in rec["matmul"]
-                         if r["what"].startswith("jax dense") and r["dtype"] == dtype)
+            # the roof: the better of NumPy's BLAS and XLA on the dense 1000^3 product
+            dense = max(r["gflops"] for r in rec["matmul"]
+                        if " dense " in r["what"] and r["dtype"] == dtype)
             thin = next(r["gflops"] for r in rec["matmul"]
                         if r["what"] == "jax thin (20000, 8) @ (8, 8)" and r["dtype"] == dtype)
             bw = next(r["gbytes_per_s"] for r in rec["bandwidth"] if r.get("level") == "L2")
+            pt["dense_matmul_roof_gflops"] = dense
             pt["fraction_of_dense_matmul"] = pt["gflops_model"] / dense
             pt["fraction_of_thin_matmul"] = pt["gflops_model"] / thin
             pt["l2_memory_roof_gflops"] = bw * pt["intensity_xla_flop_per_byte"]
@@ -209,7 +211,7 @@ def main() -> None:
             rec["points"].append(pt)
             print(f"N = {N} {dtype}: {rate:.3g} agent-steps/s x "
                   f"{fl['per_agent_step_model']:.0f} FLOP/agent-step = "
-                  f"{pt['gflops_model']:.2f} GFLOP/s; dense matmul {dense:.1f} GFLOP/s "
+                  f"{pt['gflops_model']:.2f} GFLOP/s; dense matmul (best) {dense:.1f} GFLOP/s "
                   f"({100 * pt['fraction_of_dense_matmul']:.1f}%), thin (20000,8)@(8,8) "
                   f"{thin:.2f} GFLOP/s ({100 * pt['fraction_of_thin_matmul']:.0f}%); XLA: "
                   f"{xc['flops'] / N:.0f} FLOP and {xc['bytes_accessed'] / N:.0f} B per "

@@ -1,8 +1,11 @@
-"""Scaling curves (issue 7): agent-steps/s of jaxsync (float64, float32) and of the NumPy
-RK4 loop against N (one network, the paper's agent mix), and of jaxsync against the batch
-size (samples of N = 50), with compile time and peak memory per point.
+"""Scaling curves (issue 7): agent-steps/s, compile time and peak memory against N and batch size.
 
-    python bench/scaling.py                       # both sweeps, defaults (~8 min)
+jaxsync (float64, float32) and the NumPy RK4 loop against N (one network, the paper's
+agent mix), and jaxsync against the batch size (samples of N = 50), with compile time and
+peak memory per point.
+
+    python bench/scaling.py                       # both sweeps, lean sets (~5 min)
+    python bench/scaling.py --full                # the recorded sets (~11 min)
     python bench/scaling.py --part size --sizes 10 1000 100000
     python bench/scaling.py --part batch --batches 1 16 256 1024 --devices 1 2
 
@@ -106,13 +109,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--part", choices=["size", "batch", "all"], default="all")
-    ap.add_argument("--sizes", type=int, nargs="+",
-                    default=[10, 30, 100, 300, 1000, 3000, 10000, 30000, 100000])
-    ap.add_argument("--float32-sizes", type=int, nargs="*", default=[10, 100, 1000, 10000,
-                                                                     100000])
-    ap.add_argument("--numpy-sizes", type=int, nargs="*", default=[10, 100, 1000, 10000,
-                                                                   100000])
-    ap.add_argument("--batches", type=int, nargs="+", default=[1, 4, 16, 64, 256, 1024])
+    ap.add_argument("--full", action="store_true",
+                    help="the recorded sets: 9 sizes f64, 5 f32 and NumPy, 6 batch sizes")
+    ap.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="float64 sizes (default 10 100 1000 10000 100000)")
+    ap.add_argument("--float32-sizes", type=int, nargs="*", default=None,
+                    help="default 100 10000 100000")
+    ap.add_argument("--numpy-sizes", type=int, nargs="*", default=None,
+                    help="default 100 1000 100000")
+    ap.add_argument("--batches", type=int, nargs="+", default=None,
+                    help="default 1 16 256 1024")
     ap.add_argument("--batch-N", type=int, default=50)
     ap.add_argument("--devices", type=int, nargs="+", default=[1, 2],
                     help="CPU device counts for the float64 batch sweep")
@@ -121,6 +127,14 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=300)
     ap.add_argument("--out", default=str(HERE / "results" / "scaling.json"))
     args = ap.parse_args()
+    full = {"sizes": [10, 30, 100, 300, 1000, 3000, 10000, 30000, 100000],
+            "float32_sizes": [10, 100, 1000, 10000, 100000],
+            "numpy_sizes": [10, 100, 1000, 10000, 100000], "batches": [1, 4, 16, 64, 256, 1024]}
+    lean = {"sizes": [10, 100, 1000, 10000, 100000], "float32_sizes": [100, 10000, 100000],
+            "numpy_sizes": [100, 1000, 100000], "batches": [1, 16, 256, 1024]}
+    for k, v in (full if args.full else lean).items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
     if args.worker:
         print(json.dumps(worker(json.loads(args.worker))))
         return

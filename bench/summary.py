@@ -122,12 +122,11 @@ def roofline():
     rec = _j("roofline.json")
     if not rec:
         return ""
-    out = ["| N | dtype | agent-steps/s | model FLOP / agent-step | GFLOP/s | jax dense matmul "
-           "GFLOP/s | fraction | jax thin (20000,8)@(8,8) | fraction | XLA bytes / agent-step "
+    out = ["| N | dtype | agent-steps/s | model FLOP / agent-step | GFLOP/s | dense matmul "
+           "GFLOP/s (best of NumPy, jax) | fraction | jax thin (20000,8)@(8,8) | fraction | XLA bytes / agent-step "
            "| achieved GB/s (XLA bytes) | load |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in rec["points"]:
-        dense = next(r["gflops"] for r in rec["matmul"] if r["what"].startswith("jax dense")
-                     and r["dtype"] == p["dtype"])
+        dense = p["dense_matmul_roof_gflops"]
         thin = next(r["gflops"] for r in rec["matmul"] if r["what"] ==
                     "jax thin (20000, 8) @ (8, 8)" and r["dtype"] == p["dtype"])
         out.append(f"| {p['N']:,} | {p['dtype']} | {g(p['agent_steps_per_s'])} | "
