@@ -28,7 +28,6 @@ import argparse
 import hashlib
 import json
 import multiprocessing as mp
-import os
 import sys
 import tempfile
 import time
@@ -37,8 +36,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import (RESULTS, NumpyRK4, errors, load, machine, median, paper_design,  # noqa: E402
-                    paper_model, reference_solve, write)
+from common import (RESULTS, errors, load, machine, median, paper_model,  # noqa: E402
+                    reference_solve, write)
+from throughput import NumpyRK4  # noqa: E402
 
 import jaxsync  # noqa: E402
 from jaxsync.sim.batch import run_batch  # noqa: E402
@@ -59,44 +59,6 @@ def build_model(args) -> tuple[NetworkModel, str]:
 
 
 # --------------------------------------------------------------------------- contenders
-
-class RecordingNumpyRK4(NumpyRK4):
-    """bench/throughput.py's NumPy RK4 loop, recording y every ``stride`` steps (the loop
-    body is NumpyRK4.run's, unchanged)."""
-
-    def outputs(self, xs):
-        y = np.zeros((self.N, self.p))
-        for (idx, Ak, Bk, Ck, _), x in zip(self.groups, xs):
-            y[idx] = x @ Ck.T
-        return y
-
-    def run_recording(self, steps: int, stride: int):
-        h, K = self.h, self.K
-        xs = [g[4].copy() for g in self.groups]
-        xhat, chi = self.xhat.copy(), self.chi.copy()
-        vb = np.zeros((self.Lbuf, self.N, self.p))
-        dvb = np.zeros_like(vb)
-        out = [self.outputs(xs)]
-        for n in range(steps):
-            v_n = -chi @ K.T
-            k1 = self.rhs(xs, xhat, chi, self.delayed(vb, dvb, n, 0, v_n))
-            vb[n % self.Lbuf], dvb[n % self.Lbuf] = v_n, -k1[2] @ K.T
-
-            def stage(k, a, ci):
-                xs_ = [x + a * dx for x, dx in zip(xs, k[0])]
-                xh_, ch_ = xhat + a * k[1], chi + a * k[2]
-                return self.rhs(xs_, xh_, ch_, self.delayed(vb, dvb, n, ci, -ch_ @ K.T))
-            k2 = stage(k1, h / 2, 1)
-            k3 = stage(k2, h / 2, 1)
-            k4 = stage(k3, h, 2)
-            xs = [x + h / 6 * (a + 2 * b + 2 * c + d)
-                  for x, a, b, c, d in zip(xs, k1[0], k2[0], k3[0], k4[0])]
-            xhat = xhat + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            chi = chi + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-            if (n + 1) % stride == 0:
-                out.append(self.outputs(xs))
-        return np.array(out)
-
 
 def jaxsync_point(m, T, dt, t_out, yref, dtype, repeats):
     pk = pack([m], dt)
@@ -312,11 +274,11 @@ def main() -> None:
 
     if args.numpy:
         h = 0.01
-        sim = RecordingNumpyRK4(m, h)
+        sim = NumpyRK4(m, h)
         steps = int(round(T / h))
         stride = int(round(args.out_step / h))
         t0 = time.perf_counter()
-        y = sim.run_recording(steps, stride)
+        y = sim.run(steps, stride)
         r = {"contender": "numpy_rk4 (bench/throughput.py NumpyRK4)", "dt": h,
              "wall_s": time.perf_counter() - t0, "load": load()}
         r["agent_steps_per_s"] = m.N * steps / r["wall_s"]

@@ -16,7 +16,6 @@ import resource
 import subprocess
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 import jaxsync  # noqa: E402
 from jaxsync.design.scenario_design import design  # noqa: E402
-from throughput import NumpyRK4, paper_mix_network  # noqa: E402,F401
+from jaxsync.sim.network import assemble  # noqa: E402
 
 PAPER = ROOT / "jaxsync" / "scenarios" / "paper_case2.toml"
 
@@ -52,8 +51,22 @@ def paper_design():
     return design(jaxsync.load_scenario(PAPER))
 
 
+def paper_mix_network(d, N: int, seed: int = 0):
+    """The paper's agent mix (types a1, a2, a3, a2, a3 repeated), a random spanning tree
+    plus N random extra edges, delays U[0, tau_bar]."""
+    rng = np.random.default_rng(seed)
+    types = [("a1", "a2", "a3", "a2", "a3")[k % 5] for k in range(N)]
+    edges = {(int(rng.integers(0, i)), i): 1.0 for i in range(1, N)}
+    for _ in range(N):
+        j, i = (int(v) for v in rng.integers(0, N, 2))
+        if i != j:
+            edges[(j, i)] = float(rng.uniform(0.5, 1.5))
+    e = np.array([[j, i, w] for (j, i), w in edges.items()])
+    return assemble(d, types, e, rng.uniform(0, d.tau_bar, N), seed=seed)
+
+
 def paper_model(N: int, seed: int = 0):
-    """The paper's agent mix at N agents, as bench/throughput.py builds it."""
+    """The paper's agent mix at N agents with the paper's design."""
     return paper_mix_network(paper_design(), N, seed=seed)
 
 

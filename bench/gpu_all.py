@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import re
 import statistics
@@ -41,24 +40,10 @@ import jax.numpy as jnp  # noqa: E402
 import jaxsync  # noqa: E402
 from jaxsync.design.scenario_design import design  # noqa: E402
 from jaxsync.sim.batch import run_batch  # noqa: E402
-from jaxsync.sim.network import assemble, pack  # noqa: E402
+from jaxsync.sim.network import pack  # noqa: E402
 
-
-def paper_mix_network(d, N: int, seed: int = 0):
-    """As bench/throughput.py (kept here so this file runs on its own)."""
-    rng = np.random.default_rng(seed)
-    types = [("a1", "a2", "a3", "a2", "a3")[k % 5] for k in range(N)]
-    edges = {(int(rng.integers(0, i)), i): 1.0 for i in range(1, N)}
-    for _ in range(N):
-        j, i = (int(v) for v in rng.integers(0, N, 2))
-        if i != j:
-            edges[(j, i)] = float(rng.uniform(0.5, 1.5))
-    e = np.array([[j, i, w] for (j, i), w in edges.items()])
-    return assemble(d, types, e, rng.uniform(0, d.tau_bar, N), seed=seed)
-
-
-def load():
-    return [round(v, 2) for v in os.getloadavg()]
+sys.path.insert(0, str(HERE))
+from common import load, paper_mix_network  # noqa: E402
 
 
 def peak_mem_mb(dev):

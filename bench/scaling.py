@@ -33,9 +33,9 @@ HERE = Path(__file__).resolve().parent
 # --------------------------------------------------------------------------- worker
 
 def worker(spec: dict) -> dict:
-    import numpy as np
     sys.path.insert(0, str(HERE))
-    from common import NumpyRK4, load, max_rss_mb, median, paper_model
+    from common import load, max_rss_mb, median, paper_model
+    from throughput import NumpyRK4
     from jaxsync.sim.batch import run_batch
     from jaxsync.sim.network import pack
 

@@ -13,6 +13,7 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import time
 from importlib import resources
 from pathlib import Path
@@ -20,26 +21,16 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-import jaxsync
-from jaxsync.design.scenario_design import design
-from jaxsync.sim.batch import run_batch
-from jaxsync.sim.network import NetworkModel, assemble, delay_table, pack
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import paper_mix_network  # noqa: E402  (puts the checkout on sys.path)
+
+import jaxsync  # noqa: E402
+from jaxsync.design.scenario_design import design  # noqa: E402
+from jaxsync.sim.batch import run_batch  # noqa: E402
+from jaxsync.sim.network import NetworkModel, delay_table, pack  # noqa: E402
+
 
 HERE = Path(__file__).parent
-
-
-def paper_mix_network(d, N: int, seed: int = 0):
-    """The paper's agent mix (types a1, a2, a3, a2, a3 repeated), a random spanning tree
-    plus N random extra edges, delays U[0, tau_bar]."""
-    rng = np.random.default_rng(seed)
-    types = [("a1", "a2", "a3", "a2", "a3")[k % 5] for k in range(N)]
-    edges = {(int(rng.integers(0, i)), i): 1.0 for i in range(1, N)}
-    for _ in range(N):
-        j, i = (int(v) for v in rng.integers(0, N, 2))
-        if i != j:
-            edges[(j, i)] = float(rng.uniform(0.5, 1.5))
-    e = np.array([[j, i, w] for (j, i), w in edges.items()])
-    return assemble(d, types, e, rng.uniform(0, d.tau_bar, N), seed=seed)
 
 
 class NumpyRK4:
@@ -94,12 +85,21 @@ class NumpyRK4:
         w = np.where(self.exact[:, None], v_now, w)
         return np.where(((n + self.base[:, ci] + self.u[:, ci]) < 0)[:, None], 0.0, w)
 
-    def run(self, steps: int):
+    def outputs(self, xs):
+        y = np.zeros((self.N, self.p))
+        for (idx, Ak, Bk, Ck, _), x in zip(self.groups, xs):
+            y[idx] = x @ Ck.T
+        return y
+
+    def run(self, steps: int, stride: int = 0):
+        """y after ``steps`` steps, (N, p); with ``stride`` > 0, y at t = 0 and every
+        ``stride`` steps, (steps // stride + 1, N, p)."""
         h, K = self.h, self.K
         xs = [g[4].copy() for g in self.groups]
         xhat, chi = self.xhat.copy(), self.chi.copy()
         vb = np.zeros((self.Lbuf, self.N, self.p))
         dvb = np.zeros_like(vb)
+        out = [self.outputs(xs)]
         for n in range(steps):
             v_n = -chi @ K.T
             k1 = self.rhs(xs, xhat, chi, self.delayed(vb, dvb, n, 0, v_n))
@@ -116,10 +116,9 @@ class NumpyRK4:
                   for x, a, b, c, d in zip(xs, k1[0], k2[0], k3[0], k4[0])]
             xhat = xhat + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
             chi = chi + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        y = np.zeros((self.N, self.p))
-        for (idx, Ak, Bk, Ck, _), x in zip(self.groups, xs):
-            y[idx] = x @ Ck.T
-        return y
+            if stride and (n + 1) % stride == 0:
+                out.append(self.outputs(xs))
+        return np.array(out) if stride else self.outputs(xs)
 
 
 def main() -> None:

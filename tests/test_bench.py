@@ -1,0 +1,60 @@
+"""The benchmark suite's own contenders are what BENCHMARKS.md says they are.
+
+The NumPy RK4 loop of bench/throughput.py is the denominator of the "x NumPy" ratios: it
+must be the same algorithm as jaxsync (same step, same Hermite history), so on the same
+model the two agree to rounding, with and without recording outputs. The error measure
+of bench/common.py is checked against a hand computation. (The jitcdde and ddeint
+contenders need the optional ``bench`` extra and are checked inside every benchmark run,
+each against the tight reference solve.)
+"""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxsync.sim.batch import run_batch
+from jaxsync.sim.network import pack
+
+BENCH = Path(__file__).resolve().parent.parent / "bench"
+
+
+def _module(name):
+    sys.path.insert(0, str(BENCH))
+    spec = importlib.util.spec_from_file_location(f"jaxsync_bench_{name}", BENCH / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def bench():
+    return _module("common"), _module("throughput")
+
+
+def test_numpy_contender_is_the_same_algorithm(bench):
+    common, throughput = bench
+    m = common.paper_model(30, seed=3)
+    h, steps, stride = 0.01, 120, 20
+    sim = throughput.NumpyRK4(m, h)
+    y_rec = sim.run(steps, stride)
+    y_end = sim.run(steps)
+    assert y_rec.shape == (steps // stride + 1, 30, 1)
+    np.testing.assert_array_equal(y_rec[-1], y_end)
+    r = run_batch(pack([m], h), steps * h, h, points=steps // stride + 1, record_y=True)
+    scale = np.max(np.abs(r.y[0]))
+    assert np.max(np.abs(r.y[0] - y_rec)) <= 1e-12 * scale
+    # and it is not trivially equal: the outputs move over the horizon
+    assert np.max(np.abs(y_rec[-1] - y_rec[0])) > 1e-2 * scale
+
+
+def test_error_measure(bench):
+    common, _ = bench
+    yref = np.array([[[1.0], [-4.0]], [[2.0], [0.5]]])
+    y = yref + np.array([[[0.0], [0.3]], [[-0.1], [0.0]]])
+    e = common.errors(y, yref)
+    assert e["max_abs_error"] == pytest.approx(0.3)
+    assert e["rel_error"] == pytest.approx(0.3 / 4.0)
