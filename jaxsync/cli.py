@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -151,7 +152,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def cpu_devices() -> None:
+    """One XLA CPU device per core, set before JAX starts.
+
+    An XLA CPU device runs its kernels on one thread, so a batch is spread over the cores
+    only when it is sharded over several devices (sim/batch.py shards over
+    ``jax.devices()``; bench/scaling.py measures 1.6x on 2 cores). Nothing is changed
+    when JAX is already imported or XLA_FLAGS already sets the count;
+    ``JAXSYNC_CPU_DEVICES=1`` turns it off. GPUs are not affected."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "jax" in sys.modules or "xla_force_host_platform_device_count" in flags:
+        return
+    raw = os.environ.get("JAXSYNC_CPU_DEVICES", "")
+    try:
+        n = int(raw) if raw else (os.cpu_count() or 1)
+    except ValueError:
+        raise SystemExit(f"error: JAXSYNC_CPU_DEVICES={raw!r} is not an integer; "
+                         f"set it to the number of CPU devices (1 to turn sharding off)")
+    if n > 1:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+
+
 def main(argv: list[str] | None = None) -> int:
+    cpu_devices()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

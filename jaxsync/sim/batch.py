@@ -128,7 +128,8 @@ def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bo
     layout = packed.layout
     fdt = jnp.float64 if dtype == "float64" else jnp.float32
     S = len(packed.n_agents)
-    n_dev = len(jax.devices()) if shard else 1
+    # a single sample is not split (it would only be padded to the device count)
+    n_dev = min(len(jax.devices()), S) if shard else 1
     pad = (-S) % n_dev
 
     def cast(a):
