@@ -33,6 +33,16 @@ from jaxsync.sim.network import assemble  # noqa: E402
 PAPER = ROOT / "jaxsync" / "scenarios" / "paper_case2.toml"
 
 
+def ensure_cpu_devices(n: int) -> None:
+    """Re-run this script with ``n`` XLA CPU devices (one per core: run_batch shards a batch
+    over them) unless XLA_FLAGS already sets a device count. Call before importing jax."""
+    flag = f"--xla_force_host_platform_device_count={n}"
+    flags = os.environ.get("XLA_FLAGS", "")
+    if n > 1 and "xla_force_host_platform_device_count" not in flags:
+        env = dict(os.environ, XLA_FLAGS=f"{flags} {flag}".strip())
+        sys.exit(subprocess.call([sys.executable, *sys.argv], env=env))
+
+
 def load() -> list[float]:
     """1, 5 and 15 minute load averages (recorded next to every timing)."""
     return [round(v, 2) for v in os.getloadavg()]

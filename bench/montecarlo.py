@@ -20,8 +20,6 @@ Writes bench/results/montecarlo[_dev<d>].json.
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -40,13 +38,11 @@ def main() -> None:
     ap.add_argument("--devices", type=int, default=1)
     ap.add_argument("--study", action=argparse.BooleanOptionalAction, default=True)
     args = ap.parse_args()
-    flag = f"--xla_force_host_platform_device_count={args.devices}"
-    if args.devices > 1 and flag not in os.environ.get("XLA_FLAGS", ""):
-        env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + flag).strip())
-        sys.exit(subprocess.call([sys.executable, *sys.argv], env=env))
+    sys.path.insert(0, str(HERE))
+    from common import ensure_cpu_devices
+    ensure_cpu_devices(args.devices)
 
     import numpy as np
-    sys.path.insert(0, str(HERE))
     from common import load, machine, max_rss_mb, median, paper_model, write
 
     import jax

@@ -1,10 +1,15 @@
 #!/usr/bin/env bash
-# The CPU benchmark suite of issue 7, in one go (about 20 minutes on 2 cores with the cached
-# N = 100 reference; add --fresh-reference to accuracy.py to recompute it: about 1 hour).
+# The CPU benchmark suite of issue 7, in one go (about 30 minutes on 2 cores with the cached
+# N = 100 reference; without the cache the reference solve alone takes about an hour).
 # PYTHON=/path/to/venv/bin/python bash bench/run_all.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python}
+$PY bench/throughput.py --N 2000             # one network vs the NumPy loop
+$PY bench/throughput.py --N 2000 --batch 2 --devices 2   # both cores
+$PY bench/throughput.py --N 100000 --steps 100 --numpy-steps 10 --repeats 3
+$PY bench/graph_coupling.py                  # the graph sum alone, four formulations
+$PY bench/rows_layout.py --N 2000 20000      # an alternative step layout vs the shipped one
 $PY bench/accuracy.py                        # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy
 $PY bench/accuracy.py --N 10 --T 20          # small network, adds ddeint
 $PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
@@ -12,3 +17,4 @@ $PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidt
 $PY bench/montecarlo.py                      # batch of 1024 x N = 50 vs one at a time, study
 $PY bench/montecarlo.py --devices 2 --no-study   # the same batch over 2 XLA CPU devices
 $PY bench/plots.py
+$PY bench/summary.py > bench/results/tables.md

@@ -3,8 +3,14 @@ jitted scan) side by side with a vectorised NumPy RK4 loop of the same model, th
 and the same Hermite history, in one run. Medians over repeats; ratios recorded.
 
     python bench/throughput.py [--N 2000] [--steps 2000] [--repeats 5] [--dtype float64]
+    python bench/throughput.py --N 2000 --batch 2 --devices 2   # both cores
 
-Writes bench/results/throughput_N<N>.json.
+``--batch B`` simulates B networks of N agents (seeds 0 .. B-1) in one batch, ``--devices
+D`` shards it over D XLA CPU devices (an XLA CPU device runs its kernels on one thread, so
+one network uses one core). The NumPy loop always runs one network in this process (one
+core; NumPy's BLAS threads are irrelevant for these tiny products).
+
+Writes bench/results/throughput_N<N>[_B<B>_dev<D>].json.
 """
 
 from __future__ import annotations
@@ -22,11 +28,10 @@ import numpy as np
 import scipy.sparse as sp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import paper_mix_network  # noqa: E402  (puts the checkout on sys.path)
+from common import ensure_cpu_devices, paper_mix_network  # noqa: E402  (and sys.path)
 
 import jaxsync  # noqa: E402
 from jaxsync.design.scenario_design import design  # noqa: E402
-from jaxsync.sim.batch import run_batch  # noqa: E402
 from jaxsync.sim.network import NetworkModel, delay_table, pack  # noqa: E402
 
 
@@ -128,14 +133,20 @@ def main() -> None:
     ap.add_argument("--numpy-steps", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--dtype", default="float64")
+    ap.add_argument("--batch", type=int, default=1, help="networks of N agents in the batch")
+    ap.add_argument("--devices", type=int, default=1, help="XLA CPU devices to shard over")
     ap.add_argument("--out", default=None, help="default bench/results/throughput_N<N>.json")
     args = ap.parse_args()
+    ensure_cpu_devices(args.devices)
+    import jax
+    from jaxsync.sim.batch import run_batch
     with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
         s = jaxsync.load_scenario(f)
     d = design(s)
-    m = paper_mix_network(d, args.N)
+    ms = [paper_mix_network(d, args.N, seed=k) for k in range(args.batch)]
+    m = ms[0]
     h = 0.01
-    pk = pack([m], h)
+    pk = pack(ms, h)
     T = args.steps * h
     t0 = time.perf_counter()
     run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype)
@@ -153,9 +164,10 @@ def main() -> None:
     # same model, same step: the two agree (a correctness guard for the comparison)
     r_short = run_batch(pk, args.numpy_steps * h, h, points=2, record_y=True, dtype="float64")
     agree = float(np.max(np.abs(r_short.y[0, -1] - y_np)))
-    jax_rate = args.N * args.steps / statistics.median(jax_times)
+    jax_rate = args.batch * args.N * args.steps / statistics.median(jax_times)
     np_rate = args.N * args.numpy_steps / statistics.median(np_times)
-    rec = {"benchmark": "throughput", "N": args.N, "dt": h, "dtype": args.dtype,
+    rec = {"benchmark": "throughput", "N": args.N, "batch": args.batch,
+           "devices": len(jax.devices()), "dt": h, "dtype": args.dtype,
            "edges": int(len(m.edges)), "jax_steps": args.steps, "numpy_steps": args.numpy_steps,
            "jax_wall_s": jax_times, "numpy_wall_s": np_times,
            "jax_compile_plus_first_run_s": compile_and_first,
@@ -164,11 +176,13 @@ def main() -> None:
            "max_abs_difference_jax_vs_numpy": agree,
            "machine": {"platform": platform.platform(), "processor": platform.processor(),
                        "python": platform.python_version(),
-                       "devices": [str(dv) for dv in __import__("jax").devices()]}}
-    out = Path(args.out or HERE / "results" / f"throughput_N{args.N}.json")
+                       "devices": [str(dv) for dv in jax.devices()]}}
+    tag = "" if args.batch == 1 and args.devices == 1 else f"_B{args.batch}_dev{args.devices}"
+    out = Path(args.out or HERE / "results" / f"throughput_N{args.N}{tag}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rec, indent=2) + "\n")
-    print(f"N = {args.N}: jaxsync {jax_rate:.3g} agent-steps/s (median of {args.repeats}), "
+    print(f"N = {args.N} x batch {args.batch} on {len(jax.devices())} device(s): jaxsync "
+          f"{jax_rate:.3g} agent-steps/s (median of {args.repeats}), "
           f"NumPy RK4 {np_rate:.3g} agent-steps/s, ratio {jax_rate / np_rate:.1f}x; "
           f"max |y_jax - y_numpy| = {agree:.2e}; wrote {out}")
 

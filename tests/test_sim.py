@@ -138,6 +138,16 @@ def test_batch_equals_separate_runs_and_no_recompilation(case2):
     run_batch(pack(models2, 0.01, tau_max=0.6, type_slots=slots, n_edges=E,
                    type_names=pk.layout.type_names), T, 0.01, points=51)
     assert sim_batch.TRACE_COUNT["chunk"] == before
+    # the same batch as 13 sub-batches of 5 (the last padded): the same results, and one
+    # compiled program for all 13 calls
+    assert sim_batch.sub_batch_size(64, 27, 1, agents_per_device=5 * 27) == 5
+    rs = run_batch(pk, T, 0.01, points=51, agents_per_device=5 * 27)
+    assert sim_batch.TRACE_COUNT["chunk"] == before + 1
+    assert rs.y.shape == rb.y.shape and rs.n_agents == rb.n_agents
+    np.testing.assert_allclose(rs.y, rb.y, rtol=0, atol=1e-12)      # NaN padding alike
+    np.testing.assert_allclose(rs.sync_error, rb.sync_error, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(rs.t_sync, rb.t_sync)
+    np.testing.assert_array_equal(rs.diverged, rb.diverged)
 
 
 def test_sharded_equals_unsharded(tmp_path):
