@@ -10,6 +10,7 @@ $PY bench/throughput.py --N 2000 --batch 2 --devices 2   # both cores
 $PY bench/throughput.py --N 100000 --steps 100 --numpy-steps 10 --repeats 3
 $PY bench/graph_coupling.py                  # the graph sum alone, four formulations
 $PY bench/rows_layout.py --N 2000 20000      # an alternative step layout vs the shipped one
+$PY bench/profile_step.py                    # the XLA CPU profile of one step
 $PY bench/accuracy.py                        # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy
 $PY bench/accuracy.py --N 10 --T 20          # small network, adds ddeint
 $PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
