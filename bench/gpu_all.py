@@ -60,11 +60,11 @@ def timed_runs(pk, T, dtype, repeats, shard=True, points=2):
     first = time.perf_counter() - t0
     walls = []
     for _ in range(repeats):
-        walls.append(run_batch(pk, T, 0.01, points=points, record_y=False, dtype=dtype,
-                               shard=shard).wall)
+        r = run_batch(pk, T, 0.01, points=points, record_y=False, dtype=dtype, shard=shard)
+        walls.append(r.wall)
     w = statistics.median(walls)
     return {"compile_plus_first_run_s": first, "compile_s_est": first - w, "wall_s": walls,
-            "wall_median_s": w}
+            "wall_median_s": w, "_sync_error": r.sync_error}
 
 
 def matmul(dtype, n_dense, rows_thin):
@@ -162,14 +162,20 @@ def main() -> None:
         models = [paper_mix_network(d, 50, seed=k) for k in range(multi_B)]
         pk = pack(models, 0.01, tau_max=0.6)
         for dtype in args.dtypes:
+            errs = []
             for shard in (True, False):
                 r = timed_runs(pk, steps_N * 0.01, dtype, args.repeats, shard=shard)
+                errs.append(r["_sync_error"])
                 r.update(N=50, batch=multi_B, dtype=dtype, shard=shard, devices=len(devs),
                          agent_steps_per_s=50 * multi_B * steps_N / r["wall_median_s"],
                          load=load())
                 rec["multi_device"].append(r)
                 print(f"batch {multi_B} {dtype} shard={shard} over {len(devs) if shard else 1}"
                       f" devices: {r['agent_steps_per_s']:.3g} agent-steps/s", flush=True)
+            # the sharded batch must give the same results as the one-device batch
+            diff = float(np.max(np.abs(errs[0] - errs[1])) / np.max(np.abs(errs[1])))
+            rec["multi_device"][-1]["sharded_vs_one_device_rel_difference"] = diff
+            print(f"  sharded vs one device: relative difference {diff:.1e}", flush=True)
     else:
         rec["multi_device_note"] = "one device: the sharded path is not exercised here"
 
@@ -186,6 +192,10 @@ def main() -> None:
     out = Path(args.out) if args.out else HERE / "results" / \
         f"gpu_{rec['backend']}_{kind}{'_smoke' if args.smoke else ''}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
+    for part in rec.values():
+        for r in part if isinstance(part, list) else []:
+            if isinstance(r, dict):
+                r.pop("_sync_error", None)
     out.write_text(json.dumps(rec, indent=2) + "\n")
     print(f"wrote {out}")
 

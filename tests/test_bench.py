@@ -58,3 +58,25 @@ def test_error_measure(bench):
     e = common.errors(y, yref)
     assert e["max_abs_error"] == pytest.approx(0.3)
     assert e["rel_error"] == pytest.approx(0.3 / 4.0)
+
+
+def test_gpu_script_runs_unchanged_on_two_cpu_devices(tmp_path):
+    """bench/gpu_all.py (the whole GPU measurement; no GPU in CI) in its smoke mode on two
+    XLA CPU devices: it runs through every part, and its multi-device part finds the
+    sharded batch equal to the one-device batch."""
+    import json
+    import os
+    import subprocess
+    out = tmp_path / "gpu.json"
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    r = subprocess.run([sys.executable, str(BENCH / "gpu_all.py"), "--smoke", "--dtypes",
+                        "float64", "--repeats", "1", "--out", str(out)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rec = json.loads(out.read_text())
+    assert len(rec["devices"]) == 2
+    assert rec["size"] and rec["batch"] and rec["paper_N100_T20"]
+    md = rec["multi_device"]
+    assert {m["shard"] for m in md} == {True, False}
+    assert md[-1]["sharded_vs_one_device_rel_difference"] <= 1e-12
+    assert all(m["agent_steps_per_s"] > 0 for m in md)
