@@ -61,18 +61,36 @@ def paper_design():
     return design(jaxsync.load_scenario(PAPER))
 
 
-def paper_mix_network(d, N: int, seed: int = 0):
-    """The paper's agent mix (types a1, a2, a3, a2, a3 repeated), a random spanning tree
-    plus N random extra edges, delays U[0, tau_bar]."""
-    rng = np.random.default_rng(seed)
-    types = [("a1", "a2", "a3", "a2", "a3")[k % 5] for k in range(N)]
+def random_edges(N: int, rng) -> np.ndarray:
+    """(E, 3) rows (j, i, a_ij): a random spanning tree rooted at 0 (weights 1) plus N
+    random extra edges (weights U[0.5, 1.5])."""
     edges = {(int(rng.integers(0, i)), i): 1.0 for i in range(1, N)}
     for _ in range(N):
         j, i = (int(v) for v in rng.integers(0, N, 2))
         if i != j:
             edges[(j, i)] = float(rng.uniform(0.5, 1.5))
-    e = np.array([[j, i, w] for (j, i), w in edges.items()])
+    return np.array([[j, i, w] for (j, i), w in edges.items()])
+
+
+def paper_mix_network(d, N: int, seed: int = 0):
+    """The paper's agent mix (types a1, a2, a3, a2, a3 repeated) on :func:`random_edges`,
+    delays U[0, tau_bar]."""
+    rng = np.random.default_rng(seed)
+    types = [("a1", "a2", "a3", "a2", "a3")[k % 5] for k in range(N)]
+    e = random_edges(N, rng)
     return assemble(d, types, e, rng.uniform(0, d.tau_bar, N), seed=seed)
+
+
+def time_median(fn, repeats: int = 5) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up call (fn must
+    block until its result is ready)."""
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return median(ts)
 
 
 def paper_model(N: int, seed: int = 0):

@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import load, machine, median, write  # noqa: E402
+from common import load, machine, random_edges, time_median, write  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -32,13 +31,8 @@ R = 5                                        # columns: y (1), chi (3), w (1)
 
 
 def graph(N: int, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    edges = {(int(rng.integers(0, i)), i): 1.0 for i in range(1, N)}
-    for _ in range(N):
-        j, i = (int(v) for v in rng.integers(0, N, 2))
-        if i != j:
-            edges[(j, i)] = float(rng.uniform(0.5, 1.5))
-    e = np.array([[j, i, w] for (j, i), w in edges.items()])
+    """bench/throughput.py's random graph, sorted by receiver: (src, dst, weight)."""
+    e = random_edges(N, np.random.default_rng(seed))
     o = np.argsort(e[:, 1], kind="stable")
     return e[o, 0].astype(np.int32), e[o, 1].astype(np.int32), e[o, 2]
 
@@ -101,13 +95,8 @@ def main() -> None:
             @jax.jit
             def loop(Z, f=f):
                 return jax.lax.fori_loop(0, reps, lambda i, z: 0.5 * z + 0.1 * f(z), Z)
-            jax.block_until_ready(loop(jnp.asarray(X0)))
-            ts = []
-            for _ in range(5):
-                t0 = time.perf_counter()
-                jax.block_until_ready(loop(jnp.asarray(X0)))
-                ts.append(time.perf_counter() - t0)
-            us = median(ts) / reps * 1e6
+            Z0 = jnp.asarray(X0)
+            us = time_median(lambda: jax.block_until_ready(loop(Z0))) / reps * 1e6
             rec["points"].append({"N": N, "edges": int(len(src)), "max_in_degree": dmax,
                                   "formulation": name, "us_per_product": us,
                                   "ns_per_edge_column": us * 1e3 / (len(src) * R),

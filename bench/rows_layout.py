@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import load, machine, median, paper_model, write  # noqa: E402
+from common import load, machine, paper_model, time_median, write  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -162,14 +161,8 @@ def scan(step, steps):
     return jax.jit(run)
 
 
-def timed(f, args, repeats=5):
-    jax.block_until_ready(f(*args))
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        ts.append(time.perf_counter() - t0)
-    return median(ts)
+def timed(f, args):
+    return time_median(lambda: jax.block_until_ready(f(*args)))
 
 
 def main() -> None:

@@ -144,14 +144,16 @@ def roofline():
     return "\n".join(out)
 
 
+def _header(*cols) -> list:
+    return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+
+
 def throughput():
-    out = ["| N | batch x devices | jaxsync agent-steps/s | NumPy RK4 agent-steps/s (1 network) | "
-           "ratio | compile + first run [s] | max abs y difference |",
-           "|---|---|---|---|---|---|---|"]
+    out = _header("N", "batch x devices", "jaxsync agent-steps/s",
+                  "NumPy RK4 agent-steps/s (1 network)", "ratio", "compile + first run [s]",
+                  "max abs y difference")
     for p in sorted(RES.glob("throughput_N*.json")):
         r = json.loads(p.read_text())
-        if "issue7" in p.name:
-            continue
         out.append(f"| {r['N']:,} | {r.get('batch', 1)} x {r.get('devices', 1)} | "
                    f"{g(r['jax_agent_steps_per_s'])} | {g(r['numpy_agent_steps_per_s'])} | "
                    f"{g(r['ratio_jax_over_numpy'], '.2g')}x | "
@@ -164,8 +166,8 @@ def graph_coupling():
     rec = _j("graph_coupling.json")
     if not rec:
         return ""
-    out = ["| N | edges | max in-degree | formulation | us per product (5 columns) | "
-           "ns per edge and column | error vs SciPy | load |", "|---|---|---|---|---|---|---|---|"]
+    out = _header("N", "edges", "max in-degree", "formulation", "us per product (5 columns)",
+                  "ns per edge and column", "error vs SciPy", "load")
     for p in rec["points"]:
         out.append(f"| {p['N']:,} | {p['edges']:,} | {p['max_in_degree']} | {p['formulation']} | "
                    f"{p['us_per_product']:.1f} | {p['ns_per_edge_column']:.2f} | "
@@ -177,8 +179,8 @@ def rows_layout():
     rec = _j("rows_layout.json")
     if not rec:
         return ""
-    out = ["| N | layout | agent-steps/s | vs shipped | max difference vs shipped | load |",
-           "|---|---|---|---|---|---|"]
+    out = _header("N", "layout", "agent-steps/s", "vs shipped", "max difference vs shipped",
+                  "load")
     for p in rec["points"]:
         d = p.get("max_abs_difference_vs_shipped")
         out.append(f"| {p['N']:,} | {p['layout']} | {g(p['agent_steps_per_s'])} | "
