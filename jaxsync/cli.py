@@ -152,29 +152,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def cpu_devices() -> None:
-    """One XLA CPU device per core, set before JAX starts.
+def _cores() -> int:
+    """CPU cores this process may run on (its affinity set where the OS tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:           # not on Linux
+        return os.cpu_count() or 1
 
-    An XLA CPU device runs its kernels on one thread, so a batch is spread over the cores
-    only when it is sharded over several devices (sim/batch.py shards over
-    ``jax.devices()``; bench/scaling.py measures 1.6x on 2 cores). Nothing is changed
-    when JAX is already imported or XLA_FLAGS already sets the count;
-    ``JAXSYNC_CPU_DEVICES=1`` turns it off. GPUs are not affected."""
+
+def cpu_devices() -> str | None:
+    """One XLA CPU device per core, set before JAX starts; returns an error message for a
+    bad ``JAXSYNC_CPU_DEVICES``, else None.
+
+    An XLA CPU device runs its kernels on (about) one thread, so a batch is spread over the
+    cores only when it is sharded over several devices (sim/batch.py shards over
+    ``jax.devices()``; BENCHMARKS.md measures 1.6x on 2 cores). Nothing is changed when JAX
+    is already imported or XLA_FLAGS already sets the count; ``JAXSYNC_CPU_DEVICES=1``
+    turns it off. GPUs are not affected."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "jax" in sys.modules or "xla_force_host_platform_device_count" in flags:
-        return
+        return None
     raw = os.environ.get("JAXSYNC_CPU_DEVICES", "")
     try:
-        n = int(raw) if raw else (os.cpu_count() or 1)
+        n = int(raw) if raw else _cores()
     except ValueError:
-        raise SystemExit(f"error: JAXSYNC_CPU_DEVICES={raw!r} is not an integer; "
-                         f"set it to the number of CPU devices (1 to turn sharding off)")
+        n = 0
+    if n < 1:
+        return (f"JAXSYNC_CPU_DEVICES={raw!r} is not a positive integer; set it to the "
+                f"number of CPU devices (1 turns sharding off) or unset it")
     if n > 1:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
-    cpu_devices()
+    problem = cpu_devices()
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

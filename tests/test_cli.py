@@ -142,23 +142,28 @@ def test_tune_needs_a_study_table():
     assert_refused(res, "[study]")
 
 
-def _devices(env_extra):
+def _devices(env_extra, code=None):
     import os
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXSYNC_CPU_DEVICES")}
     env.update(env_extra)
-    code = ("from jaxsync.cli import cpu_devices; cpu_devices(); import jax; "
-            "print(len(jax.devices('cpu')))")
+    code = code or ("from jaxsync.cli import cpu_devices; assert cpu_devices() is None; "
+                    "import jax; print(len(jax.devices('cpu')))")
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env=env, timeout=120)
 
 
 def test_cli_makes_one_cpu_device_per_core_unless_told():
+    import os
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert _devices({}).stdout.strip() == str(cores)
     assert _devices({"JAXSYNC_CPU_DEVICES": "3"}).stdout.strip() == "3"
     assert _devices({"JAXSYNC_CPU_DEVICES": "1"}).stdout.strip() == "1"
     # an XLA_FLAGS count set by the user wins
     out = _devices({"JAXSYNC_CPU_DEVICES": "3",
                     "XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
     assert out.stdout.strip() == "2"
-    bad = _devices({"JAXSYNC_CPU_DEVICES": "many"})
-    assert bad.returncode != 0 and "JAXSYNC_CPU_DEVICES" in bad.stderr
+    # a bad value: the command refuses with one line and exit status 2 (main() checks it)
+    bad = _devices({"JAXSYNC_CPU_DEVICES": "many"},
+                   code="import sys; from jaxsync.cli import main; sys.exit(main(['--help']))")
+    assert bad.returncode == 2 and "JAXSYNC_CPU_DEVICES" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1

@@ -151,7 +151,9 @@ def test_batch_equals_separate_runs_and_no_recompilation(case2):
 
 
 def test_sharded_equals_unsharded(tmp_path):
-    """With two host devices the sharded batch equals the unsharded one."""
+    """With three host devices the sharded batch equals the unsharded one: 5 samples (padded
+    to 6), 2 samples (fewer than the devices), and 5 samples in sub-batches of 3 (each
+    sharded, the last padded)."""
     script = tmp_path / "shard.py"
     script.write_text(textwrap.dedent("""
         import json, sys
@@ -160,7 +162,7 @@ def test_sharded_equals_unsharded(tmp_path):
         from importlib import resources
         from jaxsync.sim.network import assemble, pack
         from jaxsync.sim.batch import run_batch
-        assert len(jax.devices()) == 2, jax.devices()
+        assert len(jax.devices()) == 3, jax.devices()
         with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
             s = jaxsync.load_scenario(f)
         d = jaxsync.design(s)
@@ -168,12 +170,15 @@ def test_sharded_equals_unsharded(tmp_path):
         ms = [assemble(d, s.network.agents, s.network.edges, rng.uniform(0, 0.6, 5), seed=k)
               for k in range(5)]
         pk = pack(ms, 0.01, tau_max=0.6)
-        a = run_batch(pk, 3.0, 0.01, points=31, shard=True)
         b = run_batch(pk, 3.0, 0.01, points=31, shard=False)
-        print(json.dumps({"diff": float(np.max(np.abs(a.y - b.y))),
-                          "scale": float(np.max(np.abs(b.y)))}))
+        a = run_batch(pk, 3.0, 0.01, points=31, shard=True)
+        a2 = run_batch(pack(ms[:2], 0.01, tau_max=0.6), 3.0, 0.01, points=31, shard=True)
+        a3 = run_batch(pk, 3.0, 0.01, points=31, shard=True, agents_per_device=5)
+        diff = max(float(np.max(np.abs(a.y - b.y))), float(np.max(np.abs(a2.y - b.y[:2]))),
+                   float(np.max(np.abs(a3.y - b.y))))
+        print(json.dumps({"diff": diff, "scale": float(np.max(np.abs(b.y)))}))
     """))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
                          env=env, timeout=300)
     assert out.returncode == 0, out.stderr

@@ -122,14 +122,20 @@ def _shard(tree, n_dev: int):
     return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh if a.ndim else rep), tree)
 
 
+def n_devices(S: int, shard: bool = True) -> int:
+    """Devices a batch of S samples is sharded over: all of ``jax.devices()`` (the batch is
+    padded to a multiple of their number), but one for a single sample (padding it would
+    only repeat it)."""
+    return len(jax.devices()) if shard and S > 1 else 1
+
+
 def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bool = True):
     """Device arrays ``(params, batch, carry)`` for :func:`advance` (the batch padded to a
     multiple of the device count and sharded over the devices)."""
     layout = packed.layout
     fdt = jnp.float64 if dtype == "float64" else jnp.float32
     S = len(packed.n_agents)
-    # a single sample is not split (it would only be padded to the device count)
-    n_dev = min(len(jax.devices()), S) if shard else 1
+    n_dev = n_devices(S, shard)
     pad = (-S) % n_dev
 
     def cast(a):
@@ -173,9 +179,10 @@ def advance(layout: Layout, stride: int, n_out: int, h: float, params, b, carry,
     return _chunk(layout, stride, n_out, record_y, h, params, b, carry)
 
 
-#: agents per device in one call: larger batches run as equal sub-batches (bench/scaling.py:
-#: per-agent-step cost grows ~1.3-1.6x from ~2,000 to ~50,000 agents per device on CPU, as
-#: the states and the ring buffer leave the caches)
+#: agents per CPU device in one call: larger batches run as equal sub-batches
+#: (bench/scaling.py: on CPU the per-agent-step cost grows ~1.3-1.6x from ~2,000 to ~50,000
+#: agents per device, as the states and the ring buffer leave the caches). Not applied on
+#: accelerators, where large batches are what fills the device.
 AGENTS_PER_DEVICE = 2048
 
 
@@ -224,16 +231,20 @@ def _concat(parts: list, keep: list) -> BatchResult:
 def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
               chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
-              label: str = "simulate", agents_per_device: int = AGENTS_PER_DEVICE
+              label: str = "simulate", agents_per_device: int | None = None
               ) -> BatchResult:
     """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk.
 
-    A batch with more than ``agents_per_device`` agents per device runs as equal
-    sub-batches one after the other (the last one padded with copies of its last sample,
-    so every call reuses one compiled program); the result is the same as one call."""
+    A batch with more than ``agents_per_device`` agents per device (default
+    AGENTS_PER_DEVICE on CPU, no limit on accelerators) runs as equal sub-batches one after
+    the other (the last one padded with copies of its last sample, so every call reuses
+    one compiled program); the result is the same as one call. ``wall`` counts the
+    compiled calls only (not packing or host transfers between sub-batches)."""
     layout = packed.layout
     S = len(packed.n_agents)
-    n_dev = min(len(jax.devices()), S) if shard else 1
+    n_dev = n_devices(S, shard)
+    if agents_per_device is None:
+        agents_per_device = AGENTS_PER_DEVICE if jax.default_backend() == "cpu" else 1 << 62
     sub = sub_batch_size(S, layout.n_agents, n_dev, agents_per_device)
     if sub < S:
         parts, keep = [], []
