@@ -223,6 +223,22 @@ def cached_reference(model_json, T, t_out, fresh: bool):
                "stored": str(cache.relative_to(RESULTS.parent.parent))}
 
 
+def fine_reference(m, T, t_out, dt: float = 0.01 / 16):
+    """jaxsync itself at dt / 16 (RK4: about 65,000x below its dt = 0.01 error) when the
+    method-of-steps reference is too slow; its own error is estimated from the solution at
+    2 dt (Richardson: |y_dt - y_2dt| / 15) and recorded. Not independent of jaxsync: the
+    independent check of jaxsync is the method-of-steps comparison (tests, N = 10 here)."""
+    pk = pack([m], dt)
+    t0 = time.perf_counter()
+    y = run_batch(pk, T, dt, points=len(t_out), record_y=True).y[0]
+    solve_s = time.perf_counter() - t0
+    y2 = run_batch(pack([m], 2 * dt), T, 2 * dt, points=len(t_out), record_y=True).y[0]
+    est = float(np.max(np.abs(y - y2))) / 15
+    return y, {"cached": None, "solve_s": solve_s, "load": load(),
+               "solver": f"jaxsync float64 RK4 at dt = {dt:g} (not independent of jaxsync)",
+               "estimated_max_abs_error": est}
+
+
 # --------------------------------------------------------------------------- main
 
 def main() -> None:
@@ -249,6 +265,10 @@ def main() -> None:
     ap.add_argument("--ddeint-step", type=float, nargs="*", default=None,
                     help="ddeint grid steps (default: 0.01 when N <= 10, none otherwise)")
     ap.add_argument("--fresh-reference", action="store_true")
+    ap.add_argument("--reference", choices=["method-of-steps", "jaxsync-fine"],
+                    default="method-of-steps",
+                    help="the tight reference: tests/reference.py at rtol 1e-11 (independent, "
+                         "about an hour at N = 100) or jaxsync at dt = 0.01 / 16")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
 
@@ -258,10 +278,13 @@ def main() -> None:
     t_out = np.linspace(0.0, T, int(round(T / args.out_step)) + 1)
     rec = {"benchmark": "accuracy", "model": source, "N": m.N, "edges": int(len(m.edges)),
            "T": T, "output_times": len(t_out), "machine": machine(), "contenders": []}
-    yref, rec["reference"] = cached_reference(mj, T, t_out, args.fresh_reference)
-    rec["reference"].update({"solver": "tests/reference.py simulate_reference_continuous, "
-                             "DOP853, rtol 1e-11, atol 1e-13, breakpoint_order 1",
-                             "max_abs_y": float(np.max(np.abs(yref)))})
+    if args.reference == "jaxsync-fine":
+        yref, rec["reference"] = fine_reference(m, T, t_out)
+    else:
+        yref, rec["reference"] = cached_reference(mj, T, t_out, args.fresh_reference)
+        rec["reference"]["solver"] = ("tests/reference.py simulate_reference_continuous, "
+                                      "DOP853, rtol 1e-11, atol 1e-13, breakpoint_order 1")
+    rec["reference"]["max_abs_y"] = float(np.max(np.abs(yref)))
     print(f"N = {m.N}, T = {T}: reference {rec['reference']}", flush=True)
 
     for dtype in ("float64", "float32"):
