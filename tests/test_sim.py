@@ -138,22 +138,11 @@ def test_batch_equals_separate_runs_and_no_recompilation(case2):
     run_batch(pack(models2, 0.01, tau_max=0.6, type_slots=slots, n_edges=E,
                    type_names=pk.layout.type_names), T, 0.01, points=51)
     assert sim_batch.TRACE_COUNT["chunk"] == before
-    # the same batch as 13 sub-batches of 5 (the last padded): the same results, and one
-    # compiled program for all 13 calls
-    assert sim_batch.sub_batch_size(64, 27, 1, agents_per_device=5 * 27) == 5
-    rs = run_batch(pk, T, 0.01, points=51, agents_per_device=5 * 27)
-    assert sim_batch.TRACE_COUNT["chunk"] == before + 1
-    assert rs.y.shape == rb.y.shape and rs.n_agents == rb.n_agents
-    np.testing.assert_allclose(rs.y, rb.y, rtol=0, atol=1e-12)      # NaN padding alike
-    np.testing.assert_allclose(rs.sync_error, rb.sync_error, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(rs.t_sync, rb.t_sync)
-    np.testing.assert_array_equal(rs.diverged, rb.diverged)
 
 
 def test_sharded_equals_unsharded(tmp_path):
     """With three host devices the sharded batch equals the unsharded one: 5 samples (padded
-    to 6), 2 samples (fewer than the devices), and 5 samples in sub-batches of 3 (each
-    sharded, the last padded)."""
+    to 6) and 2 samples (fewer than the devices, padded to 3)."""
     script = tmp_path / "shard.py"
     script.write_text(textwrap.dedent("""
         import json, sys
@@ -173,9 +162,7 @@ def test_sharded_equals_unsharded(tmp_path):
         b = run_batch(pk, 3.0, 0.01, points=31, shard=False)
         a = run_batch(pk, 3.0, 0.01, points=31, shard=True)
         a2 = run_batch(pack(ms[:2], 0.01, tau_max=0.6), 3.0, 0.01, points=31, shard=True)
-        a3 = run_batch(pk, 3.0, 0.01, points=31, shard=True, agents_per_device=5)
-        diff = max(float(np.max(np.abs(a.y - b.y))), float(np.max(np.abs(a2.y - b.y[:2]))),
-                   float(np.max(np.abs(a3.y - b.y))))
+        diff = max(float(np.max(np.abs(a.y - b.y))), float(np.max(np.abs(a2.y - b.y[:2]))))
         print(json.dumps({"diff": diff, "scale": float(np.max(np.abs(b.y)))}))
     """))
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")

@@ -179,86 +179,13 @@ def advance(layout: Layout, stride: int, n_out: int, h: float, params, b, carry,
     return _chunk(layout, stride, n_out, record_y, h, params, b, carry)
 
 
-#: agents per CPU device in one call: larger batches run as equal sub-batches
-#: (bench/scaling.py: on CPU the per-agent-step cost grows ~1.3-1.6x from ~2,000 to ~50,000
-#: agents per device, as the states and the ring buffer leave the caches). Not applied on
-#: accelerators, where large batches are what fills the device.
-AGENTS_PER_DEVICE = 2048
-
-
-def sub_batch_size(S: int, n_agents: int, n_dev: int,
-                   agents_per_device: int = AGENTS_PER_DEVICE) -> int:
-    """Samples per call: at most ``agents_per_device`` agents per device (at least one
-    sample per device), balanced over ceil(S / max) calls, a multiple of n_dev."""
-    cap = max(1, agents_per_device // max(1, n_agents)) * n_dev
-    if S <= cap:
-        return S
-    calls = -(-S // cap)
-    size = -(-S // calls)
-    return -(-size // n_dev) * n_dev
-
-
-def _take(packed: Packed, idx) -> Packed:
-    """The samples ``idx`` of a packed batch (same layout, so the same compiled program)."""
-    sel = lambda a: np.asarray(a)[idx]  # noqa: E731
-    batch = {k: (tuple(sel(x) for x in v) if isinstance(v, tuple) else sel(v))
-             for k, v in packed.batch.items()}
-    return Packed(layout=packed.layout, params=packed.params, batch=batch,
-                  order=[packed.order[i] for i in idx],
-                  n_agents=[packed.n_agents[i] for i in idx])
-
-
-def _concat(parts: list, keep: list) -> BatchResult:
-    """One BatchResult from sub-batch results, keeping the first keep[k] samples of each."""
-    cut = lambda a, k: a[:keep[k]]  # noqa: E731
-    cat = lambda f: np.concatenate([cut(getattr(r, f), k) for k, r in enumerate(parts)])  # noqa: E731
-    y = None
-    if parts[0].y is not None:
-        Nmax = max(r.y.shape[2] for r in parts)
-        ys = []
-        for k, r in enumerate(parts):
-            yk = np.full(r.y.shape[:2] + (Nmax,) + r.y.shape[3:], np.nan, r.y.dtype)
-            yk[:, :, :r.y.shape[2]] = r.y
-            ys.append(cut(yk, k))
-        y = np.concatenate(ys)
-    return BatchResult(t=parts[0].t, sync_error=cat("sync_error"), y=y, t_sync=cat("t_sync"),
-                       diverged=cat("diverged"), sync_error_initial=cat("sync_error_initial"),
-                       sync_error_final=cat("sync_error_final"),
-                       n_agents=[n for k, r in enumerate(parts) for n in r.n_agents[:keep[k]]],
-                       wall=sum(r.wall for r in parts), steps=parts[0].steps)
-
-
 def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
               chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
-              label: str = "simulate", agents_per_device: int | None = None
-              ) -> BatchResult:
-    """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk.
-
-    A batch with more than ``agents_per_device`` agents per device (default
-    AGENTS_PER_DEVICE on CPU, no limit on accelerators) runs as equal sub-batches one after
-    the other (the last one padded with copies of its last sample, so every call reuses
-    one compiled program); the result is the same as one call. ``wall`` counts the
-    compiled calls only (not packing or host transfers between sub-batches)."""
+              label: str = "simulate") -> BatchResult:
+    """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk."""
     layout = packed.layout
     S = len(packed.n_agents)
-    n_dev = n_devices(S, shard)
-    if agents_per_device is None:
-        agents_per_device = AGENTS_PER_DEVICE if jax.default_backend() == "cpu" else 1 << 62
-    sub = sub_batch_size(S, layout.n_agents, n_dev, agents_per_device)
-    if sub < S:
-        parts, keep = [], []
-        starts = range(0, S, sub)
-        for k, a in enumerate(starts):
-            idx = np.minimum(np.arange(a, a + sub), S - 1)
-            parts.append(run_batch(_take(packed, idx), T, dt, tol=tol, points=points,
-                                   record_y=record_y, dtype=dtype, chunk_outputs=chunk_outputs,
-                                   progress=progress, shard=shard,
-                                   label=f"{label} [{k + 1}/{len(starts)}]",
-                                   agents_per_device=max(agents_per_device,
-                                                         layout.n_agents * sub)))
-            keep.append(min(sub, S - a))
-        return _concat(parts, keep)
     discrete = layout.time == "discrete"
     h = 1.0 if discrete else float(dt)
     n_steps = int(round(T / h))
