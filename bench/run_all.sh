@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The CPU benchmark suite of issue 7, in one go (about 30 minutes on 2 cores with the cached
-# N = 100 reference; without the cache the reference solve alone takes about an hour).
+# The CPU benchmark suite of issue 7, in one go (about 35 minutes on 2 cores with the
+# jaxsync-fine reference at N = 100; the independent one takes over an hour there).
 # PYTHON=/path/to/venv/bin/python bash bench/run_all.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,7 +11,7 @@ $PY bench/throughput.py --N 100000 --steps 100 --numpy-steps 10 --repeats 3
 $PY bench/graph_coupling.py                  # the graph sum alone, four formulations
 $PY bench/rows_layout.py --N 2000 20000      # an alternative step layout vs the shipped one
 $PY bench/profile_step.py                    # the XLA CPU profile of one step
-$PY bench/accuracy.py                        # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy
+$PY bench/accuracy.py --reference jaxsync-fine   # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy (the independent reference: drop the flag, ~1.5 h)
 $PY bench/accuracy.py --N 10 --T 20          # small network, adds ddeint
 $PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
 $PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidth ceilings

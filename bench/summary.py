@@ -1,6 +1,6 @@
 """Markdown tables of the recorded results (what BENCHMARKS.md shows).
 
-    python bench/summary.py > /tmp/tables.md
+    python bench/summary.py > bench/results/tables.md
 """
 
 from __future__ import annotations
@@ -201,7 +201,8 @@ def montecarlo():
         out.append(f"| batch of {b['samples']}, N = {rec['N']}, T = {rec['T']:g} ({lab}) | "
                    f"{b['samples']} | {g(b['wall_s'])} | {g(b['samples_per_s'])} | "
                    f"{g(b['agent_steps_per_s'])} | {b['load'][0]} |")
-        out.append(f"| one at a time ({lab}; {o['extrapolated_from']}) | {b['samples']} | "
+        out.append(f"| one at a time (one device: a single sample is not sharded; "
+                   f"{o['extrapolated_from']}) | {b['samples']} | "
                    f"{g(o['extrapolated_total_s'])} (extrapolated) | {g(o['samples_per_s'])} | "
                    f"{g(rec['N'] * rec['T'] / rec['dt'] * o['samples_per_s'])} | "
                    f"{o['load'][-1][0]} |")

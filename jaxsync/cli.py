@@ -166,7 +166,7 @@ def cpu_devices() -> str | None:
 
     An XLA CPU device runs its kernels on (about) one thread, so a batch is spread over the
     cores only when it is sharded over several devices (sim/batch.py shards over
-    ``jax.devices()``; BENCHMARKS.md measures 1.6x on 2 cores). Nothing is changed when JAX
+    ``jax.devices()``; BENCHMARKS.md: 1.5x for 1024 x N = 50 on 2 cores). Nothing is changed when JAX
     is already imported or XLA_FLAGS already sets the count; ``JAXSYNC_CPU_DEVICES=1``
     turns it off. GPUs are not affected."""
     flags = os.environ.get("XLA_FLAGS", "")
