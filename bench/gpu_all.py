@@ -43,7 +43,7 @@ from jaxsync.sim.batch import run_batch  # noqa: E402
 from jaxsync.sim.network import pack  # noqa: E402
 
 sys.path.insert(0, str(HERE))
-from common import load, paper_mix_network  # noqa: E402
+from common import load, paper_mix_network, time_median  # noqa: E402
 
 
 def peak_mem_mb(dev):
@@ -72,26 +72,15 @@ def matmul(dtype, n_dense, rows_thin):
     key = jax.random.PRNGKey(0)
     a = jax.random.normal(key, (n_dense, n_dense), dtype)
     f = jax.jit(lambda x, y: x @ y)
-    f(a, a).block_until_ready()
-    ts = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        f(a, a).block_until_ready()
-        ts.append(time.perf_counter() - t0)
-    out.append({"what": f"dense {n_dense}^2", "dtype": dtype,
-                "gflops": 2 * n_dense ** 3 / statistics.median(ts) / 1e9})
+    t = time_median(lambda: f(a, a).block_until_ready())
+    out.append({"what": f"dense {n_dense}^2", "dtype": dtype, "gflops": 2 * n_dense ** 3 / t / 1e9})
     x = jax.random.normal(key, (rows_thin, 8), dtype)
     M = jnp.asarray(np.linalg.qr(np.random.default_rng(0).standard_normal((8, 8)))[0], dtype)
     reps = 100
     g = jax.jit(lambda x, M: jax.lax.fori_loop(0, reps, lambda i, x: x @ M, x))
-    g(x, M).block_until_ready()
-    ts = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        g(x, M).block_until_ready()
-        ts.append(time.perf_counter() - t0)
+    t = time_median(lambda: g(x, M).block_until_ready())
     out.append({"what": f"thin ({rows_thin}, 8) @ (8, 8)", "dtype": dtype,
-                "gflops": 2 * rows_thin * 64 * reps / statistics.median(ts) / 1e9})
+                "gflops": 2 * rows_thin * 64 * reps / t / 1e9})
     return out
 
 
