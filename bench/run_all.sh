@@ -13,6 +13,7 @@ $PY bench/rows_layout.py --N 2000 20000      # an alternative step layout vs the
 $PY bench/profile_step.py                    # the XLA CPU profile of one step
 $PY bench/accuracy.py --reference jaxsync-fine   # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy (the independent reference: drop the flag, ~1.5 h)
 $PY bench/accuracy.py --N 10 --T 20          # small network, adds ddeint
+$PY bench/arrival_order.py                   # order 3 from arrivals inside steps, 4 on the grid
 $PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
 $PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidth ceilings
 $PY bench/montecarlo.py                      # batch of 1024 x N = 50 vs one at a time, study
