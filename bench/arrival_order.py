@@ -1,12 +1,15 @@
-"""What limits jaxsync's accuracy at N = 100 (issue 7 analysis): the delayed inputs'
-arrivals inside RK4 steps.
+"""What limits jaxsync's accuracy at N = 100 (issue 7 analysis): delays below a few steps,
+and the delayed inputs' arrivals inside RK4 steps.
 
     python bench/arrival_order.py [--N 100] [--T 20]
 
 The paper's agent mix of bench/accuracy.py, integrated at dt = 0.02, 0.01, 0.005, each
-error against jaxsync at dt = 0.01 / 16: once with the random delays U[0, 0.6] (arrivals
-t = tau_i fall inside steps, where w_i = 0 before tau_i has a kink) and once with the same
-delays rounded to the 0.02 grid (every arrival on a step boundary of all three steps).
+error against jaxsync at dt = 0.01 / 16: with the random delays U[0, 0.6]; with the
+delays below 0.03 moved up by 0.0313 (no delay below three steps at dt = 0.01, whose
+stage values the step extrapolates from the last step's Hermite cubic; arrivals t = tau_i
+still inside steps, where w_i = 0 before tau_i has a kink); and with the delays rounded to
+the 0.02 grid (every arrival on a step boundary of all three steps; the smallest become 0
+or 0.02).
 Writes bench/results/arrival_order.json.
 """
 
@@ -33,10 +36,14 @@ def main() -> None:
     args = ap.parse_args()
     m = paper_model(args.N)
     grid = dataclasses.replace(m, delays=np.round(m.delays / 0.02) * 0.02)
+    no_small = dataclasses.replace(m, delays=np.where(m.delays < 0.03, m.delays + 0.0313,
+                                                      m.delays))
     dts = (0.02, 0.01, 0.005)
     rec = {"benchmark": "arrival_order", "N": args.N, "T": args.T, "machine": machine(),
            "reference": "jaxsync float64 at dt = 0.01 / 16", "cases": []}
+    rec["smallest_delays"] = sorted(float(d) for d in m.delays)[:4]
     for label, mm in (("random delays (arrivals inside steps)", m),
+                      ("no delay below 0.03 (arrivals inside steps)", no_small),
                       ("delays on the 0.02 grid (arrivals on step boundaries)", grid)):
         run = lambda dt: run_batch(pack([mm], dt), args.T, dt, points=41).y[0]  # noqa: E731
         yf = run(0.01 / 16)
