@@ -49,7 +49,8 @@ def accuracy(path: Path) -> Path:
         elif name.startswith("scipy") and "wall_s" in c:
             lab = f"SciPy method of steps (DOP853, rtol {c['rtol']:.0e})"
             if c.get("extrapolated"):
-                lab += ", time extrapolated"
+                lab += (f", time extrapolated from [0, {c['horizon']:g}], error on "
+                        f"[0, {c['horizon']:g}] only")
             ax.loglog([c.get("wall_s_extrapolated", c["wall_s"])], [c["max_abs_error"]], "v",
                       label=lab)
         elif name.startswith("ddeint") and "wall_s" in c:
