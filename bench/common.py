@@ -81,6 +81,22 @@ def paper_mix_network(d, N: int, seed: int = 0):
     return assemble(d, types, e, rng.uniform(0, d.tau_bar, N), seed=seed)
 
 
+def scan_steps(step, steps: int):
+    """``jit(run)(state, buf)``: ``steps`` calls of ``step(state, buf, n)`` in one
+    ``lax.scan``, returning the final state (the bare simulator loop, without run_batch's
+    output recording)."""
+    import jax
+    import jax.numpy as jnp
+
+    def run(st, buf):
+        def body(c, _):
+            s_, bu, n = c
+            s_, bu = step(s_, bu, n)
+            return (s_, bu, n + 1), None
+        return jax.lax.scan(body, (st, buf, jnp.int32(0)), None, length=steps)[0][0]
+    return jax.jit(run)
+
+
 def time_median(fn, repeats: int = 5) -> float:
     """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up call (fn must
     block until its result is ready)."""

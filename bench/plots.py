@@ -27,6 +27,13 @@ def _load(name):
     return json.loads(p.read_text()) if p.exists() else None
 
 
+def _save(fig, out: Path, dpi: int) -> Path:
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
 def accuracy(path: Path) -> Path:
     rec = json.loads(path.read_text())
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
@@ -63,9 +70,7 @@ def accuracy(path: Path) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     out = path.with_suffix(".png")
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    _save(fig, out, 120)
     return out
 
 
@@ -100,10 +105,7 @@ def scaling() -> list[Path]:
             a.legend(fontsize=8)
         fig.suptitle("Scaling with N (paper's agent mix, dt = 0.01; one subprocess per point)",
                      fontsize=10)
-        fig.tight_layout()
-        outs.append(RES / "scaling_N.png")
-        fig.savefig(outs[-1], dpi=110)
-        plt.close(fig)
+        outs.append(_save(fig, RES / "scaling_N.png", 110))
     batch = [p for p in pts if p["sweep"] == "batch"]
     if batch:
         fig, axs = plt.subplots(1, 2, figsize=(10, 4))
@@ -123,10 +125,7 @@ def scaling() -> list[Path]:
             a.set_xlabel("batch size (samples of N = 50)")
             a.grid(True, which="both", alpha=0.3)
             a.legend(fontsize=8)
-        fig.tight_layout()
-        outs.append(RES / "scaling_batch.png")
-        fig.savefig(outs[-1], dpi=110)
-        plt.close(fig)
+        outs.append(_save(fig, RES / "scaling_batch.png", 110))
     return outs
 
 
@@ -167,11 +166,7 @@ def roofline() -> list[Path]:
     ax.set_title("Roofline, this machine, one run", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=6, loc="lower right")
-    fig.tight_layout()
-    out = RES / "roofline.png"
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return [out]
+    return [_save(fig, RES / "roofline.png", 120)]
 
 
 def main() -> None:

@@ -21,10 +21,9 @@ from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import load, machine, paper_model, write  # noqa: E402
+from common import load, machine, paper_model, scan_steps, write  # noqa: E402
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 
 from jaxsync.sim.batch import prepare  # noqa: E402
 from jaxsync.sim.integrate import rk4_step  # noqa: E402
@@ -54,13 +53,7 @@ def main() -> None:
     b1 = jax.tree_util.tree_map(lambda a: a[0], b)
     st, buf = jax.tree_util.tree_map(lambda a: a[0], carry[0]), carry[1][0]
 
-    @jax.jit
-    def run(st, buf):
-        def body(c, _):
-            s_, bu, n = c
-            s_, bu = rk4_step(lay, params, b1, s_, bu, n, h)
-            return (s_, bu, n + 1), None
-        return jax.lax.scan(body, (st, buf, jnp.int32(0)), None, length=args.steps)[0][0]
+    run = scan_steps(lambda s_, bu, n: rk4_step(lay, params, b1, s_, bu, n, h), args.steps)
 
     jax.block_until_ready(run(st, buf))
     d = tempfile.mkdtemp(prefix="jaxsync_profile_")

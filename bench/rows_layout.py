@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import load, machine, paper_model, time_median, write  # noqa: E402
+from common import load, machine, paper_model, scan_steps, time_median, write  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -151,16 +151,6 @@ def rows_stepper(pk, h, coupling):
     return step, state0, jnp.swapaxes(carry[1][0], 1, 2), (params, b1, st1, carry[1][0])
 
 
-def scan(step, steps):
-    def run(st, buf):
-        def body(c, _):
-            s_, bu, nn = c
-            s_, bu = step(s_, bu, nn)
-            return (s_, bu, nn + 1), None
-        return jax.lax.scan(body, (st, buf, jnp.int32(0)), None, length=steps)[0][0]
-    return jax.jit(run)
-
-
 def timed(f, args):
     return time_median(lambda: jax.block_until_ready(f(*args)))
 
@@ -180,14 +170,14 @@ def main() -> None:
             step, s0, buf0, (params, b1, st1, buf1) = rows_stepper(pk, h, coupling)
             if shipped is None:
                 lay = pk.layout
-                ship = scan(lambda st, bu, nn: rk4_step(lay, params, b1, st, bu, nn, h), steps)
+                ship = scan_steps(lambda st, bu, nn: rk4_step(lay, params, b1, st, bu, nn, h), steps)
                 ref = ship(st1, buf1)
                 shipped = timed(ship, (st1, buf1))
                 rec["points"].append({"N": N, "layout": "shipped (jaxsync.sim.integrate)",
                                       "steps": steps, "wall_s": shipped,
                                       "agent_steps_per_s": N * steps / shipped, "load": load()})
                 print(f"N = {N}: shipped {N * steps / shipped:.3g} agent-steps/s", flush=True)
-            f = scan(step, steps)
+            f = scan_steps(step, steps)
             out = f(s0, buf0)
             diff = None
             if coupling != "none":

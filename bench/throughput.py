@@ -61,10 +61,7 @@ class NumpyRK4:
         self.xhat, self.chi = m.xhat0.copy(), m.chi0.copy()
 
     def rhs(self, xs, xhat, chi, w):
-        y = np.zeros((self.N, self.p))
-        for (idx, Ak, Bk, Ck, _), x in zip(self.groups, xs):
-            y[idx] = x @ Ck.T
-        Z = self.L @ np.hstack([y, chi, w])
+        Z = self.L @ np.hstack([self.outputs(xs), chi, w])
         p, n = self.p, chi.shape[1]
         zeta, zh1, zh2 = Z[:, :p], Z[:, p:p + n], Z[:, p + n:]
         dxhat = xhat @ self.A.T + zh2 @ self.B.T + (zeta - xhat @ self.C.T) @ self.F.T
