@@ -55,7 +55,9 @@ class NumpyRK4:
         j, i, a = m.edges[:, 0].astype(int), m.edges[:, 1].astype(int), m.edges[:, 2]
         Adj = sp.csr_matrix((a, (i, j)), shape=(N, N))
         self.L = (sp.diags(np.asarray(Adj.sum(1)).ravel()) - Adj).tocsr()
-        self.base, self.u, self.exact, self.birk = delay_table(m.delays, h, np.ones(N, bool))
+        tab = delay_table(m.delays, h, np.ones(N, bool))
+        self.base, self.u, self.exact, self.birk = (tab[k] for k in ("base", "u", "exact", "birk"))
+        self.ahead, self.arrive, self.arrive_w = tab["ahead"], tab["arrive"], tab["arrive_w"]
         self.Lbuf = int(np.ceil(m.delays.max() / h - 1e-9)) + 3
         self.N, self.p = N, m.p
         self.xhat, self.chi = m.xhat0.copy(), m.chi0.copy()
@@ -79,13 +81,20 @@ class NumpyRK4:
         w = ((2 * u ** 3 - 3 * u ** 2 + 1) * v0 + (u ** 3 - 2 * u ** 2 + u) * m0
              + (-2 * u ** 3 + 3 * u ** 2) * v1 + (u ** 3 - u ** 2) * m1)
         if ci == 0:
-            vm = vb[(k0 - 1) % Lb, r]
+            vm = vb[(k0 - 1) % Lb, r] if n != 1 else v_now - 2 * m0
             c2 = 0.5 * (v_now + vm) - v0
             d3 = 0.5 * (v_now - vm) - m0
             wb = v0 + m0 * u + c2 * u ** 2 + d3 * u ** 3
             w = np.where(self.birk[:, None], wb, w)
         w = np.where(self.exact[:, None], v_now, w)
-        return np.where(((n + self.base[:, ci] + self.u[:, ci]) < 0)[:, None], 0.0, w)
+        q = n + self.base[:, ci] + self.u[:, ci]
+        return np.where(((q <= 0) if ci == 2 else (q < 0))[:, None], 0.0, w)
+
+    def arrival(self, vb, dvb):
+        """Stage inputs (w_2, w_3, w_4) of an arrival inside a step n >= 1."""
+        S = (vb[0], self.h * dvb[0], vb[1], self.h * dvb[1])
+        return [sum(self.arrive_w[:, j, l][:, None] * S[l] for l in range(4))
+                for j in range(3)]
 
     def outputs(self, xs):
         y = np.zeros((self.N, self.p))
@@ -106,14 +115,41 @@ class NumpyRK4:
             v_n = -chi @ K.T
             k1 = self.rhs(xs, xhat, chi, self.delayed(vb, dvb, n, 0, v_n))
             vb[n % self.Lbuf], dvb[n % self.Lbuf] = v_n, -k1[2] @ K.T
+            m_n = h * dvb[n % self.Lbuf]
+            arr = (self.arrive == n)[:, None]
+            W = self.arrival(vb, dvb)
+            beta, s2q = self.ahead[:, 2][:, None], self.ahead[:, 1][:, None]
+            first = (n == 0) & (beta > 0)
 
-            def stage(k, a, ci):
-                xs_ = [x + a * dx for x, dx in zip(xs, k[0])]
-                xh_, ch_ = xhat + a * k[1], chi + a * k[2]
-                return self.rhs(xs_, xh_, ch_, self.delayed(vb, dvb, n, ci, -ch_ @ K.T))
-            k2 = stage(k1, h / 2, 1)
-            k3 = stage(k2, h / 2, 1)
-            k4 = stage(k3, h, 2)
+            def state(k, a):
+                return ([x + a * dx for x, dx in zip(xs, k[0])], xhat + a * k[1],
+                        chi + a * k[2])
+            # stage 2 (first step: the Taylor line of v on the step)
+            S2 = state(k1, h / 2)
+            w2 = self.delayed(vb, dvb, n, 1, -S2[2] @ K.T)
+            if n == 0:
+                w2 = np.where(s2q > 0, v_n + s2q * m_n, w2)
+            w2 = np.where(arr, W[0], w2)
+            k2 = self.rhs(*S2, w2)
+            # stage 3 (first step: moment mu_1 of the quadratic through v, v' and d_2)
+            S3 = state(k2, h / 2)
+            v3 = -S3[2] @ K.T
+            d2 = 2 * (v3 - v_n)
+            w3 = self.delayed(vb, dvb, n, 1, v3)
+            b_ = beta
+            q = d2 - m_n
+            mu1 = v_n * b_ ** 2 / 2 + m_n * b_ ** 3 / 6 + q * b_ ** 4 / 12
+            w3 = np.where(arr, W[1], np.where(first, 6 * mu1 - w2, w3))
+            k3 = self.rhs(*S3, w3)
+            # stage 4 (first step: moment mu_0 with d = (d_2 + d_3) / 2)
+            S4 = state(k3, h)
+            v4 = -S4[2] @ K.T
+            d3 = v4 - v_n
+            w4 = self.delayed(vb, dvb, n, 2, v4)
+            q = 0.5 * (d2 + d3) - m_n
+            mu0 = v_n * b_ + m_n * b_ ** 2 / 2 + q * b_ ** 3 / 3
+            w4 = np.where(arr, W[2], np.where(first, 6 * mu0 - 2 * w2 - 2 * w3, w4))
+            k4 = self.rhs(*S4, w4)
             xs = [x + h / 6 * (a + 2 * b + 2 * c + d)
                   for x, a, b, c, d in zip(xs, k1[0], k2[0], k3[0], k4[0])]
             xhat = xhat + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])

@@ -8,6 +8,7 @@ contenders need the optional ``bench`` extra and are checked inside every benchm
 each against the tight reference solve.)
 """
 
+import dataclasses
 import importlib.util
 import sys
 from pathlib import Path
@@ -39,6 +40,11 @@ def bench():
 def test_numpy_contender_is_the_same_algorithm(bench):
     common, throughput = bench
     m = common.paper_model(30, seed=3)
+    # every branch of the step: tau = 0, arrivals inside the first step (before and
+    # after its midpoint), on a step's end, and inside later steps (the rest)
+    d = m.delays.copy()
+    d[:4] = (0.0, 0.0031, 0.0077, 0.05)
+    m = dataclasses.replace(m, delays=d)
     h, steps, stride = 0.01, 120, 20
     sim = throughput.NumpyRK4(m, h)
     y_rec = sim.run(steps, stride)

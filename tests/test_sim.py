@@ -42,37 +42,101 @@ def rel_err(y, yref):
 
 def test_case2_against_reference_dde(case2):
     """Paper Case 2 at the default dt = 0.01: outputs agree with an adaptive (rtol 1e-11)
-    method-of-steps solve to 1e-5 of their scale over the whole horizon."""
+    method-of-steps solve to 5e-7 of their scale over the whole horizon (measured 4.6e-8)."""
     s, d = case2
     m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=0)
     T = 40.0
     r = run_batch(pack([m], 0.01), T, 0.01, points=401)
     yref = simulate_reference_continuous(json.loads(json.dumps(m.to_json())), T, r.t)
-    assert rel_err(r.y[0], yref) < 1e-5
+    assert rel_err(r.y[0], yref) < 5e-7
     np.testing.assert_allclose(r.sync_error[0], ref_sync_error(yref),
-                               atol=1e-5 * np.max(np.abs(yref)))
+                               atol=5e-7 * np.max(np.abs(yref)))
 
 
 def test_zero_and_substep_delays_against_reference(case2):
-    """Delays 0, below one step (0.003, 0.0071) and off-grid (0.3456): still 1e-5."""
+    """Delays 0, below one step (0.003, 0.0071) and off-grid (0.3456): still 5e-7
+    (measured 7.6e-8)."""
     s, d = case2
     delays = np.array([0.0, 0.003, 0.0071, 0.3456, 0.6])
     m = assemble(d, s.network.agents, s.network.edges, delays, seed=3)
     T = 12.0
     r = run_batch(pack([m], 0.01), T, 0.01, points=121)
     yref = simulate_reference_continuous(m.to_json(), T, r.t)
-    assert rel_err(r.y[0], yref) < 1e-5
+    assert rel_err(r.y[0], yref) < 5e-7
+
+
+def _orders_against_reference(m, T, hs):
+    t = np.linspace(0.0, T, 31)
+    yref = simulate_reference_continuous(m.to_json(), T, t)
+    errs = []
+    for h in hs:
+        r = run_batch(pack([m], h), T, h, points=31)
+        assert np.allclose(r.t, t)
+        errs.append(rel_err(r.y[0], yref))
+    return np.array(errs), np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+
+
+def test_substep_delays_converge_with_order_4_against_reference(case2):
+    """Delays inside the first step (before and after its midpoint) and just above one
+    step: the first-step and arrival-step treatment (integrate.py) keeps RK4's order 4
+    against the independent method-of-steps solve (it was 3.1 without it)."""
+    s, d = case2
+    delays = np.array([0.0002, 0.003, 0.0071, 0.012, 0.6])
+    m = assemble(d, s.network.agents, s.network.edges, delays, seed=3)
+    errs, orders = _orders_against_reference(m, 6.0, (0.02, 0.01, 0.005))
+    assert np.all(orders >= 3.8), (errs, orders)
+    assert errs[1] < 5e-7, errs
+
+
+def test_nonzero_protocol_initial_states_converge_with_order_2(case2):
+    """With non-zero protocol initial states w_i jumps at its arrival; the moment-matched
+    arrival steps and the left limit at on-grid arrivals give order 2 (module doc of
+    integrate.py: the remaining kink at 2 tau_i limits it), against the reference."""
+    s, d = case2
+    rng = np.random.default_rng(1)
+    # arrivals inside the first step, on step ends (0.2 and 0.6 at every step), inside others
+    for delays in ([0.003, 0.0071, 0.2, 0.3456, 0.6], [0.05, 0.1234, 0.2, 0.3456, 0.6]):
+        m = assemble(d, s.network.agents, s.network.edges, np.array(delays), seed=3)
+        m = dataclasses.replace(m, xhat0=rng.uniform(-1, 1, m.xhat0.shape),
+                                chi0=rng.uniform(-1, 1, m.chi0.shape))
+        errs, orders = _orders_against_reference(m, 3.0, (0.02, 0.01, 0.005))
+        assert np.all(orders >= 1.8), (delays, errs, orders)
+
+
+def test_arrival_weights_integrate_the_piecewise_input():
+    """network._arrival_weights against quadrature: with w_1 = 0 and (w_2, w_3, w_4) from
+    the weights, RK4's input moments q_0, q_1, q_2 equal int_0^1 (1 - theta)^k / k! w of
+    the input that is 0 before the arrival and the Hermite cubic of v after it."""
+    from math import factorial
+
+    from scipy.integrate import quad
+
+    from jaxsync.sim.network import _arrival_weights
+    rng = np.random.default_rng(0)
+    for beta in (0.03, 0.37, 0.5, 0.91):
+        S = rng.normal(size=4)                      # v(0), h v'(0), v(h), h v'(h)
+
+        def hermite(x):
+            v0, m0, v1, m1 = S
+            return ((2 * x ** 3 - 3 * x ** 2 + 1) * v0 + (x ** 3 - 2 * x ** 2 + x) * m0
+                    + (-2 * x ** 3 + 3 * x ** 2) * v1 + (x ** 3 - x ** 2) * m1)
+        a = 1.0 - beta
+        mu = [quad(lambda th: (1 - th) ** k / factorial(k) * hermite(th - a), a, 1.0,
+                   epsabs=1e-14, epsrel=1e-13)[0] for k in range(3)]
+        w2, w3, w4 = _arrival_weights(np.array(beta)) @ S
+        q = [(2 * w2 + 2 * w3 + w4) / 6, (w2 + w3) / 6, w2 / 12]
+        np.testing.assert_allclose(q, mu, rtol=1e-11, atol=1e-13)
 
 
 @pytest.mark.parametrize("delays", [[0.1, 0.2, 0.3, 0.4, 0.5], [0.0, 0.003, 0.0071, 0.35, 0.6]])
-def test_convergence_order_at_least_3(case2, delays):
-    """Self-convergence from halved steps: log2 of successive difference ratios >= 3."""
+def test_convergence_order_at_least_4(case2, delays):
+    """Self-convergence from halved steps: log2 of successive difference ratios >= 4."""
     s, d = case2
     m = assemble(d, s.network.agents, s.network.edges, np.array(delays), seed=0)
     ys = [run_batch(pack([m], h), 10.0, h, points=51).y[0] for h in (0.04, 0.02, 0.01, 0.005)]
     diffs = [np.max(np.abs(a - b)) for a, b in zip(ys, ys[1:])]
     orders = np.log2(np.array(diffs[:-1]) / np.array(diffs[1:]))
-    assert np.all(orders >= 3.0), orders
+    assert np.all(orders >= 4.0), orders
 
 
 @pytest.mark.parametrize("case", [1, 2])

@@ -12,6 +12,29 @@ v'(t_{n-1}), v(t_n) is used instead. A delay of exactly 0 uses the stage's own v
 Never is a slot read that the current step has not written. ``w_i = 0`` before the first
 arrival ``t < tau_i``.
 
+The history is not smooth at s = 0 (zero before, the solution after), and each input
+w_i is not smooth at its arrival t = tau_i. Where an RK4 step would straddle either point
+it is treated apart (bench/arrival_order.py measures what each costs; tests/test_sim.py
+the order):
+
+- *Arrival inside a step* (t_n < tau_i < t_{n+1}, tau_i off the grid): w_i jumps there
+  (or, with zero protocol initial states, its second derivative does), which costs RK4 an
+  O(h^3) local error per agent. For n >= 1 the stage inputs w_2, w_3, w_4 (w_1 = 0) are
+  set so that RK4 integrates the first three moments of the piecewise input (0, then the
+  Hermite cubic of v_i on [0, h]) exactly, weights in network._arrival_weights; for the
+  linear closed loop the step's error is O(h^5) again. For n = 0 (0 < tau < h) v_i on
+  the step is not known yet: w_2 is its Taylor line v(0) + s h v'(0) (s = 1/2 - tau/h),
+  w_3 and w_4 match the moments mu_1, mu_0 of the quadratic through v(0), v'(0) and the
+  estimate d of v'(h/2) from the earlier stages (d_2 at stage 3, (d_2 + d_3)/2 at stage 4;
+  their O(h^2) errors cancel in the mean), so the extrapolation of the zero prehistory is
+  never used. At n = 1 stage 1's cubic drops v(t_{-1}) (prehistory) for the quadratic
+  through v(t_0), v'(t_0), v(t_1).
+- *Arrival on a step's end*: stage 4 takes the left limit (0).
+
+With zero protocol initial states (the default) this keeps order 4. With non-zero ones
+v_i(0) != 0 and w_i jumps at tau_i, so v_i' jumps there too and w_i has a kink at
+2 tau_i inside some step: order 2 (measured in tests/test_sim.py; it was 1 before).
+
 Discrete time (`pscp3`): the exact recursion with integer delays, weights d_ij of
 `hodt-LDa` (applied in network.pack).
 """
@@ -76,7 +99,9 @@ def _interp(b, buf, n, ci: int, p: int):
     k0 = n + base
     g0, g1 = buf[k0 % L, idx], buf[(k0 + 1) % L, idx]
     w = _hermite(u, g0[:, :p], g0[:, p:], g1[:, :p], g1[:, p:])
-    before = (k0 + u) < 0            # query time before 0: nothing has arrived
+    # query before 0: nothing has arrived; at c = 1 a query at exactly 0 (an arrival on
+    # the step's end) takes the left limit, 0, as the step ends before the jump
+    before = (k0 + u) <= 0 if ci == 2 else (k0 + u) < 0
     return w, g0, before
 
 
@@ -89,6 +114,23 @@ def _axpy(a, X, Y):
     return jax.tree_util.tree_map(lambda x, y: y + a * x, X, Y)
 
 
+def _first_moments(beta, v0, m0, q):
+    """Moments mu_0, mu_1 (as in network._arrival_weights) of the first step's input for an
+    arrival at t = (1 - beta) h, with v(phi h) ~ v0 + m0 phi + q phi^2 on the step."""
+    mu0 = v0 * beta + m0 * beta ** 2 / 2 + q * beta ** 3 / 3
+    mu1 = v0 * beta ** 2 / 2 + m0 * beta ** 3 / 6 + q * beta ** 4 / 12
+    return mu0, mu1
+
+
+def _arrival(b, buf, n, p: int):
+    """(mask, [w_2, w_3, w_4]) of the agents whose input arrives inside step n (module doc):
+    linear in v and h v' at t = 0 and t = h (buffer slots 0 and 1)."""
+    S = (buf[0, :, :p], buf[0, :, p:], buf[1, :, :p], buf[1, :, p:])
+    c = b["arrive_w"]
+    W = [sum(c[:, j, l][:, None] * S[l] for l in range(4)) for j in range(3)]
+    return (n == b["arrive"])[:, None], W
+
+
 def rk4_step(layout: Layout, params, b, state, buf, n, h):
     """One RK4 step t_n -> t_n + h; returns (new state, new buffer).
 
@@ -96,7 +138,8 @@ def rk4_step(layout: Layout, params, b, state, buf, n, h):
     interval [t_{n-1}, t_n] still lacks v'(t_n), the cubic through v(t_{n-2}), v(t_{n-1}),
     v'(t_{n-1}), v(t_n) is used. Then (v_n, h v'_n) is written, and stages 2-4 may read
     the interval [t_{n-1}, t_n] or extrapolate its Hermite cubic (delays below one step).
-    Stages 2 and 3 share abscissa c = 1/2, hence one history look-up.
+    Stages 2 and 3 share abscissa c = 1/2, hence one history look-up. The first step and
+    the arrival steps are treated as in the module docstring.
     """
     K = params["K"]
     p = K.shape[0]
@@ -106,19 +149,39 @@ def rk4_step(layout: Layout, params, b, state, buf, n, h):
     idx = jnp.arange(buf.shape[1])
     vm = buf[(n + b["base"][:, 0] - 1) % L, idx, :p]
     a, g = g0[:, :p], g0[:, p:]
+    # at n = 1, v(t_{-1}) is prehistory: this vm turns the cubic into the quadratic
+    vm = jnp.where(n == 1, v_n - 2 * g, vm)
     uu = b["u"][:, 0][:, None]
     wb = a + g * uu + (0.5 * (v_n + vm) - a) * uu ** 2 + (0.5 * (v_n - vm) - g) * uu ** 3
     w1 = _finish(b, jnp.where(b["birk"][:, None], wb, w1), v_n, before)
     k1 = rhs(layout, params, b, state, w1)
-    buf = buf.at[n % L].set(jnp.concatenate([v_n, -h * (k1["chi"] @ K.T)], axis=1))
+    m_n = -h * (k1["chi"] @ K.T)
+    buf = buf.at[n % L].set(jnp.concatenate([v_n, m_n], axis=1))
+    arrive, (W2, W3, W4) = _arrival(b, buf, n, p)
+    # first step, 0 < tau < h (module doc): beta = 1 - tau / h, s2 = 1/2 - tau / h
+    beta, s2q = b["ahead"][:, 2][:, None], b["ahead"][:, 1][:, None]
+    first = (n == 0) & (beta > 0)
     w23, _, before = _interp(b, buf, n, 1, p)
     s2 = _axpy(h / 2, k1, state)
-    k2 = rhs(layout, params, b, s2, _finish(b, w23, -s2["chi"] @ K.T, before))
+    v2 = -s2["chi"] @ K.T
+    w2 = _finish(b, jnp.where((n == 0) & (s2q > 0), v_n + s2q * m_n, w23), v2, before)
+    w2 = jnp.where(arrive, W2, w2)
+    k2 = rhs(layout, params, b, s2, w2)
     s3 = _axpy(h / 2, k2, state)
-    k3 = rhs(layout, params, b, s3, _finish(b, w23, -s3["chi"] @ K.T, before))
+    v3 = -s3["chi"] @ K.T
+    d2 = 2 * (v3 - v_n)                 # h v'(s2) = -h K k2_chi
+    w3 = _finish(b, w23, v3, before)
+    w3 = jnp.where(arrive, W3, jnp.where(first, 6 * _first_moments(beta, v_n, m_n, d2 - m_n)[1]
+                                         - w2, w3))
+    k3 = rhs(layout, params, b, s3, w3)
     s4 = _axpy(h, k3, state)
+    v4 = -s4["chi"] @ K.T
+    d3 = v4 - v_n                       # h v'(s3) = -h K k3_chi
     w4, _, before = _interp(b, buf, n, 2, p)
-    k4 = rhs(layout, params, b, s4, _finish(b, w4, -s4["chi"] @ K.T, before))
+    w4 = _finish(b, w4, v4, before)
+    mu0 = _first_moments(beta, v_n, m_n, 0.5 * (d2 + d3) - m_n)[0]
+    w4 = jnp.where(arrive, W4, jnp.where(first, 6 * mu0 - 2 * w2 - 2 * w3, w4))
+    k4 = rhs(layout, params, b, s4, w4)
     new = jax.tree_util.tree_map(lambda y, a, bb, c, d: y + (h / 6) * (a + 2 * bb + 2 * c + d),
                                  state, k1, k2, k3, k4)
     return new, buf

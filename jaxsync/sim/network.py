@@ -154,11 +154,39 @@ class Packed:
     n_agents: list = field(default_factory=list)  # per sample: N
 
 
-def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray):
-    """Per agent and RK4 stage c in (0, 1/2, 1): base offset b (interval [n+b, n+b+1] of
-    the step grid), local coordinate u in [0, 2) and flags (exact: tau = 0; birkhoff: stage
-    1 with 0 < tau <= dt, see integrate.py). Delays that are integer multiples of dt up to
-    1e-9 relative are snapped to the grid, so 0.3 / 0.01 gives exactly 30 steps."""
+def _arrival_weights(beta: np.ndarray) -> np.ndarray:
+    """(..., 3, 4) weights of the arrival step's stage inputs (integrate.py).
+
+    With the arrival at t_n + (1 - beta) h, the delayed input on the step is
+    w(t_n + theta h) = P(theta - 1 + beta) for theta >= 1 - beta and 0 before, P the cubic
+    Hermite of v on its first interval [0, h] in monomial form, coefficients
+    c = T (v(0), h v'(0), v(h), h v'(h)). Its moments
+    mu_k = int_0^1 (1 - theta)^k / k! w dtheta = sum_j c_j j! beta^(k+j+1) / (k+j+1)! (k = 0, 1, 2)
+    fix the stage inputs (w_2, w_3, w_4) = G mu, w_1 = 0, so that RK4 integrates the
+    input's first three moments exactly (RK4's update depends on its stage inputs through
+    q_0 = (w_1 + 2 w_2 + 2 w_3 + w_4) / 6, q_1 = (w_1 + w_2 + w_3) / 6, q_2 = (w_1 + w_2) / 12).
+    """
+    T = np.array([[1., 0, 0, 0], [0, 1, 0, 0], [-3, -2, 3, -1], [2, 1, -2, 1]])
+    G = np.array([[0., 0, 12], [0, 6, -12], [6, -12, 0]])
+    fact = [math.factorial(k) for k in range(8)]
+    b = np.asarray(beta, float)[..., None, None]
+    k = np.arange(3)[:, None]
+    j = np.arange(4)[None, :]
+    Mb = np.array(fact)[j] * b ** (k + j + 1) / np.array(fact)[k + j + 1]   # (..., 3, 4)
+    return G @ Mb @ T
+
+
+def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray) -> dict:
+    """Per agent, the history look-up of integrate.rk4_step.
+
+    For each RK4 stage abscissa c in (0, 1/2, 1): ``base`` (the interval [n+b, n+b+1] of
+    the step grid holding t_n + c h - tau) and ``u`` (local coordinate in [0, 2)); flags
+    ``exact`` (tau = 0) and ``birk`` (stage 1 with 0 < tau <= dt); ``ahead`` (N, 3): the
+    query's offset past t_n in steps where it lies inside the current step, else 0 (used
+    by the first step); ``arrive``: the step n with t_n < tau < t_{n+1}, n >= 1 (-1 where
+    there is none: tau < dt, or tau on the grid) and ``arrive_w`` (N, 3, 4) its stage-input
+    weights (:func:`_arrival_weights`). Delays that are integer multiples of dt up to 1e-9
+    relative are snapped to the grid, so 0.3 / 0.01 gives exactly 30 steps."""
     r = delays / dt
     snap = np.abs(r - np.round(r)) < 1e-9 * np.maximum(1.0, r)
     r = np.where(snap, np.round(r), r)
@@ -169,9 +197,17 @@ def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray):
         b = np.minimum(off, -1.0)
         base.append(b)
         u.append(q - b)
+    base, u = np.stack(base, -1), np.stack(u, -1)
     exact = (delays == 0) & valid
-    birk = (base[0] == -1) & ~exact
-    return (np.stack(base, -1).astype(np.int32), np.stack(u, -1), exact, birk)
+    birk = (base[..., 0] == -1) & ~exact
+    ahead = np.where((base == -1) & (u > 1) & (delays > 0)[..., None] & valid[..., None],
+                     u - 1.0, 0.0)
+    n_arr = np.ceil(r) - 1.0
+    arrives = (r > 1) & ~snap & valid
+    beta = np.where(arrives, 1.0 - (r - n_arr), 0.0)
+    return {"base": base.astype(np.int32), "u": u, "exact": exact, "birk": birk,
+            "ahead": ahead, "arrive": np.where(arrives, n_arr, -1).astype(np.int32),
+            "arrive_w": _arrival_weights(beta)}
 
 
 def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None,
@@ -250,13 +286,12 @@ def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None
         wgt[b, :len(e)] = a[srt]
         deg[b, slot] = d_in
         order_all.append(slot)
-    base, u, exact, birk = delay_table(tau, h, valid)
+    table = delay_table(tau, h, valid)
     disc_tau = np.round(tau).astype(np.int32)
     params = {"A": m0.A, "B": m0.B, "C": m0.C, "F": m0.F, "K": m0.K,
               "Ak": tuple(tm[k][0] for k in names), "Bk": tuple(tm[k][1] for k in names),
               "Ck": tuple(tm[k][2] for k in names)}
     batch = {"x0": tuple(x0), "xhat0": xhat0, "chi0": chi0, "valid": valid, "src": src,
-             "dst": dst, "w": wgt, "deg": deg, "base": base, "u": u, "exact": exact,
-             "birk": birk, "tau_steps": disc_tau}
+             "dst": dst, "w": wgt, "deg": deg, **table, "tau_steps": disc_tau}
     return Packed(layout=layout, params=params, batch=batch, order=order_all,
                   n_agents=[m.N for m in models])
