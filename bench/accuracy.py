@@ -18,6 +18,8 @@ Error = max over the output grid (every 0.5 s by default), agents and components
 (rtol, atol = rtol / 100); matched accuracy is jitcdde's wall time interpolated (log-log,
 between the two tolerances that bracket it) at jaxsync's float64 error at dt = 0.01; the
 loosest tolerance at least as accurate and the nearest in error are recorded too.
+jaxsync float64 is timed before and again after the other contenders (the machine's speed
+drifts over a run of many minutes); its wall time is the median of both sets.
 
 Writes bench/results/accuracy_N<N>_T<T>.json.
 """
@@ -251,8 +253,8 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="a model.json")
     ap.add_argument("--dt", type=float, nargs="+", default=[0.02, 0.01, 0.005])
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--jitcdde-rtol", type=float, nargs="+", default=[1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7])
-    ap.add_argument("--jitcdde-budget", type=float, default=600.0,
+    ap.add_argument("--jitcdde-rtol", type=float, nargs="+", default=[1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8])
+    ap.add_argument("--jitcdde-budget", type=float, default=900.0,
                     help="seconds for jitcdde's compile and solves together")
     ap.add_argument("--jitcdde-omp", action="store_true", help="compile jitcdde with OpenMP")
     ap.add_argument("--jitcdde-anchor-helpers", action=argparse.BooleanOptionalAction,
@@ -284,6 +286,11 @@ def main() -> None:
         yref, rec["reference"] = cached_reference(mj, T, t_out, args.fresh_reference)
         rec["reference"]["solver"] = ("tests/reference.py simulate_reference_continuous, "
                                       "DOP853, rtol 1e-11, atol 1e-13, breakpoint_order 1")
+        # the check of the jaxsync-fine reference used where this one is too slow
+        yfine, info = fine_reference(m, T, t_out)
+        rec["reference"]["jaxsync_fine_check"] = {
+            "solver": info["solver"], "estimated_max_abs_error": info["estimated_max_abs_error"],
+            **errors(yfine, yref)}
     rec["reference"]["max_abs_y"] = float(np.max(np.abs(yref)))
     print(f"N = {m.N}, T = {T}: reference {rec['reference']}", flush=True)
 
@@ -333,11 +340,28 @@ def main() -> None:
                          helpers=args.jitcdde_anchor_helpers)
     rec["contenders"].append(jit)
 
+    # the machine's speed drifts over a run this long: time jaxsync float64 again after
+    # the other contenders and use the median of both sets (before and after)
+    for c in rec["contenders"]:
+        if c.get("contender") == "jaxsync" and c["dtype"] == "float64":
+            again = jaxsync_point(m, T, c["dt"], t_out, yref, "float64", args.repeats)
+            c["wall_s_before"], c["wall_s_after"] = c["wall_s"], again["wall_s"]
+            c["wall_s"] = c["wall_s_before"] + c["wall_s_after"]
+            c["wall_median_s"] = median(c["wall_s"])
+            c["agent_steps_per_s"] = m.N * round(T / c["dt"]) / c["wall_median_s"]
+            c["load"] = c["load"] + again["load"]
+            print(f"  jaxsync float64 dt {c['dt']} again: {median(again['wall_s']):.3g} s; "
+                  f"median of both {c['wall_median_s']:.3g} s", flush=True)
+
     summary = {"jaxsync_float64_dt0.01": {"wall_s": jx["wall_median_s"],
                                           "max_abs_error": jx["max_abs_error"],
                                           "compile_plus_first_run_s":
                                               jx["compile_plus_first_run_s"]}}
     summary.update(match(jit, jx))
+    summary["by_dt"] = {str(c["dt"]): {"wall_s": c["wall_median_s"],
+                                       "max_abs_error": c["max_abs_error"], **match(jit, c)}
+                        for c in rec["contenders"]
+                        if c.get("contender") == "jaxsync" and c["dtype"] == "float64"}
     for c in rec["contenders"]:
         if c.get("contender", "").startswith("numpy_rk4"):
             summary["speedup_jaxsync_over_numpy_rk4"] = c["wall_s"] / jx["wall_median_s"]

@@ -1,15 +1,18 @@
-"""What limits jaxsync's accuracy at N = 100 (issue 7 analysis): delays below a few steps,
-and the delayed inputs' arrivals inside RK4 steps.
+"""Does jaxsync's accuracy at N = 100 depend on where the delays fall on the step grid
+(issue 7 analysis): delays below a few steps, and arrivals inside RK4 steps.
 
     python bench/arrival_order.py [--N 100] [--T 20]
 
 The paper's agent mix of bench/accuracy.py, integrated at dt = 0.02, 0.01, 0.005, each
 error against jaxsync at dt = 0.01 / 16: with the random delays U[0, 0.6]; with the
-delays below 0.03 moved up by 0.0313 (no delay below three steps at dt = 0.01, whose
-stage values the step extrapolates from the last step's Hermite cubic; arrivals t = tau_i
-still inside steps, where w_i = 0 before tau_i has a kink); and with the delays rounded to
-the 0.02 grid (every arrival on a step boundary of all three steps; the smallest become 0
-or 0.02).
+delays below 0.03 moved up by 0.0313 (no delay below three steps at dt = 0.01; arrivals
+t = tau_i still inside steps); and with the delays rounded to the 0.02 grid (every
+arrival on a step boundary of all three steps; the smallest become 0 or 0.02).
+
+Before the step treated the first step and the arrival steps apart (integrate.py's
+module docstring) the first case converged with order 3 (errors 3.1e-5, 3.7e-6,
+4.3e-7), the second with order 3.7 (6.9e-6, 5.1e-7, 4.1e-8) and the third with order 4
+(5.8e-6, 2.8e-7, 1.5e-8): one agent with tau = 0.00018 made 7x of the error at dt = 0.01.
 Writes bench/results/arrival_order.json.
 """
 

@@ -157,7 +157,8 @@ def machine() -> dict:
     info = {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "jax": jax.__version__,
             "numpy": np.__version__, "scipy": scipy.__version__,
-            "devices": [str(d) for d in jax.devices()], "load_at_start": load()}
+            "devices": [str(d) for d in jax.devices()], "load_at_start": load(),
+            "cpu_affinity": sorted(os.sched_getaffinity(0))}
     try:
         import jitcdde
         info["jitcdde"] = getattr(jitcdde, "__version__", None) or _dist_version("jitcdde")

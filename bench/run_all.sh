@@ -11,9 +11,11 @@ $PY bench/throughput.py --N 100000 --steps 100 --numpy-steps 10 --repeats 3
 $PY bench/graph_coupling.py                  # the graph sum alone, four formulations
 $PY bench/rows_layout.py --N 2000 20000      # an alternative step layout vs the shipped one
 $PY bench/profile_step.py                    # the XLA CPU profile of one step
-$PY bench/accuracy.py --reference jaxsync-fine   # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy (the independent reference: drop the flag, ~1.5 h)
-$PY bench/accuracy.py --N 10 --T 20          # small network, adds ddeint
-$PY bench/arrival_order.py                   # order 3 from arrivals inside steps, 4 on the grid
+# every contender on one core (jitcdde is single-threaded; unpinned, jaxsync's threads
+# migrating between the 2 cores made it 2x slower on 2026-12-16)
+taskset -c 1 $PY bench/accuracy.py --reference jaxsync-fine   # N = 100, T = 20: jaxsync vs jitcdde, NumPy, SciPy (the independent reference: drop the flag, ~1.5 h)
+taskset -c 1 $PY bench/accuracy.py --N 10 --T 20          # small network, adds ddeint
+$PY bench/arrival_order.py                   # the order with sub-step delays and arrivals inside steps vs on the grid
 $PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
 $PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidth ceilings
 $PY bench/montecarlo.py                      # batch of 1024 x N = 50 vs one at a time, study

@@ -72,6 +72,29 @@ def accuracy(name):
                     f"{g(it['wall_s'])} s (log-log interpolation between rtol "
                     f"{it['between_rtol'][0]:.0e} and {it['between_rtol'][1]:.0e}), jaxsync "
                     f"{g(w0)} s: **{g(s['speedup_at_equal_error'], '.3g')}x**.")
+    for dt, b in s.get("by_dt", {}).items():
+        if float(dt) == 0.01:
+            continue
+        if "speedup_at_equal_error" in b:
+            it = b["jitcdde_interpolated_at_jaxsync_error"]
+            rows.append(f"jaxsync at dt = {dt} ({g(b['wall_s'])} s, error "
+                        f"{g(b['max_abs_error'], '.2e')}): {g(b['speedup_at_equal_error'], '.3g')}x "
+                        f"jitcdde at equal error ({g(it['wall_s'])} s, between rtol "
+                        f"{it['between_rtol'][0]:.0e} and {it['between_rtol'][1]:.0e}).")
+        elif "jitcdde_nearest_error" in b:
+            nb = b["jitcdde_nearest_error"]
+            rows.append(f"jaxsync at dt = {dt} ({g(b['wall_s'])} s, error "
+                        f"{g(b['max_abs_error'], '.2e')}): {g(b['speedup_over_jitcdde_nearest_error'], '.3g')}x "
+                        f"jitcdde at the nearest error (rtol {nb['rtol']:.0e}: {g(nb['wall_s'])} s, "
+                        f"error {g(nb['max_abs_error'], '.2e')}; no tolerance brackets it).")
+    chk = ref.get("jaxsync_fine_check")
+    if chk:
+        rows.append(f"Check of the jaxsync-fine reference used at N = 100 ({chk['solver']}): "
+                    f"{g(chk['max_abs_error'], '.2e')} from this reference (its Richardson "
+                    f"estimate: {g(chk['estimated_max_abs_error'], '.2e')}).")
+    aff = rec.get("machine", {}).get("cpu_affinity")
+    if aff and len(aff) == 1:
+        rows.append(f"Every contender ran on one core (CPU {aff[0]}, `taskset`).")
     return "\n".join(rows)
 
 
