@@ -5,8 +5,11 @@ states) matrix and uses small dense matrix products. Here the same step (same RK
 Hermite history, same graph sum) is written "by rows": every state component is a 1-D
 array over the agents and every matrix product is unrolled into scalar multiply-adds with
 the zero coefficients of the (very sparse) compensated agents skipped at trace time, so
-XLA fuses each stage into a few loops. The result is checked against the shipped
-rk4_step (max difference after the run) and both are timed side by side:
+XLA fuses each stage into a few loops. It is the step as shipped until 2026-12-16, before
+the first step and the arrival steps were treated apart (integrate.py): the recorded
+max difference after the run against the shipped rk4_step is that change (O(1e-6) at
+dt = 0.01), no longer rounding; the layout's cost is what this script measures, and the
+special steps add 5% to the shipped step at N = 2,000. Both are timed side by side:
 
     python bench/rows_layout.py [--N 2000 100000] [--steps 500]
 

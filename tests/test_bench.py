@@ -42,9 +42,13 @@ def test_numpy_contender_is_the_same_algorithm(bench):
     m = common.paper_model(30, seed=3)
     # every branch of the step: tau = 0, arrivals inside the first step (before and
     # after its midpoint), on a step's end, and inside later steps (the rest)
+    # (non-zero protocol initial states, so that the left limit at an on-grid arrival
+    # differs from v(0))
     d = m.delays.copy()
     d[:4] = (0.0, 0.0031, 0.0077, 0.05)
-    m = dataclasses.replace(m, delays=d)
+    rng = np.random.default_rng(5)
+    m = dataclasses.replace(m, delays=d, xhat0=rng.uniform(-1, 1, m.xhat0.shape),
+                            chi0=rng.uniform(-1, 1, m.chi0.shape))
     h, steps, stride = 0.01, 120, 20
     sim = throughput.NumpyRK4(m, h)
     y_rec = sim.run(steps, stride)

@@ -103,6 +103,21 @@ def test_nonzero_protocol_initial_states_converge_with_order_2(case2):
         assert np.all(orders >= 1.8), (delays, errs, orders)
 
 
+def test_delay_below_snap_tolerance_is_zero(case2):
+    """A delay that snaps to 0 (1e-14 < 1e-9 dt) is simulated as tau = 0, also with non-zero
+    protocol initial states (it took the first-step arrival branch with w_1 = v(0))."""
+    s, d = case2
+    base = np.array([0.0, 0.003, 0.2, 0.3456, 0.6])
+    runs = []
+    for tau0 in (0.0, 1e-14):
+        m = assemble(d, s.network.agents, s.network.edges, np.r_[tau0, base[1:]], seed=3)
+        m = dataclasses.replace(m, xhat0=np.full(m.xhat0.shape, 0.3),
+                                chi0=np.full(m.chi0.shape, -0.2))
+        runs.append(run_batch(pack([m], 0.01), 1.0, 0.01, points=11).y[0])
+    scale = np.max(np.abs(runs[0]))
+    assert np.max(np.abs(runs[0] - runs[1])) <= 1e-12 * scale
+
+
 def test_arrival_weights_integrate_the_piecewise_input():
     """network._arrival_weights against quadrature: with w_1 = 0 and (w_2, w_3, w_4) from
     the weights, RK4's input moments q_0, q_1, q_2 equal int_0^1 (1 - theta)^k / k! w of

@@ -17,13 +17,16 @@ w_i is not smooth at its arrival t = tau_i. Where an RK4 step would straddle eit
 it is treated apart (bench/arrival_order.py measures what each costs; tests/test_sim.py
 the order):
 
-- *Arrival inside a step* (t_n < tau_i < t_{n+1}, tau_i off the grid): w_i jumps there
-  (or, with zero protocol initial states, its second derivative does), which costs RK4 an
-  O(h^3) local error per agent. For n >= 1 the stage inputs w_2, w_3, w_4 (w_1 = 0) are
-  set so that RK4 integrates the first three moments of the piecewise input (0, then the
-  Hermite cubic of v_i on [0, h]) exactly, weights in network._arrival_weights; for the
-  linear closed loop the step's error is O(h^5) again. For n = 0 (0 < tau < h) v_i on
-  the step is not known yet: w_2 is its Taylor line v(0) + s h v'(0) (s = 1/2 - tau/h),
+- *Arrival inside a step* (t_n < tau_i < t_{n+1}, tau_i off the grid): with zero
+  protocol initial states w_i's second derivative jumps there, which costs RK4 an O(h^3)
+  local error per agent (with non-zero ones w_i itself jumps: O(h)). For n >= 1 the
+  stage inputs w_2, w_3, w_4 (w_1 = 0) are set so that RK4 integrates the first three
+  moments of the piecewise input (0, then the Hermite cubic of v_i on [0, h]) exactly,
+  weights in network._arrival_weights; for the linear closed loop the kink then adds
+  O(h^6) to the step's usual O(h^5) error, a jump O(h^4) (the fourth moment is not
+  matched). For
+  n = 0 (0 < tau < h) v_i on the step is not known yet: w_2 is its Taylor line
+  v(0) + s h v'(0) (s = 1/2 - tau/h; 0 for tau >= h/2, whose query precedes the arrival),
   w_3 and w_4 match the moments mu_1, mu_0 of the quadratic through v(0), v'(0) and the
   estimate d of v'(h/2) from the earlier stages (d_2 at stage 3, (d_2 + d_3)/2 at stage 4;
   their O(h^2) errors cancel in the mean), so the extrapolation of the zero prehistory is
@@ -89,7 +92,8 @@ def _hermite(u, v0, m0, v1, m1):
 
 def _interp(b, buf, n, ci: int, p: int):
     """Hermite value of the history at stage abscissa index ci (0: c=0, 1: c=1/2, 2: c=1),
-    the slot data g0 of the interval start, and the mask of queries before t = 0.
+    the slot data g0 of the interval start, and the mask of queries before t = 0 (at
+    c = 1 also at t = 0: the left limit).
 
     ``buf[k % L, i] = (v_i(t_k), h v_i'(t_k))``: one gather per interval end.
     """

@@ -163,8 +163,9 @@ def _arrival_weights(beta: np.ndarray) -> np.ndarray:
     c = T (v(0), h v'(0), v(h), h v'(h)). Its moments
     mu_k = int_0^1 (1 - theta)^k / k! w dtheta = sum_j c_j j! beta^(k+j+1) / (k+j+1)! (k = 0, 1, 2)
     fix the stage inputs (w_2, w_3, w_4) = G mu, w_1 = 0, so that RK4 integrates the
-    input's first three moments exactly (RK4's update depends on its stage inputs through
-    q_0 = (w_1 + 2 w_2 + 2 w_3 + w_4) / 6, q_1 = (w_1 + w_2 + w_3) / 6, q_2 = (w_1 + w_2) / 12).
+    input's first three moments exactly (for a linear system RK4's update depends on its
+    stage inputs through q_0 = (w_1 + 2 w_2 + 2 w_3 + w_4) / 6, q_1 = (w_1 + w_2 + w_3) / 6,
+    q_2 = (w_1 + w_2) / 12 and q_3 = w_1 / 24, multiplying h (hM)^k; q_3 stays 0).
     """
     T = np.array([[1., 0, 0, 0], [0, 1, 0, 0], [-3, -2, 3, -1], [2, 1, -2, 1]])
     G = np.array([[0., 0, 12], [0, 6, -12], [6, -12, 0]])
@@ -181,11 +182,11 @@ def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray) -> dict:
 
     For each RK4 stage abscissa c in (0, 1/2, 1): ``base`` (the interval [n+b, n+b+1] of
     the step grid holding t_n + c h - tau) and ``u`` (local coordinate in [0, 2)); flags
-    ``exact`` (tau = 0) and ``birk`` (stage 1 with 0 < tau <= dt); ``ahead`` (N, 3): the
-    query's offset past t_n in steps where it lies inside the current step, else 0 (used
-    by the first step); ``arrive``: the step n with t_n < tau < t_{n+1}, n >= 1 (-1 where
-    there is none: tau < dt, or tau on the grid) and ``arrive_w`` (N, 3, 4) its stage-input
-    weights (:func:`_arrival_weights`). Delays that are integer multiples of dt up to 1e-9
+    ``exact`` (tau = 0) and ``birk`` (stage 1 with 0 < tau <= dt); ``ahead`` (..., N, 3):
+    the query's offset past t_n in steps where it lies inside the current step, else 0
+    (used by the first step); ``arrive``: the step n with t_n < tau < t_{n+1}, n >= 1 (-1
+    where there is none: tau < dt, tau on the grid, or a padded agent) and ``arrive_w``
+    (..., N, 3, 4) its stage-input weights (:func:`_arrival_weights`). Delays that are integer multiples of dt up to 1e-9
     relative are snapped to the grid, so 0.3 / 0.01 gives exactly 30 steps."""
     r = delays / dt
     snap = np.abs(r - np.round(r)) < 1e-9 * np.maximum(1.0, r)
@@ -198,9 +199,10 @@ def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray) -> dict:
         base.append(b)
         u.append(q - b)
     base, u = np.stack(base, -1), np.stack(u, -1)
-    exact = (delays == 0) & valid
+    # a delay that snaps to 0 (below 1e-9 dt) is 0: the stage's own value
+    exact = (r == 0) & valid
     birk = (base[..., 0] == -1) & ~exact
-    ahead = np.where((base == -1) & (u > 1) & (delays > 0)[..., None] & valid[..., None],
+    ahead = np.where((base == -1) & (u > 1) & (r > 0)[..., None] & valid[..., None],
                      u - 1.0, 0.0)
     n_arr = np.ceil(r) - 1.0
     arrives = (r > 1) & ~snap & valid
