@@ -6,6 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python}
 $PY bench/throughput.py --N 2000             # one network vs the NumPy loop
+taskset -c 1 $PY bench/throughput.py --N 2000 --out bench/results/throughput_N2000_pinned.json   # the same on one core
 $PY bench/throughput.py --N 2000 --batch 2 --devices 2   # both cores
 $PY bench/throughput.py --N 100000 --steps 100 --numpy-steps 10 --repeats 3
 $PY bench/graph_coupling.py                  # the graph sum alone, four formulations

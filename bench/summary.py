@@ -177,7 +177,9 @@ def throughput():
                   "max abs y difference")
     for p in sorted(RES.glob("throughput_N*.json")):
         r = json.loads(p.read_text())
-        out.append(f"| {r['N']:,} | {r.get('batch', 1)} x {r.get('devices', 1)} | "
+        aff = r.get("machine", {}).get("cpu_affinity")
+        pin = f" (pinned to CPU {aff[0]})" if aff and len(aff) == 1 else ""
+        out.append(f"| {r['N']:,} | {r.get('batch', 1)} x {r.get('devices', 1)}{pin} | "
                    f"{g(r['jax_agent_steps_per_s'])} | {g(r['numpy_agent_steps_per_s'])} | "
                    f"{g(r['ratio_jax_over_numpy'], '.2g')}x | "
                    f"{g(r['jax_compile_plus_first_run_s'], '.2g')} | "

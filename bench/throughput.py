@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -209,7 +210,8 @@ def main() -> None:
            "max_abs_difference_jax_vs_numpy": agree,
            "machine": {"platform": platform.platform(), "processor": platform.processor(),
                        "python": platform.python_version(),
-                       "devices": [str(dv) for dv in jax.devices()]}}
+                       "devices": [str(dv) for dv in jax.devices()],
+                       "cpu_affinity": sorted(os.sched_getaffinity(0))}}
     tag = "" if args.batch == 1 and args.devices == 1 else f"_B{args.batch}_dev{args.devices}"
     out = Path(args.out or HERE / "results" / f"throughput_N{args.N}{tag}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
