@@ -20,6 +20,24 @@ def g(v, f=".3g"):
     return "-" if v is None else format(v, f)
 
 
+def _matched_line(dt: str, b: dict) -> str:
+    """jaxsync at one step against jitcdde at equal error (bold for dt = 0.01, the goal's
+    comparison), or at the nearest error where no two tolerances bracket it."""
+    head = f"jaxsync at dt = {dt} ({g(b['wall_s'])} s, error {g(b['max_abs_error'], '.2e')}): "
+    if "speedup_at_equal_error" in b:
+        it = b["jitcdde_interpolated_at_jaxsync_error"]
+        x = f"{g(b['speedup_at_equal_error'], '.3g')}x"
+        return (head + (f"**{x}**" if float(dt) == 0.01 else x) + " jitcdde at equal error "
+                f"({g(it['wall_s'])} s, log-log interpolation between rtol "
+                f"{it['between_rtol'][0]:.0e} and {it['between_rtol'][1]:.0e}).")
+    if "jitcdde_nearest_error" in b:
+        nb = b["jitcdde_nearest_error"]
+        return (head + f"{g(b['speedup_over_jitcdde_nearest_error'], '.3g')}x jitcdde at the "
+                f"nearest error (rtol {nb['rtol']:.0e}: {g(nb['wall_s'])} s, error "
+                f"{g(nb['max_abs_error'], '.2e')}; no tolerance brackets it).")
+    return head + "no jitcdde point to compare."
+
+
 def accuracy(name):
     rec = _j(name)
     if not rec:
@@ -66,27 +84,9 @@ def accuracy(name):
                 f"max |y_ref| = {g(ref['max_abs_y'], '.3g')}; N = {rec['N']}, "
                 f"{rec['edges']} edges, T = {rec['T']:g}, error over {rec['output_times']} "
                 f"output times.")
-    if "jitcdde_interpolated_at_jaxsync_error" in s:
-        it = s["jitcdde_interpolated_at_jaxsync_error"]
-        rows.append(f"At equal error ({g(jx['max_abs_error'], '.2e')}): jitcdde "
-                    f"{g(it['wall_s'])} s (log-log interpolation between rtol "
-                    f"{it['between_rtol'][0]:.0e} and {it['between_rtol'][1]:.0e}), jaxsync "
-                    f"{g(w0)} s: **{g(s['speedup_at_equal_error'], '.3g')}x**.")
-    for dt, b in s.get("by_dt", {}).items():
-        if float(dt) == 0.01:
-            continue
-        if "speedup_at_equal_error" in b:
-            it = b["jitcdde_interpolated_at_jaxsync_error"]
-            rows.append(f"jaxsync at dt = {dt} ({g(b['wall_s'])} s, error "
-                        f"{g(b['max_abs_error'], '.2e')}): {g(b['speedup_at_equal_error'], '.3g')}x "
-                        f"jitcdde at equal error ({g(it['wall_s'])} s, between rtol "
-                        f"{it['between_rtol'][0]:.0e} and {it['between_rtol'][1]:.0e}).")
-        elif "jitcdde_nearest_error" in b:
-            nb = b["jitcdde_nearest_error"]
-            rows.append(f"jaxsync at dt = {dt} ({g(b['wall_s'])} s, error "
-                        f"{g(b['max_abs_error'], '.2e')}): {g(b['speedup_over_jitcdde_nearest_error'], '.3g')}x "
-                        f"jitcdde at the nearest error (rtol {nb['rtol']:.0e}: {g(nb['wall_s'])} s, "
-                        f"error {g(nb['max_abs_error'], '.2e')}; no tolerance brackets it).")
+    # one line per jaxsync step (records before by_dt: dt = 0.01 only, from the summary)
+    by_dt = s.get("by_dt") or {"0.01": {"wall_s": w0, "max_abs_error": jx["max_abs_error"], **s}}
+    rows += [_matched_line(dt, b) for dt, b in by_dt.items()]
     chk = ref.get("jaxsync_fine_check")
     if chk:
         rows.append(f"Check of the jaxsync-fine reference used at N = 100 ({chk['solver']}): "
