@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from . import kernel
 from .integrate import discrete_step, outputs, rk4_step
 from .metrics import state_size, sync_error
 from .network import Layout, Packed
@@ -54,12 +55,31 @@ def _init_carry(layout: Layout, b, dtype):
     return state
 
 
+def _kernel_steps(target: str, n_dev: int, h: float, b, state, buf, n, steps):
+    """``steps`` steps from step n by the compiled kernel (kernel.py), each device running
+    its own shard of the batch (``shard_map``: XLA cannot partition a foreign call)."""
+    keys = ("base", "hw", "flag", "u", "arrive", "arrive_w", "src", "dst", "w", "deg")
+    bk = {k: b[k] for k in keys}
+
+    def f(bk, state, buf, n, steps):
+        return kernel.kernel_steps(target, bk, state, buf, n, steps, h)
+
+    if n_dev <= 1:
+        return f(bk, state, buf, n, steps)
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("batch",))
+    P, R = PartitionSpec("batch"), PartitionSpec()
+    return jax.shard_map(f, mesh=mesh, in_specs=(P, P, P, R, R), out_specs=(P, P),
+                         check_vma=False)(bk, state, buf, n, steps)
+
+
 def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
-           params, b, carry):
+           params, b, carry, target: str | None = None, n_dev: int = 1):
     """Advance every sample by n_out * stride steps, recording every stride steps.
 
     The step counter n is shared by the batch (it is not vmapped), so the ring-buffer
-    writes are in-place dynamic-update-slices rather than batched scatters.
+    writes are in-place dynamic-update-slices rather than batched scatters. With a
+    compiled kernel ``target`` (continuous time), steps 0 and 1 run in JAX and every later
+    step in the kernel.
     """
     TRACE_COUNT["chunk"] += 1
     discrete = layout.time == "discrete"
@@ -78,9 +98,23 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
         state, buf = vstep(b, state, buf, n)
         return (state, buf, n + 1), None
 
+    def jax_steps(state, buf, n):
+        (state, buf, _), _ = jax.lax.scan(one_step, (state, buf, n), None, length=stride)
+        return state, buf
+
+    use_kernel = target is not None and not discrete
+
     def one_out(c, _):
         state, buf, n, last_bad, div, e0, size0 = c
-        (state, buf, n), _ = jax.lax.scan(one_step, (state, buf, n), None, length=stride)
+        if use_kernel:
+            # steps 0 and 1 (the first-step treatments) in JAX, the rest in the kernel
+            k = jnp.clip(2 - n, 0, stride)
+            state, buf = jax.lax.fori_loop(
+                0, k, lambda j, sb: vstep(b, sb[0], sb[1], n + j), (state, buf))
+            state, buf = _kernel_steps(target, n_dev, h, b, state, buf, n + k, stride - k)
+        else:
+            state, buf = jax_steps(state, buf, n)
+        n = n + stride
         size = jax.vmap(state_size)(state)
         div = div | ~jnp.isfinite(size) | (size > GROWTH * jnp.maximum(size0, 1.0))
         # a diverged sample is frozen at zero so it stays finite; its flag tells
@@ -99,9 +133,10 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
     return carry, tuple(jnp.swapaxes(r, 0, 1) for r in rec)
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
-def _run_chunk(layout, stride, n_out, record_y, h, params, batch, carry):
-    return _chunk(layout, stride, n_out, record_y, h, params, batch, carry)
+@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 8, 9))
+def _run_chunk(layout, stride, n_out, record_y, h, params, batch, carry, target=None,
+               n_dev=1):
+    return _chunk(layout, stride, n_out, record_y, h, params, batch, carry, target, n_dev)
 
 
 def divisor_stride(n_steps: int, points: int) -> int:
@@ -179,11 +214,29 @@ def advance(layout: Layout, stride: int, n_out: int, h: float, params, b, carry,
     return _chunk(layout, stride, n_out, record_y, h, params, b, carry)
 
 
+def _kernel_target(packed: Packed, kernel_mode: str | None) -> str | None:
+    """The compiled kernel's FFI target for this batch, or None (JAX step)."""
+    m = kernel.mode() if kernel_mode is None else kernel_mode
+    if m not in ("auto", "jax", "c"):
+        raise ValueError(f"kernel_mode={m!r}: use auto, jax or c")
+    if m == "jax" or packed.layout.time == "discrete":
+        return None
+    if jax.default_backend() != "cpu":
+        if m == "c":
+            raise ValueError("kernel_mode='c': the compiled kernel runs on CPU devices only")
+        return None
+    return kernel.build(packed.params, required=(m == "c"))
+
+
 def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
               chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
-              label: str = "simulate") -> BatchResult:
-    """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk."""
+              label: str = "simulate", kernel_mode: str | None = None) -> BatchResult:
+    """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk.
+
+    ``kernel_mode`` (default: ``$JAXSYNC_KERNEL``, else ``auto``): ``auto`` runs the regular
+    continuous-time steps in the compiled CPU kernel (kernel.py) where it builds, ``jax``
+    never, ``c`` always (an error where it cannot be built)."""
     layout = packed.layout
     S = len(packed.n_agents)
     discrete = layout.time == "discrete"
@@ -196,6 +249,8 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     per = max(d for d in range(1, min(K, max(1, chunk_outputs)) + 1) if K % d == 0)
     n_chunks = K // per
     params, b, carry = prepare(packed, tol=tol, dtype=dtype, shard=shard)
+    target = _kernel_target(packed, kernel_mode)
+    n_dev = n_devices(S, shard)
     p = params["C"].shape[0]
     e0 = carry[5]
     y0 = jax.vmap(lambda x: outputs(layout, params, x))(carry[0]["x"])
@@ -204,7 +259,8 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     done = 0
     for c in range(n_chunks):
         t0 = _time.perf_counter()
-        carry, rec = _run_chunk(layout, stride, per, record_y, h, params, b, carry)
+        carry, rec = _run_chunk(layout, stride, per, record_y, h, params, b, carry, target,
+                                n_dev)
         jax.block_until_ready(carry)
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec[0]))

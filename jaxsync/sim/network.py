@@ -186,7 +186,8 @@ def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray) -> dict:
     the query's offset past t_n in steps where it lies inside the current step, else 0
     (used by the first step); ``arrive``: the step n with t_n < tau < t_{n+1}, n >= 1 (-1
     where there is none: tau < dt, tau on the grid, or a padded agent) and ``arrive_w``
-    (..., N, 3, 4) its stage-input weights (:func:`_arrival_weights`). Delays that are integer multiples of dt up to 1e-9
+    (..., N, 3, 4) its stage-input weights (:func:`_arrival_weights`); ``hw`` and ``flag``
+    (bit 0: exact, bit 1: birk) for kernel.py. Delays that are integer multiples of dt up to 1e-9
     relative are snapped to the grid, so 0.3 / 0.01 gives exactly 30 steps."""
     r = delays / dt
     snap = np.abs(r - np.round(r)) < 1e-9 * np.maximum(1.0, r)
@@ -207,9 +208,19 @@ def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray) -> dict:
     n_arr = np.ceil(r) - 1.0
     arrives = (r > 1) & ~snap & valid
     beta = np.where(arrives, 1.0 - (r - n_arr), 0.0)
+    # for the compiled kernel (kernel.py, steps n >= 2): Hermite weights of
+    # (v0, h v0', v1, h v1') per stage; at stage 1 of 0 < tau <= h the weights of
+    # (v(t_{n-1}), h v'(t_{n-1}), v(t_n), v(t_{n-2})) of integrate.rk4_step's cubic
+    u2, u3 = u * u, u * u * u
+    hw = np.stack([2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2], -1)
+    ub = u[..., 0]
+    hb = np.stack([1 - ub ** 2, ub - ub ** 3, 0.5 * (ub ** 2 + ub ** 3),
+                   0.5 * (ub ** 2 - ub ** 3)], -1)
+    hw[..., 0, :] = np.where(birk[..., None], hb, hw[..., 0, :])
     return {"base": base.astype(np.int32), "u": u, "exact": exact, "birk": birk,
             "ahead": ahead, "arrive": np.where(arrives, n_arr, -1).astype(np.int32),
-            "arrive_w": _arrival_weights(beta)}
+            "arrive_w": _arrival_weights(beta), "hw": hw,
+            "flag": (exact.astype(np.int32) | (birk.astype(np.int32) << 1))}
 
 
 def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None,
@@ -240,7 +251,11 @@ def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None
     slots = tuple(int(v) for v in (counts.max(0) if type_slots is None else type_slots))
     E = int(max(len(m.edges) for m in models)) if n_edges is None else int(n_edges)
     E = max(E, 1)
-    taus = max(float(np.max(m.delays)) for m in models) if tau_max is None else float(tau_max)
+    longest = max(float(np.max(m.delays, initial=0.0)) for m in models)
+    taus = longest if tau_max is None else float(tau_max)
+    if taus < longest:
+        raise ScenarioError(f"pack: tau_max = {taus:g} is below the longest delay "
+                            f"{longest:g} of the batch; give tau_max >= every delay")
     h = 1.0 if time == "discrete" else dt
     buffer_len = int(math.ceil(taus / h - 1e-9)) + 3
     layout = Layout(time=time, type_names=names, type_orders=orders, type_slots=slots,

@@ -1,0 +1,512 @@
+"""A compiled CPU kernel for the RK4 steps n >= 2 of integrate.rk4_step, called from the
+JAX scan through XLA's FFI (``jax.ffi.ffi_call``).
+
+Why: XLA's CPU backend runs one step of N = 2,000 agents as about 220 small kernels whose
+minor dimension is 1 to 8 (BENCHMARKS.md, "Why the throughput goals are missed"), at about
+1.5e6 agent-steps/s; the step itself is about 600 floating-point operations per agent.
+This module writes the *same* step as C++ generated per closed loop: the matrices as
+literals (their zeros skipped: the compensated agents are sparse), per agent type one loop
+over its agents in structure-of-arrays layout that the compiler vectorises, and the graph
+sum as a loop over the receiver-sorted edge list with 8 columns per row. It is compiled
+once per model with the system's C++ compiler (``$CXX``, default ``g++``; cached under
+``$JAXSYNC_CACHE`` or ``~/.cache/jaxsync/kernels`` by a hash of the source, the flags, the
+CPU's feature flags and the JAX version).
+
+What it computes (every sample of a batch, steps n, n+1, ... from n >= 2): classical RK4 on
+`pscp-con` and the compensated agents (MATH.md sections 2, 5), the delayed inputs from the
+ring buffer of (v, h v') as cubic Hermite interpolants (extrapolated for delays below one
+step), stage 1 of 0 < tau <= h from the cubic through v(t_{n-2}), v(t_{n-1}),
+v'(t_{n-1}), v(t_n), tau = 0 from the stage's own value, 0 before the arrival and the
+moment-matched stage inputs of the arrival step (network._arrival_weights): exactly
+integrate.rk4_step for n >= 2, in another order of floating-point operations. Steps 0 and
+1 (the first-step treatments) stay in JAX. tests/test_kernel.py checks the two agree to
+rounding (1e-12 of the outputs' scale; measured about 1e-14).
+
+``run_batch`` uses it for forward simulation on CPU devices (it is not differentiable: the
+tuner's ``advance`` stays pure JAX); ``JAXSYNC_KERNEL=jax`` (or ``kernel_mode='jax'``) turns
+it off, ``=c`` makes a failed build an error instead of a one-time warning and the JAX
+step.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScenarioError
+
+_REGISTERED: dict[str, str] = {}     # source hash -> FFI target name
+_FAILED: dict[str, str] = {}         # source hash -> why the build failed
+_WARNED = {"done": False}
+CALLS = {"traced": 0}                # kernel calls traced (tests check it is used)
+
+
+def mode() -> str:
+    """``JAXSYNC_KERNEL``: ``auto`` (default: use the kernel where it builds), ``jax``
+    (never) or ``c`` (always; a failed build is an error)."""
+    m = os.environ.get("JAXSYNC_KERNEL", "auto").strip().lower() or "auto"
+    if m not in ("auto", "jax", "c"):
+        raise ScenarioError(f"JAXSYNC_KERNEL={m!r}: use auto, jax or c")
+    return m
+
+
+# --------------------------------------------------------------------------- codegen
+
+def _lit(v: float) -> str:
+    return f"T({float(v)!r})"
+
+
+def _affine(lhs: str, terms: list[tuple[np.ndarray, str]], sign: float = 1.0,
+            decl: str = "const T ") -> list[str]:
+    """Lines ``{lhs}{r} = sum_k M_k[r, c] * {vec_k}{c}`` (zeros skipped) for every row r:
+    straight-line code on scalars named by prefix and index (x3, dh0, ...)."""
+    rows = terms[0][0].shape[0]
+    out = []
+    for r in range(rows):
+        parts = []
+        for M, vec in terms:
+            for c in range(M.shape[1]):
+                a = sign * float(M[r, c])
+                if a == 1.0:
+                    parts.append(f"{vec}{c}")
+                elif a == -1.0:
+                    parts.append(f"-{vec}{c}")
+                elif a != 0.0:
+                    parts.append(f"{_lit(a)} * {vec}{c}")
+        out.append(f"    {decl}{lhs}{r} = {' + '.join(parts) if parts else 'T(0)'};")
+    return out
+
+
+def _next_inputs(Ck: np.ndarray, K: np.ndarray, n: int, q: int, py: int, xv: str,
+                 cv: str) -> list[str]:
+    """Code for the next stage's graph columns (y, chi) of agent i (into Z) and its own
+    input v = -K chi (into W, for the delay pass), from next-stage values ``xv``, ``cv``."""
+    L = _affine("vw", [(K, cv)], sign=-1.0)
+    L += _affine("yy", [(np.asarray(Ck, float), xv)])
+    L.append("    T* zi = c.Z + i * NZP;")
+    L += [f"    zi[{j}] = yy{j};" for j in range(py)]
+    L += [f"    zi[{py + j}] = {cv}{j};" for j in range(n)]
+    L += [f"    c.W[{j} * c.N + i] = vw{j};" for j in range(q)]
+    return L
+
+
+def generate(params: dict) -> str:
+    """The C++ source of the kernel for one closed loop (NumPy ``params`` of network.pack).
+
+    Per agent type k and RK4 stage, one loop over that type's agents (structure of
+    arrays, so the compiler vectorises it over agents) does everything local: the stage's
+    derivatives (`pscp-con`: xhat' = A xhat + B zh2 + F (zeta - C xhat),
+    chi' = A chi + B w + xhat - zh1; the agent x' = A_k x + B_k w), the RK4 sum, the next
+    stage state, the history write of t_n (stage 1), and the next stage's delayed input
+    and graph columns. The graph sum sum_j a_ij (Z_i - Z_j) is the only loop across
+    agents (rows of 8 columns: one vector operation per edge).
+    """
+    A, B, C, F, K = (np.asarray(params[k], float) for k in ("A", "B", "C", "F", "K"))
+    n, q, py = A.shape[0], K.shape[0], C.shape[0]
+    nz = py + n + q
+    nzp = -(-nz // 8) * 8 if nz > 4 else 4
+    nt = len(params["Ak"])
+    orders = [np.asarray(a).shape[0] for a in params["Ak"]]
+    L = ['#include <cstdint>\n#include <cstring>\n#include <utility>\n#include <vector>\n'
+         '#include "xla/ffi/api/ffi.h"\nnamespace ffi = xla::ffi;\n',
+         f"constexpr int NP = {n}, NQ = {q}, NY = {py}, NZ = {nz}, NZP = {nzp}, NT = {nt};",
+         f"constexpr int ORD[{nt}] = {{{', '.join(map(str, orders))}}};", _HEAD]
+    FC = F @ C
+    for k in range(nt):
+        o = orders[k]
+        Akk, Bkk, Ckk = (np.asarray(params[m][k], float) for m in ("Ak", "Bk", "Ck"))
+        # the stage function of type k
+        L.append(f"template <typename T, int ST> static void stage_{k}(const Ctx<T>& c, "
+                 f"const Ptr<T>& p, int64_t off, int64_t M) {{")
+        L.append("  const T* __restrict X = ST == 0 ? p.x0 : p.xs;")
+        L.append("  const T* __restrict H = ST == 0 ? p.h0 : p.hs;")
+        L.append("  const T* __restrict Cc = ST == 0 ? p.c0 : p.cs;")
+        L.append("  const T cst = ST == 0 ? c.h / 2 : (ST == 1 ? c.h / 2 : c.h);")
+        L.append("  const T wt = (ST == 0 || ST == 3) ? c.h / 6 : c.h / 3;")
+        L.append("  const int64_t N = c.N;")
+        L.append("#pragma GCC ivdep\n  for (int64_t r = 0; r < M; ++r) {")
+        L.append("    const int64_t i = off + r;")
+        L += [f"    const T x{j} = X[{j} * M + r];" for j in range(o)]
+        L += [f"    const T h{j} = H[{j} * N + i]; const T c{j} = Cc[{j} * N + i];"
+              for j in range(n)]
+        L += [f"    const T w{j} = c.W[{j} * N + i];" for j in range(q)]
+        L += [f"    const T g{j} = c.G[i * NZP + {j}];" for j in range(nz)]
+        L += _affine("dx", [(Akk, "x"), (Bkk, "w")])
+        # zeta = g[0:py], zh1 = g[py:py+n], zh2 = g[py+n:]
+        Gz = np.zeros((n, nz)); Gz[:, :py] = F; Gz[:, py + n:] = B
+        Gc = np.zeros((n, nz)); Gc[:, py:py + n] = -np.eye(n)
+        L += _affine("dh", [(A - FC, "h"), (Gz, "g")])
+        L += _affine("dc", [(A, "c"), (B, "w"), (np.eye(n), "h"), (Gc, "g")])
+        L.append("    if (ST == 0) {   // history slot of t_n: (v_n, h v'(t_n)), v = -K chi")
+        L += _affine("hv", [(K, "c")], sign=-1.0)
+        L += _affine("hm", [(K, "dc")], sign=-1.0)
+        L.append("      T* slot = c.buf + (c.nm * N + i) * 2 * NQ;")
+        L += [f"      slot[{j}] = hv{j}; slot[NQ + {j}] = c.h * hm{j};" for j in range(q)]
+        L.append("    }")
+        # RK4 sum (stage 1 starts it from the state)
+        for j in range(o):
+            L.append(f"    const T ax{j} = (ST == 0 ? p.x0[{j} * M + r] : p.xa[{j} * M + r])"
+                     f" + wt * dx{j}; p.xa[{j} * M + r] = ax{j};")
+        for j in range(n):
+            L.append(f"    const T ah{j} = (ST == 0 ? p.h0[{j} * N + i] : p.ha[{j} * N + i])"
+                     f" + wt * dh{j}; p.ha[{j} * N + i] = ah{j};")
+            L.append(f"    const T ac{j} = (ST == 0 ? p.c0[{j} * N + i] : p.ca[{j} * N + i])"
+                     f" + wt * dc{j}; p.ca[{j} * N + i] = ac{j};")
+        L.append("    if (ST < 3) {")
+        for j in range(o):
+            L.append(f"      const T sx{j} = p.x0[{j} * M + r] + cst * dx{j}; "
+                     f"p.xs[{j} * M + r] = sx{j};")
+        for j in range(n):
+            L.append(f"      const T sh{j} = p.h0[{j} * N + i] + cst * dh{j}; "
+                     f"p.hs[{j} * N + i] = sh{j};")
+            L.append(f"      const T sc{j} = p.c0[{j} * N + i] + cst * dc{j}; "
+                     f"p.cs[{j} * N + i] = sc{j};")
+        L += ["  " + t for t in _next_inputs(Ckk, K, n, q, py, "sx", "sc")]
+        L.append("    } else {          // the step's end: stage 1 inputs of the next step")
+        L += ["  " + t for t in _next_inputs(Ckk, K, n, q, py, "ax", "ac")]
+        L.append("    }\n  }\n}")
+        # the inputs of stage 1 from the state (the first step of a call)
+        L.append(f"template <typename T> static void prologue_{k}(const Ctx<T>& c, "
+                 f"const Ptr<T>& p, int64_t off, int64_t M) {{")
+        L.append("  const int64_t N = c.N;")
+        L.append("  for (int64_t r = 0; r < M; ++r) {")
+        L.append("    const int64_t i = off + r;")
+        L += [f"    const T x{j} = p.x0[{j} * M + r];" for j in range(o)]
+        L += [f"    const T c{j} = p.c0[{j} * N + i];" for j in range(n)]
+        L += _next_inputs(Ckk, K, n, q, py, "x", "c")
+        L.append("  }\n}")
+    L.append("template <typename T> static void prologue(const Ctx<T>& c, Ptr<T>* p, "
+             "const int64_t* off, const int64_t* M) {")
+    L += [f"  prologue_{k}<T>(c, p[{k}], off[{k}], M[{k}]);" for k in range(nt)]
+    L.append("  delay_pass<T, 0>(c, c.n);\n}")
+    L.append("template <typename T, int ST> static void stage(const Ctx<T>& c, Ptr<T>* p, "
+             "const int64_t* off, const int64_t* M) {")
+    L += [f"  stage_{k}<T, ST>(c, p[{k}], off[{k}], M[{k}]);" for k in range(nt)]
+    L.append("  delay_pass<T, (ST + 1) % 4>(c, ST == 3 ? c.n + 1 : c.n);\n}")
+    L.append(_BODY)
+    args = "".join("    .Arg<ffi::Buffer<DT>>()\n" for _ in range(nt))
+    rets = "".join("    .Ret<ffi::Buffer<DT>>()\n" for _ in range(nt))
+    for T, DT, name in (("double", "ffi::F64", "Regular64"), ("float", "ffi::F32", "Regular32")):
+        xs_in = ", ".join(f"ffi::Buffer<{DT}> x{k}" for k in range(nt))
+        xs_out = ", ".join(f"ffi::ResultBuffer<{DT}> ox{k}" for k in range(nt))
+        L.append(f"static ffi::Error {name}Impl({xs_in}, ffi::Buffer<{DT}> xhat, "
+                 f"ffi::Buffer<{DT}> chi, ffi::Buffer<{DT}> buf, ffi::Buffer<ffi::S32> n, "
+                 f"ffi::Buffer<ffi::S32> base, ffi::Buffer<{DT}> hw, ffi::Buffer<ffi::S32> flag, "
+                 f"ffi::Buffer<{DT}> u, ffi::Buffer<ffi::S32> arrive, ffi::Buffer<{DT}> aw, "
+                 f"ffi::Buffer<ffi::S32> nsteps, ffi::Buffer<ffi::S32> src, ffi::Buffer<ffi::S32> dst, ffi::Buffer<{DT}> wgt, "
+                 f"ffi::Buffer<{DT}> deg, {xs_out}, ffi::ResultBuffer<{DT}> oxhat, "
+                 f"ffi::ResultBuffer<{DT}> ochi, ffi::ResultBuffer<{DT}> obuf, "
+                 f"double h) {{")
+        L.append(f"  Arrays<{T}> a;")
+        for k in range(nt):
+            L.append(f"  a.x[{k}] = copy_in<{T}>(x{k}, ox{k}); a.slots[{k}] = "
+                     f"x{k}.dimensions()[1];")
+        L.append(f"""  a.xhat = copy_in<{T}>(xhat, oxhat); a.chi = copy_in<{T}>(chi, ochi);
+  a.buf = copy_in<{T}>(buf, obuf);
+  auto bd = buf.dimensions();
+  a.S = bd[0]; a.L = bd[1]; a.N = bd[2]; a.E = src.dimensions()[1];
+  a.base = base.typed_data(); a.hw = hw.typed_data(); a.flag = flag.typed_data();
+  a.src = src.typed_data(); a.dst = dst.typed_data(); a.wgt = wgt.typed_data();
+  a.deg = deg.typed_data(); a.u = u.typed_data(); a.arrive = arrive.typed_data();
+  a.aw = aw.typed_data();
+  return run<{T}>(a, n.typed_data()[0], nsteps.typed_data()[0], ({T})h);
+}}""")
+        L.append(f"XLA_FFI_DEFINE_HANDLER_SYMBOL({name}, {name}Impl, ffi::Ffi::Bind()\n{args}"
+                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>()\n"
+                 f"    .Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<ffi::S32>>()\n"
+                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<ffi::S32>>()\n"
+                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<DT>>()\n"
+                 f"    .Arg<ffi::Buffer<ffi::S32>>()\n"
+                 f"    .Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<ffi::S32>>()\n"
+                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>()\n{rets}"
+                 f"    .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>()\n"
+                 f"    .Attr<double>(\"h\"));".replace("DT", DT))
+    return "\n".join(L) + "\n"
+
+
+_HEAD = r"""
+// Per sample: the tables and scratch every stage loop reads (Ctx), and per agent type the
+// state at t_n (x0), the stage state (xs) and the RK4 sum (xa), structure of arrays
+// ([component][agent]); the protocol's xhat (h*) and chi (c*) likewise over all agents.
+template <typename T> struct Ctx {
+  int64_t N, L, n, nm;               // agents, buffer slots, step n and its slot n mod L
+  T h;
+  const int32_t* base; const T* hw; const int32_t* flag;
+  const T* u; const int32_t* arrive; const T* aw;
+  T* buf; T* W; T* Z; const T* G;
+};
+static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
+
+template <typename T> struct Ptr {
+  T* x0; T* xs; T* xa; T* h0; T* hs; T* ha; T* c0; T* cs; T* ca;
+};
+
+// Delayed input of agent i at stage abscissa CI (0: c = 0, 1: c = 1/2, 2: c = 1) from the
+// ring buffer buf[slot][agent] = (v, h v'): the cubic Hermite of the interval
+// [t_{n+base}, t_{n+base+1}] with weights hw[i][CI] (extrapolated for delays below one
+// step); at CI = 0 with 0 < tau <= h ("birk", flag bit 1) the cubic through
+// v(t_{n-2}), v(t_{n-1}), v'(t_{n-1}), v(t_n) (= vnow), weights of
+// (v(t_{n-1}), h v'(t_{n-1}), v(t_n), v(t_{n-2})); tau = 0 (bit 0): vnow, the stage's own.
+template <typename T, int CI>
+static inline void delayed(const Ctx<T>& c, int64_t i, int64_t nm, const T* vnow, T* w) {
+  const int32_t f = c.flag[i];
+  const T* cw = c.hw + (i * 3 + CI) * 4;
+  int64_t k0 = nm + c.base[i * 3 + CI];      // -L < base < 0 (checked on entry)
+  k0 += k0 < 0 ? c.L : 0;
+  const int64_t k1 = k0 + 1 == c.L ? 0 : k0 + 1;
+  const T* g0 = c.buf + (k0 * c.N + i) * 2 * NQ;
+  const T* g1 = c.buf + (k1 * c.N + i) * 2 * NQ;
+  for (int j = 0; j < NQ; ++j) {
+    T v = cw[0] * g0[j] + cw[1] * g0[NQ + j];
+    if (CI == 0) {
+      const int64_t km = k0 == 0 ? c.L - 1 : k0 - 1;
+      const T* gm = c.buf + (km * c.N + i) * 2 * NQ;
+      const T vb = v + cw[2] * vnow[j] + cw[3] * gm[j];
+      v = (f & 2) ? vb : v + cw[2] * g1[j] + cw[3] * g1[NQ + j];
+    } else {
+      v += cw[2] * g1[j] + cw[3] * g1[NQ + j];
+    }
+    w[j] = (f & 1) ? vnow[j] : v;
+  }
+}
+
+// The delayed inputs of stage ST of step n for all agents (W holds their own v on
+// entry), also into their graph columns: the Hermite value (delayed), 0 before the
+// arrival (query t_n + c h - tau < 0; at c = 1 also = 0: the left limit), and in the
+// arrival step (t_n < tau < t_{n+1}, n >= 1) the moment-matched stage inputs of
+// network._arrival_weights from v, h v' at t_0 and t_1 (stage 1: 0, as before).
+// A scalar loop: its per-agent buffer reads would keep the stage loops from vectorising.
+template <typename T, int ST>
+static void delay_pass(const Ctx<T>& c, int64_t n) {
+  constexpr int CI = ST == 0 ? 0 : (ST == 3 ? 2 : 1);
+  const int64_t nm = wrap(n, c.L);
+  for (int64_t i = 0; i < c.N; ++i) {
+    T vv[NQ], ww[NQ];
+    for (int j = 0; j < NQ; ++j) vv[j] = c.W[j * c.N + i];
+    delayed<T, CI>(c, i, nm, vv, ww);
+    const T tq = T(n + c.base[i * 3 + CI]) + c.u[i * 3 + CI];
+    const bool before = CI == 2 ? tq <= T(0) : tq < T(0);
+    if (before)
+      for (int j = 0; j < NQ; ++j) ww[j] = T(0);
+    if (ST > 0 && n == c.arrive[i]) {
+      const T* cw = c.aw + (i * 3 + (ST - 1)) * 4;
+      const T* s0 = c.buf + i * 2 * NQ; const T* s1 = c.buf + (c.N + i) * 2 * NQ;
+      for (int j = 0; j < NQ; ++j)
+        ww[j] = cw[0] * s0[j] + cw[1] * s0[NQ + j] + cw[2] * s1[j] + cw[3] * s1[NQ + j];
+    }
+    for (int j = 0; j < NQ; ++j) { c.W[j * c.N + i] = ww[j]; c.Z[i * NZP + NY + NP + j] = ww[j]; }
+  }
+}
+"""
+
+# The model-independent driver: per sample, transpose in, run the steps, transpose out.
+_BODY = r"""
+template <typename T> struct Arrays {
+  T* x[NT]; int64_t slots[NT];
+  T* xhat; T* chi; T* buf;
+  int64_t S, L, N, E;
+  const int32_t* base; const T* hw; const int32_t* flag;
+  const T* u; const int32_t* arrive; const T* aw;
+  const int32_t* src; const int32_t* dst; const T* wgt; const T* deg;
+};
+
+template <typename T, typename B, typename R>
+static T* copy_in(B& in, R& out) {
+  T* o = out->typed_data();
+  const T* i = in.typed_data();
+  if (o != i) std::memcpy(o, i, sizeof(T) * in.element_count());
+  return o;
+}
+
+
+// G_i = deg_i Z_i - sum_{e in row i} a_e Z_{src_e}: rows of NZP columns (padding is 0)
+template <typename T>
+static void graph(int64_t N, const int64_t* rp, const int32_t* src, const T* wg, const T* dg,
+                  const T* __restrict Z, T* __restrict G) {
+  for (int64_t i = 0; i < N; ++i) {
+    T acc[NZP];
+    for (int j = 0; j < NZP; ++j) acc[j] = dg[i] * Z[i * NZP + j];
+    for (int64_t e = rp[i]; e < rp[i + 1]; ++e) {
+      const T ae = wg[e]; const T* zj = Z + (int64_t)src[e] * NZP;
+      for (int j = 0; j < NZP; ++j) acc[j] -= ae * zj[j];
+    }
+    for (int j = 0; j < NZP; ++j) G[i * NZP + j] = acc[j];
+  }
+}
+
+template <typename T>
+static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
+  const int64_t N = a.N, E = a.E, L = a.L;
+  if (steps < 0 || (steps > 0 && n0 < 2))
+    return ffi::Error::InvalidArgument("jaxsync kernel: steps 0 and 1 belong to the JAX step");
+  if (L < 2) return ffi::Error::InvalidArgument("jaxsync kernel: history buffer too short");
+  int64_t off[NT + 1]; off[0] = 0;
+  for (int k = 0; k < NT; ++k) off[k + 1] = off[k] + a.slots[k];
+  if (off[NT] != N) return ffi::Error::InvalidArgument("jaxsync kernel: agent count mismatch");
+  for (int64_t i = 0; i < a.S * N * 3; ++i)        // every history read stays in the buffer
+    if (a.base[i] < 1 - L || a.base[i] > -1)
+      return ffi::Error::InvalidArgument("jaxsync kernel: a delay exceeds the history buffer");
+  for (int64_t s = 0; s < a.S; ++s)
+    for (int64_t e = 0; e < E; ++e) {
+      const int32_t sj = a.src[s * E + e], di = a.dst[s * E + e];
+      if (sj < 0 || sj >= N || di < 0 || di >= N || (e && di < a.dst[s * E + e - 1]))
+        return ffi::Error::InvalidArgument("jaxsync kernel: edges not sorted by receiver");
+    }
+  int64_t nx = 0; for (int k = 0; k < NT; ++k) nx += a.slots[k] * ORD[k];
+  std::vector<T> X(3 * nx), P(6 * N * NP), W(N * NQ), Z(N * NZP, T(0)), G(N * NZP);
+  std::vector<int64_t> rp(N + 1);
+  for (int64_t s = 0; s < a.S; ++s) {
+    Ptr<T> p[NT];
+    int64_t xo = 0;
+    for (int k = 0; k < NT; ++k) {
+      const int64_t M = a.slots[k], o = ORD[k];
+      p[k].x0 = X.data() + xo; p[k].xs = X.data() + nx + xo; p[k].xa = X.data() + 2 * nx + xo;
+      p[k].h0 = P.data(); p[k].hs = P.data() + N * NP; p[k].ha = P.data() + 2 * N * NP;
+      p[k].c0 = P.data() + 3 * N * NP; p[k].cs = P.data() + 4 * N * NP;
+      p[k].ca = P.data() + 5 * N * NP;
+      const T* xk = a.x[k] + s * M * o;
+      for (int64_t r = 0; r < M; ++r)
+        for (int64_t j = 0; j < o; ++j) p[k].x0[j * M + r] = xk[r * o + j];
+      xo += M * o;
+    }
+    T* xh = a.xhat + s * N * NP; T* ch = a.chi + s * N * NP;
+    for (int64_t i = 0; i < N; ++i)
+      for (int j = 0; j < NP; ++j) { p[0].h0[j * N + i] = xh[i * NP + j];
+                                     p[0].c0[j * N + i] = ch[i * NP + j]; }
+    const int32_t* src = a.src + s * E; const int32_t* dst = a.dst + s * E;
+    const T* wg = a.wgt + s * E; const T* dg = a.deg + s * N;
+    for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; rp[i] = e; }
+    Ctx<T> c;
+    c.N = N; c.L = L; c.h = h; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
+    c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = W.data();
+    c.Z = Z.data(); c.G = G.data();
+    c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
+    if (steps > 0) { c.n = n0; c.nm = wrap(n0, L); prologue<T>(c, p, off, a.slots); }
+    for (int64_t step = 0; step < steps; ++step) {
+      c.n = n0 + step; c.nm = wrap(c.n, L);
+      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 0>(c, p, off, a.slots);
+      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 1>(c, p, off, a.slots);
+      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 2>(c, p, off, a.slots);
+      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 3>(c, p, off, a.slots);
+      for (int k = 0; k < NT; ++k) {            // the RK4 sum is the new state
+        std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
+      }
+    }
+    for (int k = 0; k < NT; ++k) {
+      const int64_t M = a.slots[k], o = ORD[k];
+      T* xk = a.x[k] + s * M * o;
+      for (int64_t r = 0; r < M; ++r)
+        for (int64_t j = 0; j < o; ++j) xk[r * o + j] = p[k].x0[j * M + r];
+    }
+    for (int64_t i = 0; i < N; ++i)
+      for (int j = 0; j < NP; ++j) { xh[i * NP + j] = p[0].h0[j * N + i];
+                                     ch[i * NP + j] = p[0].c0[j * N + i]; }
+  }
+  return ffi::Error::Success();
+}
+"""
+
+
+def _source(params: dict) -> str:
+    return generate(params)
+
+
+def _cache_dir() -> Path:
+    d = os.environ.get("JAXSYNC_CACHE")
+    return Path(d) if d else Path.home() / ".cache" / "jaxsync" / "kernels"
+
+
+def _cpu_tag() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return hashlib.sha256(line.encode()).hexdigest()[:8]
+    except OSError:
+        pass
+    return platform.machine()
+
+
+FLAGS = ["-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-fno-math-errno",
+         "-w"]
+
+
+def build(params: dict, required: bool = False) -> str | None:
+    """Compile (or find in the cache) and register the kernel of ``params``; its FFI
+    target name, or None where it cannot be built (``required``: raise instead)."""
+    import jax
+    src = _source(params)
+    cxx = os.environ.get("CXX", "g++")
+    key = hashlib.sha256((src + " ".join(FLAGS) + cxx + _cpu_tag()
+                          + jax.__version__).encode()).hexdigest()[:16]
+    if key in _REGISTERED:
+        return _REGISTERED[key]
+    if key in _FAILED:
+        if required:
+            raise ScenarioError(f"the compiled CPU kernel did not build: {_FAILED[key]}")
+        return None
+    so = _cache_dir() / f"rk4_{key}.so"
+    try:
+        if not so.exists():
+            if shutil.which(cxx) is None:
+                raise RuntimeError(f"no C++ compiler '{cxx}' on PATH (set CXX)")
+            so.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory() as tmp:
+                cc = Path(tmp) / "kernel.cc"
+                cc.write_text(src)
+                out = Path(tmp) / "kernel.so"
+                r = subprocess.run([cxx, *FLAGS, f"-I{jax.ffi.include_dir()}", str(cc),
+                                    "-o", str(out)], capture_output=True, text=True)
+                if r.returncode != 0:
+                    errs = [ln for ln in r.stderr.splitlines() if "error" in ln] or [r.stderr.strip()]
+                    raise RuntimeError(f"{cxx} failed: {' | '.join(errs)[:800]}")
+                part = so.with_suffix(f".{os.getpid()}.part")
+                shutil.copyfile(out, part)
+                os.replace(part, so)          # atomic: a concurrent build never sees half
+        lib = ctypes.cdll.LoadLibrary(str(so))
+        name = f"jaxsync_rk4_{key}"
+        for suffix, sym in (("64", lib.Regular64), ("32", lib.Regular32)):
+            jax.ffi.register_ffi_target(name + "_" + suffix, jax.ffi.pycapsule(sym),
+                                        platform="cpu")
+    except Exception as e:   # noqa: BLE001 (reported, and the JAX step is used)
+        _FAILED[key] = str(e)
+        if required:
+            raise ScenarioError(f"the compiled CPU kernel did not build: {e}")
+        if not _WARNED["done"]:
+            _WARNED["done"] = True
+            warnings.warn(f"jaxsync: the compiled CPU kernel is not available ({e}); "
+                          f"using the JAX step (slower)", RuntimeWarning, stacklevel=3)
+        return None
+    _REGISTERED[key] = name
+    return name
+
+
+def kernel_steps(target: str, b: dict, state: dict, buf, n, steps, h: float):
+    """``steps`` (traced, >= 0) RK4 steps from step ``n >= 2`` (traced) of every sample
+    (leading axis) by the compiled kernel: (state, buf) as integrate.rk4_step would give
+    after as many calls."""
+    import jax
+    import jax.numpy as jnp
+    CALLS["traced"] += 1
+    xs = tuple(state["x"])
+    dt = buf.dtype
+    suffix = "64" if dt == jnp.float64 else "32"
+    outs = tuple(jax.ShapeDtypeStruct(a.shape, a.dtype) for a in
+                 (*xs, state["xhat"], state["chi"], buf))
+    nt = len(xs)
+    aliases = {k: k for k in range(nt + 3)}
+    call = jax.ffi.ffi_call(f"{target}_{suffix}", outs, input_output_aliases=aliases,
+                            vmap_method="sequential")
+    i32 = lambda v: jnp.asarray(v, jnp.int32).reshape(1)   # noqa: E731
+    res = call(*xs, state["xhat"], state["chi"], buf, i32(n), b["base"], b["hw"].astype(dt),
+               b["flag"], b["u"].astype(dt), b["arrive"], b["arrive_w"].astype(dt), i32(steps),
+               b["src"], b["dst"], b["w"].astype(dt), b["deg"].astype(dt), h=np.float64(h))
+    return {"x": tuple(res[:nt]), "xhat": res[nt], "chi": res[nt + 1]}, res[nt + 2]

@@ -1,0 +1,196 @@
+"""The compiled CPU kernel (jaxsync/sim/kernel.py) against the JAX step it replaces
+(integrate.rk4_step, itself checked against independent DDE solves in test_sim.py): the
+same trajectories to rounding, for every kind of delay, padded batches, float32 and
+sharded batches; its start step; and what happens without a compiler."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import numpy as np
+import pytest
+
+from jaxsync.design.scenario_design import design
+from jaxsync.errors import ScenarioError
+from jaxsync.sim import kernel
+from jaxsync.sim.batch import run_batch
+from jaxsync.sim.network import assemble, delay_table, pack
+
+from test_sim import paper
+
+
+@pytest.fixture(scope="module")
+def case2():
+    s = paper(2)
+    return s, design(s)
+
+
+def _random_models(s, d, sizes, seed=0):
+    """Networks of the paper's agent types with random spanning-tree graphs and delays
+    of every kind the step treats apart: 0, below one step, on the grid, off the grid."""
+    rng = np.random.default_rng(seed)
+    types = list(s.network.agents)
+    out = []
+    for k, N in enumerate(sizes):
+        ag = [types[i % len(types)] for i in range(N)]
+        parent = [rng.integers(0, i) for i in range(1, N)]
+        edges = [[p, i, rng.uniform(0.5, 1.5)] for i, p in zip(range(1, N), parent)]
+        edges += [[int(rng.integers(N)), int(rng.integers(N)), 1.0] for _ in range(N)]
+        edges = np.array([e for e in edges if e[0] != e[1]])
+        tau = rng.uniform(0, 0.6, N)
+        tau[:4] = [0.0, 0.003, 0.3, 0.6][:min(4, N)]
+        tau[4:6] = [0.0071, 0.01]
+        out.append(assemble(d, ag, edges, tau, seed=k))
+    return out
+
+
+def test_kernel_builds_here():
+    """The test machine has a C++ compiler: the kernel must build (else the other tests
+    would compare the JAX step with itself)."""
+    s = paper(2)
+    m = assemble(design(s), s.network.agents, s.network.edges, s.network.delays)
+    assert kernel.build(pack([m], 0.01).params, required=True)
+
+
+def test_kernel_equals_jax_step(case2):
+    """A padded batch of three networks (N = 7, 23, 40; delays 0, 0.003, 0.0071, 0.01,
+    0.3, 0.6 and random), T = 6: the kernel's trajectories equal the JAX step's to 1e-12
+    of their scale (measured about 1e-14)."""
+    s, d = case2
+    ms = _random_models(s, d, [7, 23, 40])
+    pk = pack(ms, 0.01, tau_max=0.6)
+    a = run_batch(pk, 6.0, 0.01, points=61, kernel_mode="jax")
+    calls = kernel.CALLS["traced"]
+    b = run_batch(pk, 6.0, 0.01, points=61, kernel_mode="c")
+    assert kernel.CALLS["traced"] > calls          # the kernel was really used
+    scale = np.nanmax(np.abs(a.y))
+    assert scale > 0.1
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+
+
+def test_kernel_equals_jax_step_nonzero_protocol_states(case2):
+    """Non-zero protocol initial states (w_i jumps at its arrival, inside the kernel's
+    steps for tau > 2 h): still the JAX step's trajectories to 1e-12 of their scale."""
+    s, d = case2
+    rng = np.random.default_rng(5)
+    m = _random_models(s, d, [25], seed=2)[0]
+    m = assemble(d, m.types, m.edges, m.delays, seed=4,
+                 xhat0=rng.uniform(-1, 1, (m.N, m.n)), chi0=rng.uniform(-1, 1, (m.N, m.n)))
+    pk = pack([m], 0.01)
+    a = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="jax")
+    b = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="c")
+    scale = np.nanmax(np.abs(a.y))
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("points", [101, 34])
+def test_kernel_any_stride(case2, points):
+    """Output strides of 1 and 3 steps (the JAX steps 0, 1 and the kernel split inside a
+    stride, or the kernel called for 0 steps): the JAX step's outputs to 1e-12."""
+    s, d = case2
+    pk = pack(_random_models(s, d, [12], seed=6), 0.01, tau_max=0.6)
+    T = 1.0 if points == 101 else 0.99
+    a = run_batch(pk, T, 0.01, points=points, kernel_mode="jax")
+    b = run_batch(pk, T, 0.01, points=points, kernel_mode="c")
+    assert len(a.t) == points
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * np.nanmax(np.abs(a.y))
+
+
+def test_kernel_float32(case2):
+    """float32: the kernel and the JAX step agree to 1e-4 of the scale (both round at
+    about 6e-8 per operation; measured 2e-6)."""
+    s, d = case2
+    pk = pack(_random_models(s, d, [30], seed=3), 0.01, tau_max=0.6)
+    a = run_batch(pk, 5.0, 0.01, points=51, kernel_mode="jax", dtype="float32")
+    b = run_batch(pk, 5.0, 0.01, points=51, kernel_mode="c", dtype="float32")
+    assert b.y.dtype == np.float32
+    scale = np.nanmax(np.abs(a.y))
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-4 * scale
+
+
+def test_kernel_history_weights():
+    """The kernel's history weights (network.delay_table ``hw``): cubic Hermite weights
+    at the closed-form points u = 0, 1/2, 1 and the weights of stage 1's cubic for
+    0 < tau <= h, both exact for constants and for v(t) = t."""
+    tab = delay_table(np.array([[0.0, 0.003, 0.3456, 0.6]]), 0.01, np.ones((1, 4), bool))
+    hw, u, birk = tab["hw"][0], tab["u"][0], tab["birk"][0]
+    np.testing.assert_array_equal(birk, [False, True, False, False])
+    # (h00, h10, h01, h11) at u = 0, 1/2, 1
+    ref = {0.0: [1, 0, 0, 0], 0.5: [0.5, 0.125, 0.5, -0.125], 1.0: [0, 0, 1, 0]}
+    for i in (2, 3):
+        for ci in range(3):
+            uu = u[i, ci]
+            if uu in ref:
+                np.testing.assert_allclose(hw[i, ci], ref[uu], atol=1e-15)
+    # Hermite rows interpolate v(t) = a + b t: value slots sum to 1, slope slots to 1
+    # (h v' = h b over an interval of length h: h10 + h11 + h01 = u)
+    for i in (0, 2, 3):
+        for ci in range(3):
+            c = hw[i, ci]
+            assert abs(c[0] + c[2] - 1) < 1e-14 and abs(c[1] + c[2] + c[3] - u[i, ci]) < 1e-14
+    # stage 1 of the sub-step delay: weights of (v(t_{n-1}), h v'(t_{n-1}), v(t_n),
+    # v(t_{n-2})), with v(t) = t (in steps, t_{n-1} = 0): exact value u - 1 + 1 = u
+    c, uu = hw[1, 0], u[1, 0]
+    assert abs(c[0] + c[2] + c[3] - 1) < 1e-14
+    assert abs(c[1] * 1 + c[2] * 1 + c[3] * (-1) - uu) < 1e-14
+
+
+def test_kernel_sharded_equals_jax(tmp_path):
+    """Over 2 XLA CPU devices (shard_map around the kernel) the batch equals the JAX
+    step's, unsharded, to 1e-12 (3 samples: padded to 4)."""
+    script = tmp_path / "shard.py"
+    script.write_text(textwrap.dedent("""
+        import json
+        import numpy as np, jax
+        import jaxsync
+        from importlib import resources
+        from jaxsync.sim.network import assemble, pack
+        from jaxsync.sim.batch import run_batch
+        assert len(jax.devices()) == 2, jax.devices()
+        with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+            s = jaxsync.load_scenario(f)
+        d = jaxsync.design(s)
+        rng = np.random.default_rng(1)
+        ms = [assemble(d, s.network.agents, s.network.edges, rng.uniform(0, 0.6, 5), seed=k)
+              for k in range(3)]
+        pk = pack(ms, 0.01, tau_max=0.6)
+        a = run_batch(pk, 3.0, 0.01, points=31, shard=False, kernel_mode="jax")
+        b = run_batch(pk, 3.0, 0.01, points=31, shard=True, kernel_mode="c")
+        print(json.dumps({"diff": float(np.max(np.abs(a.y - b.y))),
+                          "scale": float(np.max(np.abs(a.y)))}))
+    """))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["scale"] > 0.1
+    assert res["diff"] <= 1e-12 * res["scale"]
+
+
+def test_no_compiler_falls_back_or_fails_clearly(case2, monkeypatch, tmp_path):
+    """Without a compiler ``auto`` warns once and gives the JAX step's result; ``c`` is a
+    one-line error naming the compiler; a bad mode is refused."""
+    s, d = case2
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays)
+    pk = pack([m], 0.01)
+    monkeypatch.setenv("CXX", "no-such-compiler-jaxsync")
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path))
+    monkeypatch.setitem(kernel._WARNED, "done", False)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler 'no-such-compiler-jaxsync'"):
+        a = run_batch(pk, 1.0, 0.01, points=11, kernel_mode="auto")
+    b = run_batch(pk, 1.0, 0.01, points=11, kernel_mode="jax")
+    np.testing.assert_array_equal(a.y, b.y)
+    with pytest.raises(ScenarioError, match="did not build: no C\\+\\+ compiler"):
+        run_batch(pk, 1.0, 0.01, points=11, kernel_mode="c")
+    monkeypatch.setenv("JAXSYNC_KERNEL", "fast")
+    with pytest.raises(ScenarioError, match="JAXSYNC_KERNEL='fast'"):
+        run_batch(pk, 1.0, 0.01, points=11)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        monkeypatch.setenv("JAXSYNC_KERNEL", "jax")
+        run_batch(pk, 1.0, 0.01, points=11)     # off: no build attempted, no warning
