@@ -154,12 +154,16 @@ def roofline() -> list[Path]:
                           color=colors[dtype])
                 ax.annotate(r["what"][9:], (r["intensity_flop_per_byte"], r["gflops"]),
                             fontsize=6, color=colors[dtype])
-        for p in rec["points"]:
+        dev2 = _load("roofline_dev2.json") or {"points": []}
+        for p in rec["points"] + dev2["points"]:
             if p["dtype"] == dtype:
+                kern = p.get("kernel", "jax") == "c"
                 ax.loglog([p["intensity_xla_flop_per_byte"]], [p["gflops_model"]],
                           "o" if p["N"] <= 5000 else "s", color=colors[dtype], ms=8,
-                          label=f"jaxsync N = {p['N']} {dtype}: {p['gflops_model']:.2f} GFLOP/s"
-                                f" ({100 * p['fraction_of_dense_matmul']:.1f}% of dense)")
+                          mfc=colors[dtype] if kern else "none",
+                          label=f"jaxsync {'kernel' if kern else 'JAX'} N = {p['N']} x "
+                                f"{p.get('devices', 1)} dev {dtype}: {p['gflops_model']:.2f} "
+                                f"GFLOP/s ({100 * p['fraction_of_dense_matmul']:.1f}% of dense)")
     ax.set_xlabel("arithmetic intensity [FLOP / byte] (XLA cost analysis of one RK4 step; "
                   "x: thin matmuls, compulsory bytes)", fontsize=8)
     ax.set_ylabel("GFLOP/s (model FLOPs x measured rate)")

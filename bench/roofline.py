@@ -10,7 +10,11 @@ products with A, B, C, F, the graph sums over the padded edge list, 2 FLOPs per 
 column, plus deg X; per step the 5 products v = -chi K^T): ``flops_model``. The RK4
 combinations and the Hermite history look-ups add ``flops_overhead`` (counted the same
 way). XLA's own cost analysis of one compiled RK4 step (flops and bytes accessed) is
-recorded too and gives the arithmetic intensity of the roofline plot.
+recorded too and gives the arithmetic intensity of the roofline plot (of the JAX step;
+the compiled kernel, ``--kernels c``, does the same arithmetic with its zeros skipped, so
+its real FLOPs per agent-step are fewer than the model's, and is plotted at the same
+intensity). ``--devices D`` runs a batch of D networks sharded over D XLA CPU devices
+(one per core) and writes ``--out``.
 
 Ceilings, measured here: dense float64/float32 matmul 1000x1000 (NumPy BLAS and jax.jit),
 the thin shapes the model uses ((20000, 8) @ (8, 8), (20000, 3) @ (3, 3), (20000, 8) @
@@ -30,7 +34,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import load, machine, median, paper_model, write  # noqa: E402
+from common import ensure_cpu_devices, load, machine, median, paper_model, write  # noqa: E402
+
+if "--devices" in sys.argv:                      # before JAX starts: one device per core
+    ensure_cpu_devices(int(sys.argv[sys.argv.index("--devices") + 1]))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -173,25 +180,33 @@ def main() -> None:
     ap.add_argument("--work", type=float, default=3e6, help="agent-steps per repeat")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
+    ap.add_argument("--kernels", nargs="+", default=["c", "jax"],
+                    help="run_batch kernel modes to measure (c: the compiled kernel)")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="XLA CPU devices; a batch of that many networks is sharded over them")
+    ap.add_argument("--out", default="roofline.json")
     args = ap.parse_args()
-    rec = {"benchmark": "roofline", "machine": machine(), "points": []}
+    D = len(jax.devices())
+    rec = {"benchmark": "roofline", "machine": machine(), "points": [], "devices": D}
     rec["matmul"] = matmul_rates()
     rec["bandwidth"] = bandwidth()
     for N in args.sizes:
         m = paper_model(N)
-        pk = pack([m], 0.01)
+        pk = pack([m] + [paper_model(N, seed=k) for k in range(1, D)], 0.01)
         fl = count_flops(m, pk.layout)
         steps = max(20, int(round(args.work / N)))
-        for dtype in args.dtypes:
-            sb.run_batch(pk, steps * 0.01, 0.01, points=2, record_y=False, dtype=dtype)
+        for dtype, kmode in [(dt, km) for dt in args.dtypes for km in args.kernels]:
+            run = lambda: sb.run_batch(pk, steps * 0.01, 0.01, points=2,  # noqa: E731
+                                       record_y=False, dtype=dtype, kernel_mode=kmode)
+            run()
             walls, loads = [], []
             for _ in range(args.repeats):
-                walls.append(sb.run_batch(pk, steps * 0.01, 0.01, points=2, record_y=False,
-                                          dtype=dtype).wall)
+                walls.append(run().wall)
                 loads.append(load())
-            rate = N * steps / median(walls)
-            xc = xla_cost(pk, dtype)
-            pt = {"N": N, "dtype": dtype, "steps": steps, "wall_s": walls, "load": loads,
+            rate = D * N * steps / median(walls)
+            xc = xla_cost(pack([m], 0.01), dtype)
+            pt = {"N": N, "dtype": dtype, "kernel": kmode, "devices": D, "networks": D,
+                  "steps": steps, "wall_s": walls, "load": loads,
                   "agent_steps_per_s": rate, "flops": fl, "xla_cost_per_step": xc,
                   "gflops_model": rate * fl["per_agent_step_model"] / 1e9,
                   "gflops_all": rate * fl["per_agent_step_all"] / 1e9,
@@ -209,7 +224,7 @@ def main() -> None:
             pt["l2_memory_roof_gflops"] = bw * pt["intensity_xla_flop_per_byte"]
             pt["achieved_bytes_per_s_xla"] = rate * pt["xla_bytes_per_agent_step"]
             rec["points"].append(pt)
-            print(f"N = {N} {dtype}: {rate:.3g} agent-steps/s x "
+            print(f"N = {N} {dtype} kernel {kmode} x {D} device(s): {rate:.3g} agent-steps/s x "
                   f"{fl['per_agent_step_model']:.0f} FLOP/agent-step = "
                   f"{pt['gflops_model']:.2f} GFLOP/s; dense matmul (best) {dense:.1f} GFLOP/s "
                   f"({100 * pt['fraction_of_dense_matmul']:.1f}%), thin (20000,8)@(8,8) "
@@ -220,7 +235,7 @@ def main() -> None:
         print(f"  {r['what']} {r.get('dtype', '')}: "
               f"{r.get('gflops', r.get('gbytes_per_s')):.2f} "
               f"{'GFLOP/s' if 'gflops' in r else 'GB/s'}")
-    print(f"wrote {write('roofline.json', rec)}")
+    print(f"wrote {write(args.out, rec)}")
 
 
 if __name__ == "__main__":

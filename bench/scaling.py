@@ -1,6 +1,7 @@
 """Scaling curves (issue 7): agent-steps/s, compile time and peak memory against N and batch size.
 
-jaxsync (float64, float32) and the NumPy RK4 loop against N (one network, the paper's
+jaxsync (float64, float32; the compiled kernel, and float64 also with the JAX step
+alone, ``kernel: jax``) and the NumPy RK4 loop against N (one network, the paper's
 agent mix), and jaxsync against the batch size (samples of N = 50), with compile time and
 peak memory per point.
 
@@ -68,12 +69,13 @@ def worker(spec: dict) -> dict:
         out["rss_before_mb"] = max_rss_mb()
         out["devices"] = len(jax.devices())
         t0 = time.perf_counter()
-        run_batch(pk, T, dt, points=2, record_y=False, dtype=spec["dtype"])
+        km = out["kernel"] = spec.get("kernel", "c")
+        run_batch(pk, T, dt, points=2, record_y=False, dtype=spec["dtype"], kernel_mode=km)
         out["compile_plus_first_run_s"] = time.perf_counter() - t0
         walls = []
         for _ in range(spec["repeats"]):
             walls.append(run_batch(pk, T, dt, points=2, record_y=False,
-                                   dtype=spec["dtype"]).wall)
+                                   dtype=spec["dtype"], kernel_mode=km).wall)
         out["wall_s"] = walls
         out["compile_s_est"] = out["compile_plus_first_run_s"] - median(walls)
         out["agent_steps_per_s"] = N * B * steps / median(walls)
@@ -145,6 +147,9 @@ def main() -> None:
     if args.part in ("size", "all"):
         for N in args.sizes:
             specs.append({"sweep": "size", "kind": "jax", "dtype": "float64", "N": N})
+        for N in args.sizes:        # the same without the compiled kernel (the JAX step)
+            specs.append({"sweep": "size", "kind": "jax", "dtype": "float64", "N": N,
+                          "kernel": "jax"})
         for N in args.float32_sizes:
             specs.append({"sweep": "size", "kind": "jax", "dtype": "float32", "N": N})
         for N in args.numpy_sizes:
@@ -173,7 +178,7 @@ def main() -> None:
             print(f"{s}: ERROR {r['error'][-300:]}", flush=True)
         else:
             extra = (f", compile {r['compile_s_est']:.2f} s" if "compile_s_est" in r else "")
-            print(f"{r['sweep']:5s} {r['kind']:5s} {r['dtype']} N={r['N']:>6} "
+            print(f"{r['sweep']:5s} {r['kind']:5s} {r.get('kernel', 'c')} {r['dtype']} N={r['N']:>6} "
                   f"B={r.get('batch', 1):>4} dev={r.get('devices', 1)}: "
                   f"{r['agent_steps_per_s']:.3g} agent-steps/s{extra}, "
                   f"max RSS {r['max_rss_mb']:.0f} MB, load {r['load'][0]}", flush=True)

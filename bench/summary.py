@@ -107,16 +107,19 @@ def scaling():
     size = [p for p in pts if p["sweep"] == "size"]
     Ns = sorted({p["N"] for p in size})
 
-    def find(kind, dtype, N):
+    def find(kind, dtype, N, kernel="c"):
         return next((p for p in size if p["kind"] == kind and p["dtype"] == dtype
-                     and p["N"] == N), None)
-    out += ["| N | jaxsync f64 agent-steps/s | jaxsync f32 | NumPy RK4 | f64 / NumPy | "
-            "compile f64 [s] | compile f32 [s] | peak RSS f64 [MB] | NumPy peak RSS [MB] | "
-            "load |", "|---|---|---|---|---|---|---|---|---|---|"]
+                     and p["N"] == N and (kind == "numpy" or p.get("kernel", "jax") == kernel)),
+                    None)
+    out += ["| N | jaxsync f64 agent-steps/s | JAX step alone f64 | jaxsync f32 | NumPy RK4 | "
+            "f64 / NumPy | compile f64 [s] | compile f32 [s] | peak RSS f64 [MB] | "
+            "NumPy peak RSS [MB] | load |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for N in Ns:
         a, b, c = find("jax", "float64", N), find("jax", "float32", N), find("numpy", "float64", N)
+        j = find("jax", "float64", N, "jax")
         ratio = a["agent_steps_per_s"] / c["agent_steps_per_s"] if a and c else None
         out.append(f"| {N:,} | {g(a and a['agent_steps_per_s'])} | "
+                   f"{g(j and j['agent_steps_per_s'])} | "
                    f"{g(b and b['agent_steps_per_s'])} | {g(c and c['agent_steps_per_s'])} | "
                    f"{g(ratio, '.3g')} | {g(a and a['compile_s_est'], '.2g')} | "
                    f"{g(b and b['compile_s_est'], '.2g')} | {g(a and a['max_rss_mb'], '.0f')} | "
@@ -142,24 +145,33 @@ def scaling():
 
 
 def roofline():
-    rec = _j("roofline.json")
+    """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json)."""
+    return "\n\n".join(t for t in (_roofline(f) for f in ("roofline.json", "roofline_dev2.json"))
+                       if t)
+
+
+def _roofline(name):
+    rec = _j(name)
     if not rec:
         return ""
-    out = ["| N | dtype | agent-steps/s | model FLOP / agent-step | GFLOP/s | dense matmul "
+    out = ["| N | dtype | step | networks x devices | agent-steps/s | model FLOP / agent-step | GFLOP/s | dense matmul "
            "GFLOP/s (best of NumPy, jax) | fraction | jax thin (20000,8)@(8,8) | fraction | XLA bytes / agent-step "
-           "| achieved GB/s (XLA bytes) | load |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| achieved GB/s (XLA bytes) | load |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in rec["points"]:
         dense = p["dense_matmul_roof_gflops"]
         thin = next(r["gflops"] for r in rec["matmul"] if r["what"] ==
                     "jax thin (20000, 8) @ (8, 8)" and r["dtype"] == p["dtype"])
-        out.append(f"| {p['N']:,} | {p['dtype']} | {g(p['agent_steps_per_s'])} | "
+        step = {"c": "compiled kernel", "jax": "JAX"}.get(p.get("kernel", "jax"))
+        out.append(f"| {p['N']:,} | {p['dtype']} | {step} | {p.get('networks', 1)} x "
+                   f"{p.get('devices', 1)} | {g(p['agent_steps_per_s'])} | "
                    f"{p['flops']['per_agent_step_model']:.0f} "
                    f"({p['flops']['per_agent_step_all']:.0f} all) | {g(p['gflops_model'])} | "
                    f"{dense:.1f} | {100 * p['fraction_of_dense_matmul']:.1f}% | {thin:.1f} | "
                    f"{100 * p['fraction_of_thin_matmul']:.0f}% | "
                    f"{p['xla_bytes_per_agent_step']:.0f} | "
                    f"{p['achieved_bytes_per_s_xla'] / 1e9:.1f} | {p['load'][-1][0]} |")
-    out += ["", "| ceiling (same run) | dtype | rate |", "|---|---|---|"]
+    out += ["", f"| ceiling (same run, {rec.get('devices', 1)} XLA CPU device(s)) | dtype | rate |",
+            "|---|---|---|"]
     for r in rec["matmul"]:
         out.append(f"| {r['what']} | {r['dtype']} | {r['gflops']:.2f} GFLOP/s |")
     for r in rec["bandwidth"]:

@@ -169,6 +169,9 @@ def main() -> None:
     ap.add_argument("--dtype", default="float64")
     ap.add_argument("--batch", type=int, default=1, help="networks of N agents in the batch")
     ap.add_argument("--devices", type=int, default=1, help="XLA CPU devices to shard over")
+    ap.add_argument("--kernel", default="both", choices=["both", "c", "jax", "auto"],
+                    help="the regular steps in the compiled kernel (c), in JAX (jax), or both "
+                         "side by side (default; the record's main rate is the kernel's)")
     ap.add_argument("--out", default=None, help="default bench/results/throughput_N<N>.json")
     args = ap.parse_args()
     ensure_cpu_devices(args.devices)
@@ -182,13 +185,18 @@ def main() -> None:
     h = 0.01
     pk = pack(ms, h)
     T = args.steps * h
-    t0 = time.perf_counter()
-    run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype)
-    compile_and_first = time.perf_counter() - t0
-    jax_times = []
-    for _ in range(args.repeats):
-        r = run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype)
-        jax_times.append(r.wall)
+    modes = ["c", "jax"] if args.kernel == "both" else [args.kernel]
+    compile_and_first, times = {}, {m_: [] for m_ in modes}
+    for mode in modes:
+        t0 = time.perf_counter()
+        run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype, kernel_mode=mode)
+        compile_and_first[mode] = time.perf_counter() - t0
+    for _ in range(args.repeats):            # interleaved: the machine's drift hits both
+        for mode in modes:
+            r = run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype,
+                          kernel_mode=mode)
+            times[mode].append(r.wall)
+    jax_times = times[modes[0]]
     np_sim = NumpyRK4(m, h)
     np_times = []
     for _ in range(max(1, args.repeats // 2)):
@@ -196,15 +204,21 @@ def main() -> None:
         y_np = np_sim.run(args.numpy_steps)
         np_times.append(time.perf_counter() - t0)
     # same model, same step: the two agree (a correctness guard for the comparison)
-    r_short = run_batch(pk, args.numpy_steps * h, h, points=2, record_y=True, dtype="float64")
+    r_short = run_batch(pk, args.numpy_steps * h, h, points=2, record_y=True, dtype="float64",
+                        kernel_mode=modes[0])
     agree = float(np.max(np.abs(r_short.y[0, -1] - y_np)))
+    rates = {m_: args.batch * args.N * args.steps / statistics.median(v)
+             for m_, v in times.items()}
     jax_rate = args.batch * args.N * args.steps / statistics.median(jax_times)
     np_rate = args.N * args.numpy_steps / statistics.median(np_times)
     rec = {"benchmark": "throughput", "N": args.N, "batch": args.batch,
            "devices": len(jax.devices()), "dt": h, "dtype": args.dtype,
            "edges": int(len(m.edges)), "jax_steps": args.steps, "numpy_steps": args.numpy_steps,
-           "jax_wall_s": jax_times, "numpy_wall_s": np_times,
-           "jax_compile_plus_first_run_s": compile_and_first,
+           "kernel": modes[0], "jax_wall_s": jax_times, "numpy_wall_s": np_times,
+           "jax_compile_plus_first_run_s": compile_and_first[modes[0]],
+           "by_kernel_mode": {m_: {"wall_s": times[m_], "agent_steps_per_s": rates[m_],
+                                   "compile_plus_first_run_s": compile_and_first[m_]}
+                              for m_ in modes},
            "jax_agent_steps_per_s": jax_rate, "numpy_agent_steps_per_s": np_rate,
            "ratio_jax_over_numpy": jax_rate / np_rate,
            "max_abs_difference_jax_vs_numpy": agree,
@@ -217,7 +231,8 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rec, indent=2) + "\n")
     print(f"N = {args.N} x batch {args.batch} on {len(jax.devices())} device(s): jaxsync "
-          f"{jax_rate:.3g} agent-steps/s (median of {args.repeats}), "
+          f"{jax_rate:.3g} agent-steps/s (median of {args.repeats}; "
+          + ", ".join(f"{m_}: {v:.3g}" for m_, v in rates.items()) + "), "
           f"NumPy RK4 {np_rate:.3g} agent-steps/s, ratio {jax_rate / np_rate:.1f}x; "
           f"max |y_jax - y_numpy| = {agree:.2e}; wrote {out}")
 
