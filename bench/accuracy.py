@@ -62,15 +62,18 @@ def build_model(args) -> tuple[NetworkModel, str]:
 
 # --------------------------------------------------------------------------- contenders
 
-def jaxsync_point(m, T, dt, t_out, yref, dtype, repeats):
+def jaxsync_point(m, T, dt, t_out, yref, dtype, repeats, kernel_mode=None):
+    """``kernel_mode``: run_batch's (None: its default, the compiled kernel where it
+    builds; 'jax': the JAX step alone)."""
     pk = pack([m], dt)
     points = len(t_out)
     t0 = time.perf_counter()
-    r = run_batch(pk, T, dt, points=points, record_y=True, dtype=dtype)
+    r = run_batch(pk, T, dt, points=points, record_y=True, dtype=dtype, kernel_mode=kernel_mode)
     first = time.perf_counter() - t0
     walls, loads = [], []
     for _ in range(repeats):
-        r = run_batch(pk, T, dt, points=points, record_y=True, dtype=dtype)
+        r = run_batch(pk, T, dt, points=points, record_y=True, dtype=dtype,
+                      kernel_mode=kernel_mode)
         walls.append(r.wall)
         loads.append(load())
     if not np.allclose(r.t, t_out, atol=1e-9):
@@ -301,6 +304,12 @@ def main() -> None:
             print(f"  jaxsync {dtype} dt {dt}: {r['wall_median_s']:.3g} s, "
                   f"error {r['max_abs_error']:.2e}", flush=True)
     jx = next(c for c in rec["contenders"] if c["dtype"] == "float64" and c["dt"] == 0.01)
+    # the same at dt = 0.01 without the compiled kernel (what the JAX step alone costs)
+    r = jaxsync_point(m, T, 0.01, t_out, yref, "float64", args.repeats, kernel_mode="jax")
+    r["contender"] = "jaxsync (JAX step alone)"
+    rec["contenders"].append(r)
+    print(f"  jaxsync float64 dt 0.01, JAX step alone: {r['wall_median_s']:.3g} s, "
+          f"error {r['max_abs_error']:.2e}", flush=True)
 
     if args.numpy:
         h = 0.01
@@ -358,6 +367,11 @@ def main() -> None:
                                           "compile_plus_first_run_s":
                                               jx["compile_plus_first_run_s"]}}
     summary.update(match(jit, jx))
+    alone = next(c for c in rec["contenders"]
+                 if c.get("contender") == "jaxsync (JAX step alone)")
+    summary["jax_step_alone_dt0.01"] = {"wall_s": alone["wall_median_s"],
+                                        "max_abs_error": alone["max_abs_error"],
+                                        **match(jit, alone)}
     summary["by_dt"] = {str(c["dt"]): {"wall_s": c["wall_median_s"],
                                        "max_abs_error": c["max_abs_error"], **match(jit, c)}
                         for c in rec["contenders"]

@@ -151,7 +151,8 @@ def rows_stepper(pk, h, coupling):
 
     st1 = jax.tree_util.tree_map(lambda a: a[0], carry[0])
     state0 = (tuple(tuple(x.T) for x in st1["x"]), tuple(st1["xhat"].T), tuple(st1["chi"].T))
-    return step, state0, jnp.swapaxes(carry[1][0], 1, 2), (params, b1, st1, carry[1][0])
+    # its own layout (L, 2p, N) of the shipped agent-major buffer (N, L, 2p)
+    return step, state0, jnp.transpose(carry[1][0], (1, 2, 0)), (params, b1, st1, carry[1][0])
 
 
 def timed(f, args):

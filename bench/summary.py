@@ -54,6 +54,12 @@ def accuracy(name):
                         f"{g(c['wall_median_s'])} | {g(c['compile_plus_first_run_s'], '.2g')} "
                         f"(+ first run) | {g(c['max_abs_error'], '.2e')} | "
                         f"{g(c['wall_median_s'] / w0, '.3g')}x | {c['load'][-1][0]} |")
+        elif n == "jaxsync (JAX step alone)":
+            rows.append(f"| jaxsync {c['dtype']}, JAX step alone (no compiled kernel) | "
+                        f"RK4 dt = {c['dt']:g} | {g(c['wall_median_s'])} | "
+                        f"{g(c['compile_plus_first_run_s'], '.2g')} (+ first run) | "
+                        f"{g(c['max_abs_error'], '.2e')} | "
+                        f"{g(c['wall_median_s'] / w0, '.3g')}x | {c['load'][-1][0]} |")
         elif n == "jitcdde":
             for p in sorted(c["points"], key=lambda p: -p["rtol"]):
                 rows.append(f"| jitcdde | rtol {p['rtol']:.0e}, atol {p['atol']:.0e} | "
@@ -87,6 +93,10 @@ def accuracy(name):
     # one line per jaxsync step (records before by_dt: dt = 0.01 only, from the summary)
     by_dt = s.get("by_dt") or {"0.01": {"wall_s": w0, "max_abs_error": jx["max_abs_error"], **s}}
     rows += [_matched_line(dt, b) for dt, b in by_dt.items()]
+    if "jax_step_alone_dt0.01" in s:
+        rows.append("Without the compiled kernel: " + _matched_line(
+            "0.01", s["jax_step_alone_dt0.01"]).replace("**", "").replace(
+            "jaxsync at", "the JAX step alone at"))
     chk = ref.get("jaxsync_fine_check")
     if chk:
         rows.append(f"Check of the jaxsync-fine reference used at N = 100 ({chk['solver']}): "
@@ -184,15 +194,20 @@ def _header(*cols) -> list:
 
 
 def throughput():
-    out = _header("N", "batch x devices", "jaxsync agent-steps/s",
-                  "NumPy RK4 agent-steps/s (1 network)", "ratio", "compile + first run [s]",
-                  "max abs y difference")
+    out = _header("N", "batch x devices", "jaxsync agent-steps/s (compiled kernel)",
+                  "JAX step alone", "kernel / JAX step",
+                  "NumPy RK4 agent-steps/s (1 network)", "ratio to NumPy",
+                  "compile + first run [s]", "max abs y difference")
     for p in sorted(RES.glob("throughput_N*.json")):
         r = json.loads(p.read_text())
         aff = r.get("machine", {}).get("cpu_affinity")
         pin = f" (pinned to CPU {aff[0]})" if aff and len(aff) == 1 else ""
+        bk = r.get("by_kernel_mode", {})
+        j = bk.get("jax", {}).get("agent_steps_per_s")
+        kr = r["jax_agent_steps_per_s"] / j if j and r.get("kernel") == "c" else None
         out.append(f"| {r['N']:,} | {r.get('batch', 1)} x {r.get('devices', 1)}{pin} | "
-                   f"{g(r['jax_agent_steps_per_s'])} | {g(r['numpy_agent_steps_per_s'])} | "
+                   f"{g(r['jax_agent_steps_per_s'])} | {g(j)} | {g(kr, '.2g')}x | "
+                   f"{g(r['numpy_agent_steps_per_s'])} | "
                    f"{g(r['ratio_jax_over_numpy'], '.2g')}x | "
                    f"{g(r['jax_compile_plus_first_run_s'], '.2g')} | "
                    f"{g(r['max_abs_difference_jax_vs_numpy'], '.1e')} |")

@@ -194,3 +194,23 @@ def test_no_compiler_falls_back_or_fails_clearly(case2, monkeypatch, tmp_path):
         warnings.simplefilter("error")
         monkeypatch.setenv("JAXSYNC_KERNEL", "jax")
         run_batch(pk, 1.0, 0.01, points=11)     # off: no build attempted, no warning
+
+
+def test_gain_is_an_input_not_a_rebuild(case2):
+    """The tuner changes only K: a second K reuses the same compiled kernel (one target),
+    and its trajectories are those of the JAX step with that K."""
+    s, d = case2
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays)
+    pk = pack([m], 0.01)
+    t1 = kernel.build(pk.params, required=True)
+    params2 = dict(pk.params, K=0.7 * np.asarray(pk.params["K"]))
+    assert kernel.build(params2, required=True) == t1
+    from jaxsync.sim.network import Packed
+    pk2 = Packed(layout=pk.layout, params=params2, batch=pk.batch, order=pk.order,
+                 n_agents=pk.n_agents)
+    a = run_batch(pk2, 3.0, 0.01, points=31, kernel_mode="jax")
+    b = run_batch(pk2, 3.0, 0.01, points=31, kernel_mode="c")
+    c = run_batch(pk, 3.0, 0.01, points=31, kernel_mode="c")
+    scale = np.nanmax(np.abs(a.y))
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+    assert np.nanmax(np.abs(c.y - b.y)) > 1e-3 * scale      # K did change the run

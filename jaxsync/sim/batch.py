@@ -55,21 +55,21 @@ def _init_carry(layout: Layout, b, dtype):
     return state
 
 
-def _kernel_steps(target: str, n_dev: int, h: float, b, state, buf, n, steps):
+def _kernel_steps(target: str, n_dev: int, h: float, K, b, state, buf, n, steps):
     """``steps`` steps from step n by the compiled kernel (kernel.py), each device running
     its own shard of the batch (``shard_map``: XLA cannot partition a foreign call)."""
     keys = ("base", "hw", "flag", "u", "arrive", "arrive_w", "src", "dst", "w", "deg")
     bk = {k: b[k] for k in keys}
 
-    def f(bk, state, buf, n, steps):
-        return kernel.kernel_steps(target, bk, state, buf, n, steps, h)
+    def f(bk, state, buf, n, steps, K):
+        return kernel.kernel_steps(target, bk, state, buf, n, steps, h, K)
 
     if n_dev <= 1:
-        return f(bk, state, buf, n, steps)
+        return f(bk, state, buf, n, steps, K)
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("batch",))
     P, R = PartitionSpec("batch"), PartitionSpec()
-    return jax.shard_map(f, mesh=mesh, in_specs=(P, P, P, R, R), out_specs=(P, P),
-                         check_vma=False)(bk, state, buf, n, steps)
+    return jax.shard_map(f, mesh=mesh, in_specs=(P, P, P, R, R, R), out_specs=(P, P),
+                         check_vma=False)(bk, state, buf, n, steps, K)
 
 
 def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
@@ -111,7 +111,8 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
             k = jnp.clip(2 - n, 0, stride)
             state, buf = jax.lax.fori_loop(
                 0, k, lambda j, sb: vstep(b, sb[0], sb[1], n + j), (state, buf))
-            state, buf = _kernel_steps(target, n_dev, h, b, state, buf, n + k, stride - k)
+            state, buf = _kernel_steps(target, n_dev, h, params["K"], b, state, buf,
+                                       n + k, stride - k)
         else:
             state, buf = jax_steps(state, buf, n)
         n = n + stride
@@ -200,7 +201,7 @@ def init_carry(layout: Layout, params, b):
     Sp = b["valid"].shape[0]
     p = params["C"].shape[0]
     width = p if layout.time == "discrete" else 2 * p   # v, and h v' (Hermite history)
-    buf = jnp.zeros((Sp, layout.buffer_len, layout.n_agents, width), fdt)
+    buf = jnp.zeros((Sp, layout.n_agents, layout.buffer_len, width), fdt)   # agent-major
     carry = (state, buf, jnp.zeros((), jnp.int32), jnp.zeros(Sp, jnp.int32),
              jnp.zeros(Sp, bool), e0, size0)
     return b, carry

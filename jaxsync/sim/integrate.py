@@ -95,13 +95,14 @@ def _interp(b, buf, n, ci: int, p: int):
     the slot data g0 of the interval start, and the mask of queries before t = 0 (at
     c = 1 also at t = 0: the left limit).
 
-    ``buf[k % L, i] = (v_i(t_k), h v_i'(t_k))``: one gather per interval end.
+    ``buf[i, k % L] = (v_i(t_k), h v_i'(t_k))`` (agent-major: one agent's history is
+    contiguous): one gather per interval end.
     """
-    L = buf.shape[0]
-    idx = jnp.arange(buf.shape[1])
+    L = buf.shape[1]
+    idx = jnp.arange(buf.shape[0])
     base, u = b["base"][:, ci], b["u"][:, ci]
     k0 = n + base
-    g0, g1 = buf[k0 % L, idx], buf[(k0 + 1) % L, idx]
+    g0, g1 = buf[idx, k0 % L], buf[idx, (k0 + 1) % L]
     w = _hermite(u, g0[:, :p], g0[:, p:], g1[:, :p], g1[:, p:])
     # query before 0: nothing has arrived; at c = 1 a query at exactly 0 (an arrival on
     # the step's end) takes the left limit, 0, as the step ends before the jump
@@ -129,7 +130,7 @@ def _first_moments(beta, v0, m0, q):
 def _arrival(b, buf, n, p: int):
     """(mask, [w_2, w_3, w_4]) of the agents whose input arrives inside step n (module doc):
     linear in v and h v' at t = 0 and t = h (buffer slots 0 and 1)."""
-    S = (buf[0, :, :p], buf[0, :, p:], buf[1, :, :p], buf[1, :, p:])
+    S = (buf[:, 0, :p], buf[:, 0, p:], buf[:, 1, :p], buf[:, 1, p:])
     c = b["arrive_w"]
     W = [sum(c[:, j, l][:, None] * S[l] for l in range(4)) for j in range(3)]
     return (n == b["arrive"])[:, None], W
@@ -147,11 +148,11 @@ def rk4_step(layout: Layout, params, b, state, buf, n, h):
     """
     K = params["K"]
     p = K.shape[0]
-    L = buf.shape[0]
+    L = buf.shape[1]
     v_n = -state["chi"] @ K.T
     w1, g0, before = _interp(b, buf, n, 0, p)
-    idx = jnp.arange(buf.shape[1])
-    vm = buf[(n + b["base"][:, 0] - 1) % L, idx, :p]
+    idx = jnp.arange(buf.shape[0])
+    vm = buf[idx, (n + b["base"][:, 0] - 1) % L, :p]
     a, g = g0[:, :p], g0[:, p:]
     # at n = 1, v(t_{-1}) is prehistory: this vm turns the cubic into the quadratic
     vm = jnp.where(n == 1, v_n - 2 * g, vm)
@@ -160,7 +161,7 @@ def rk4_step(layout: Layout, params, b, state, buf, n, h):
     w1 = _finish(b, jnp.where(b["birk"][:, None], wb, w1), v_n, before)
     k1 = rhs(layout, params, b, state, w1)
     m_n = -h * (k1["chi"] @ K.T)
-    buf = buf.at[n % L].set(jnp.concatenate([v_n, m_n], axis=1))
+    buf = buf.at[:, n % L].set(jnp.concatenate([v_n, m_n], axis=1))
     arrive, (W2, W3, W4) = _arrival(b, buf, n, p)
     # first step, 0 < tau < h (module doc): beta = 1 - tau / h, s2 = 1/2 - tau / h
     beta, s2q = b["ahead"][:, 2][:, None], b["ahead"][:, 1][:, None]
@@ -192,16 +193,16 @@ def rk4_step(layout: Layout, params, b, state, buf, n, h):
 
 
 def discrete_step(layout: Layout, params, b, state, buf, n):
-    """`pscp3` and the compensated agents, t -> t + 1, integer delays; ``buf[k % L] = v(k)``."""
+    """`pscp3` and the compensated agents, t -> t + 1, integer delays; ``buf[:, k % L] = v(k)``."""
     x, xhat, chi = state["x"], state["xhat"], state["chi"]
     A, B, C, F, K = params["A"], params["B"], params["C"], params["F"], params["K"]
     p, nn = C.shape
-    L = buf.shape[0]
+    L = buf.shape[1]
     v = -chi @ K.T
-    buf = buf.at[n % L].set(v)
+    buf = buf.at[:, n % L].set(v)
     idx = jnp.arange(v.shape[0])
     k = n - b["tau_steps"]
-    w = jnp.where((k >= 0)[:, None], buf[k % L, idx], 0.0)
+    w = jnp.where((k >= 0)[:, None], buf[idx, k % L], 0.0)
     y = outputs(layout, params, x)
     Z = graph_diff(jnp.concatenate([y, chi, w], axis=1), b)
     zeta, zh1, zh2 = Z[:, :p], Z[:, p:p + nn], Z[:, p + nn:]

@@ -5,7 +5,8 @@ Why: XLA's CPU backend runs one step of N = 2,000 agents as about 220 small kern
 minor dimension is 1 to 8 (BENCHMARKS.md, "Why the throughput goals are missed"), at about
 1.5e6 agent-steps/s; the step itself is about 600 floating-point operations per agent.
 This module writes the *same* step as C++ generated per closed loop: the matrices as
-literals (their zeros skipped: the compensated agents are sparse), per agent type one loop
+literals (their zeros skipped: the compensated agents are sparse) except the protocol gain
+K, an input (so tuning, which changes only K, reuses one build), per agent type one loop
 over its agents in structure-of-arrays layout that the compiler vectorises, and the graph
 sum as a loop over the receiver-sorted edge list with 8 columns per row. It is compiled
 once per model with the system's C++ compiler (``$CXX``, default ``g++``; cached under
@@ -86,11 +87,23 @@ def _affine(lhs: str, terms: list[tuple[np.ndarray, str]], sign: float = 1.0,
     return out
 
 
-def _next_inputs(Ck: np.ndarray, K: np.ndarray, n: int, q: int, py: int, xv: str,
+def _minus_K(lhs: str, vec: str, q: int, n: int, decl: str = "const T ") -> list[str]:
+    """Lines ``{lhs}{r} = -sum_c K[r, c] {vec}{c}`` with K read at run time (the scalars
+    kK<r>_<c>, loaded once per loop): the tuner changes K, not the kernel."""
+    return [f"    {decl}{lhs}{r} = -(" + " + ".join(f"kK{r}_{c} * {vec}{c}" for c in range(n))
+            + ");" for r in range(q)]
+
+
+def _load_K(q: int, n: int) -> str:
+    return "  " + " ".join(f"const T kK{r}_{c} = c.K[{r * n + c}];"
+                           for r in range(q) for c in range(n))
+
+
+def _next_inputs(Ck: np.ndarray, n: int, q: int, py: int, xv: str,
                  cv: str) -> list[str]:
     """Code for the next stage's graph columns (y, chi) of agent i (into Z) and its own
     input v = -K chi (into W, for the delay pass), from next-stage values ``xv``, ``cv``."""
-    L = _affine("vw", [(K, cv)], sign=-1.0)
+    L = _minus_K("vw", cv, q, n)
     L += _affine("yy", [(np.asarray(Ck, float), xv)])
     L.append("    T* zi = c.Z + i * NZP;")
     L += [f"    zi[{j}] = yy{j};" for j in range(py)]
@@ -110,8 +123,9 @@ def generate(params: dict) -> str:
     and graph columns. The graph sum sum_j a_ij (Z_i - Z_j) is the only loop across
     agents (rows of 8 columns: one vector operation per edge).
     """
-    A, B, C, F, K = (np.asarray(params[k], float) for k in ("A", "B", "C", "F", "K"))
-    n, q, py = A.shape[0], K.shape[0], C.shape[0]
+    A, B, C, F = (np.asarray(params[k], float) for k in ("A", "B", "C", "F"))
+    q = np.shape(params["K"])[0]       # K itself is an input (the tuner changes it)
+    n, py = A.shape[0], C.shape[0]
     nz = py + n + q
     nzp = -(-nz // 8) * 8 if nz > 4 else 4
     nt = len(params["Ak"])
@@ -133,6 +147,7 @@ def generate(params: dict) -> str:
         L.append("  const T cst = ST == 0 ? c.h / 2 : (ST == 1 ? c.h / 2 : c.h);")
         L.append("  const T wt = (ST == 0 || ST == 3) ? c.h / 6 : c.h / 3;")
         L.append("  const int64_t N = c.N;")
+        L.append(_load_K(q, n))
         L.append("#pragma GCC ivdep\n  for (int64_t r = 0; r < M; ++r) {")
         L.append("    const int64_t i = off + r;")
         L += [f"    const T x{j} = X[{j} * M + r];" for j in range(o)]
@@ -147,9 +162,9 @@ def generate(params: dict) -> str:
         L += _affine("dh", [(A - FC, "h"), (Gz, "g")])
         L += _affine("dc", [(A, "c"), (B, "w"), (np.eye(n), "h"), (Gc, "g")])
         L.append("    if (ST == 0) {   // history slot of t_n: (v_n, h v'(t_n)), v = -K chi")
-        L += _affine("hv", [(K, "c")], sign=-1.0)
-        L += _affine("hm", [(K, "dc")], sign=-1.0)
-        L.append("      T* slot = c.buf + (c.nm * N + i) * 2 * NQ;")
+        L += _minus_K("hv", "c", q, n)
+        L += _minus_K("hm", "dc", q, n)
+        L.append("      T* slot = c.buf + (i * c.L + c.nm) * 2 * NQ;")
         L += [f"      slot[{j}] = hv{j}; slot[NQ + {j}] = c.h * hm{j};" for j in range(q)]
         L.append("    }")
         # RK4 sum (stage 1 starts it from the state)
@@ -170,19 +185,20 @@ def generate(params: dict) -> str:
                      f"p.hs[{j} * N + i] = sh{j};")
             L.append(f"      const T sc{j} = p.c0[{j} * N + i] + cst * dc{j}; "
                      f"p.cs[{j} * N + i] = sc{j};")
-        L += ["  " + t for t in _next_inputs(Ckk, K, n, q, py, "sx", "sc")]
+        L += ["  " + t for t in _next_inputs(Ckk, n, q, py, "sx", "sc")]
         L.append("    } else {          // the step's end: stage 1 inputs of the next step")
-        L += ["  " + t for t in _next_inputs(Ckk, K, n, q, py, "ax", "ac")]
+        L += ["  " + t for t in _next_inputs(Ckk, n, q, py, "ax", "ac")]
         L.append("    }\n  }\n}")
         # the inputs of stage 1 from the state (the first step of a call)
         L.append(f"template <typename T> static void prologue_{k}(const Ctx<T>& c, "
                  f"const Ptr<T>& p, int64_t off, int64_t M) {{")
         L.append("  const int64_t N = c.N;")
+        L.append(_load_K(q, n))
         L.append("  for (int64_t r = 0; r < M; ++r) {")
         L.append("    const int64_t i = off + r;")
         L += [f"    const T x{j} = p.x0[{j} * M + r];" for j in range(o)]
         L += [f"    const T c{j} = p.c0[{j} * N + i];" for j in range(n)]
-        L += _next_inputs(Ckk, K, n, q, py, "x", "c")
+        L += _next_inputs(Ckk, n, q, py, "x", "c")
         L.append("  }\n}")
     L.append("template <typename T> static void prologue(const Ctx<T>& c, Ptr<T>* p, "
              "const int64_t* off, const int64_t* M) {")
@@ -203,7 +219,7 @@ def generate(params: dict) -> str:
                  f"ffi::Buffer<ffi::S32> base, ffi::Buffer<{DT}> hw, ffi::Buffer<ffi::S32> flag, "
                  f"ffi::Buffer<{DT}> u, ffi::Buffer<ffi::S32> arrive, ffi::Buffer<{DT}> aw, "
                  f"ffi::Buffer<ffi::S32> nsteps, ffi::Buffer<ffi::S32> src, ffi::Buffer<ffi::S32> dst, ffi::Buffer<{DT}> wgt, "
-                 f"ffi::Buffer<{DT}> deg, {xs_out}, ffi::ResultBuffer<{DT}> oxhat, "
+                 f"ffi::Buffer<{DT}> deg, ffi::Buffer<{DT}> kgain, {xs_out}, ffi::ResultBuffer<{DT}> oxhat, "
                  f"ffi::ResultBuffer<{DT}> ochi, ffi::ResultBuffer<{DT}> obuf, "
                  f"double h) {{")
         L.append(f"  Arrays<{T}> a;")
@@ -213,11 +229,13 @@ def generate(params: dict) -> str:
         L.append(f"""  a.xhat = copy_in<{T}>(xhat, oxhat); a.chi = copy_in<{T}>(chi, ochi);
   a.buf = copy_in<{T}>(buf, obuf);
   auto bd = buf.dimensions();
-  a.S = bd[0]; a.L = bd[1]; a.N = bd[2]; a.E = src.dimensions()[1];
+  a.S = bd[0]; a.N = bd[1]; a.L = bd[2]; a.E = src.dimensions()[1];
   a.base = base.typed_data(); a.hw = hw.typed_data(); a.flag = flag.typed_data();
   a.src = src.typed_data(); a.dst = dst.typed_data(); a.wgt = wgt.typed_data();
   a.deg = deg.typed_data(); a.u = u.typed_data(); a.arrive = arrive.typed_data();
-  a.aw = aw.typed_data();
+  a.aw = aw.typed_data(); a.K = kgain.typed_data();
+  if (kgain.element_count() != NQ * NP)
+    return ffi::Error::InvalidArgument("jaxsync kernel: K has the wrong shape");
   return run<{T}>(a, n.typed_data()[0], nsteps.typed_data()[0], ({T})h);
 }}""")
         L.append(f"XLA_FFI_DEFINE_HANDLER_SYMBOL({name}, {name}Impl, ffi::Ffi::Bind()\n{args}"
@@ -227,7 +245,7 @@ def generate(params: dict) -> str:
                  f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<DT>>()\n"
                  f"    .Arg<ffi::Buffer<ffi::S32>>()\n"
                  f"    .Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<ffi::S32>>()\n"
-                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>()\n{rets}"
+                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>()\n{rets}"
                  f"    .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>()\n"
                  f"    .Attr<double>(\"h\"));".replace("DT", DT))
     return "\n".join(L) + "\n"
@@ -240,6 +258,7 @@ _HEAD = r"""
 template <typename T> struct Ctx {
   int64_t N, L, n, nm;               // agents, buffer slots, step n and its slot n mod L
   T h;
+  const T* K;                        // the protocol gain, v = -K chi (row-major q x n)
   const int32_t* base; const T* hw; const int32_t* flag;
   const T* u; const int32_t* arrive; const T* aw;
   T* buf; T* W; T* Z; const T* G;
@@ -251,7 +270,7 @@ template <typename T> struct Ptr {
 };
 
 // Delayed input of agent i at stage abscissa CI (0: c = 0, 1: c = 1/2, 2: c = 1) from the
-// ring buffer buf[slot][agent] = (v, h v'): the cubic Hermite of the interval
+// ring buffer buf[agent][slot] = (v, h v') (agent-major): the cubic Hermite of the interval
 // [t_{n+base}, t_{n+base+1}] with weights hw[i][CI] (extrapolated for delays below one
 // step); at CI = 0 with 0 < tau <= h ("birk", flag bit 1) the cubic through
 // v(t_{n-2}), v(t_{n-1}), v'(t_{n-1}), v(t_n) (= vnow), weights of
@@ -263,13 +282,13 @@ static inline void delayed(const Ctx<T>& c, int64_t i, int64_t nm, const T* vnow
   int64_t k0 = nm + c.base[i * 3 + CI];      // -L < base < 0 (checked on entry)
   k0 += k0 < 0 ? c.L : 0;
   const int64_t k1 = k0 + 1 == c.L ? 0 : k0 + 1;
-  const T* g0 = c.buf + (k0 * c.N + i) * 2 * NQ;
-  const T* g1 = c.buf + (k1 * c.N + i) * 2 * NQ;
+  const T* g0 = c.buf + (i * c.L + k0) * 2 * NQ;
+  const T* g1 = c.buf + (i * c.L + k1) * 2 * NQ;
   for (int j = 0; j < NQ; ++j) {
     T v = cw[0] * g0[j] + cw[1] * g0[NQ + j];
     if (CI == 0) {
       const int64_t km = k0 == 0 ? c.L - 1 : k0 - 1;
-      const T* gm = c.buf + (km * c.N + i) * 2 * NQ;
+      const T* gm = c.buf + (i * c.L + km) * 2 * NQ;
       const T vb = v + cw[2] * vnow[j] + cw[3] * gm[j];
       v = (f & 2) ? vb : v + cw[2] * g1[j] + cw[3] * g1[NQ + j];
     } else {
@@ -299,7 +318,7 @@ static void delay_pass(const Ctx<T>& c, int64_t n) {
       for (int j = 0; j < NQ; ++j) ww[j] = T(0);
     if (ST > 0 && n == c.arrive[i]) {
       const T* cw = c.aw + (i * 3 + (ST - 1)) * 4;
-      const T* s0 = c.buf + i * 2 * NQ; const T* s1 = c.buf + (c.N + i) * 2 * NQ;
+      const T* s0 = c.buf + i * c.L * 2 * NQ; const T* s1 = s0 + 2 * NQ;
       for (int j = 0; j < NQ; ++j)
         ww[j] = cw[0] * s0[j] + cw[1] * s0[NQ + j] + cw[2] * s1[j] + cw[3] * s1[NQ + j];
     }
@@ -316,7 +335,7 @@ template <typename T> struct Arrays {
   int64_t S, L, N, E;
   const int32_t* base; const T* hw; const int32_t* flag;
   const T* u; const int32_t* arrive; const T* aw;
-  const int32_t* src; const int32_t* dst; const T* wgt; const T* deg;
+  const int32_t* src; const int32_t* dst; const T* wgt; const T* deg; const T* K;
 };
 
 template <typename T, typename B, typename R>
@@ -386,7 +405,7 @@ static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
     const T* wg = a.wgt + s * E; const T* dg = a.deg + s * N;
     for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; rp[i] = e; }
     Ctx<T> c;
-    c.N = N; c.L = L; c.h = h; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
+    c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
     c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = W.data();
     c.Z = Z.data(); c.G = G.data();
     c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
@@ -489,7 +508,7 @@ def build(params: dict, required: bool = False) -> str | None:
     return name
 
 
-def kernel_steps(target: str, b: dict, state: dict, buf, n, steps, h: float):
+def kernel_steps(target: str, b: dict, state: dict, buf, n, steps, h: float, K):
     """``steps`` (traced, >= 0) RK4 steps from step ``n >= 2`` (traced) of every sample
     (leading axis) by the compiled kernel: (state, buf) as integrate.rk4_step would give
     after as many calls."""
@@ -508,5 +527,6 @@ def kernel_steps(target: str, b: dict, state: dict, buf, n, steps, h: float):
     i32 = lambda v: jnp.asarray(v, jnp.int32).reshape(1)   # noqa: E731
     res = call(*xs, state["xhat"], state["chi"], buf, i32(n), b["base"], b["hw"].astype(dt),
                b["flag"], b["u"].astype(dt), b["arrive"], b["arrive_w"].astype(dt), i32(steps),
-               b["src"], b["dst"], b["w"].astype(dt), b["deg"].astype(dt), h=np.float64(h))
+               b["src"], b["dst"], b["w"].astype(dt), b["deg"].astype(dt),
+               jnp.asarray(K, dt), h=np.float64(h))
     return {"x": tuple(res[:nt]), "xhat": res[nt], "chi": res[nt + 1]}, res[nt + 2]
