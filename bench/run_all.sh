@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# The CPU benchmark suite of issue 7, in one go (about 35 minutes on 2 cores with the
+# The CPU benchmark suite of issue 7, in one go (about 40 minutes on 2 cores with the
 # jaxsync-fine reference at N = 100; the independent one takes over an hour there).
 # PYTHON=/path/to/venv/bin/python bash bench/run_all.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}   # tiny products: BLAS threads only spin
 PY=${PYTHON:-python}
 $PY bench/throughput.py --N 2000             # one network vs the NumPy loop
 taskset -c 1 $PY bench/throughput.py --N 2000 --out bench/results/throughput_N2000_pinned.json   # the same on one core
@@ -19,6 +20,7 @@ taskset -c 1 $PY bench/accuracy.py --N 10 --T 20          # small network, adds 
 $PY bench/arrival_order.py                   # the order with sub-step delays and arrivals inside steps vs on the grid
 $PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
 $PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidth ceilings
+$PY bench/roofline.py --devices 2 --dtypes float64 --out roofline_dev2.json   # 2 networks on 2 cores
 $PY bench/montecarlo.py                      # batch of 1024 x N = 50 vs one at a time, study
 $PY bench/montecarlo.py --devices 2 --no-study   # the same batch over 2 XLA CPU devices
 $PY bench/plots.py
