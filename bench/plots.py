@@ -83,13 +83,16 @@ def scaling() -> list[Path]:
     size = [p for p in pts if p["sweep"] == "size"]
     if size:
         fig, axs = plt.subplots(1, 3, figsize=(13, 4))
-        for kind, dtype, st in (("jax", "float64", "o-"), ("jax", "float32", "s-"),
-                                ("numpy", "float64", "D--")):
-            s = sorted([p for p in size if p["kind"] == kind and p["dtype"] == dtype],
+        for kind, dtype, km, st in (("jax", "float64", "c", "o-"), ("jax", "float32", "c", "s-"),
+                                    ("jax", "float64", "jax", "o:"),
+                                    ("numpy", "float64", None, "D--")):
+            s = sorted([p for p in size if p["kind"] == kind and p["dtype"] == dtype
+                        and (kind == "numpy" or p.get("kernel", "jax") == km)],
                        key=lambda p: p["N"])
             if not s:
                 continue
-            lab = f"jaxsync {dtype}" if kind == "jax" else "NumPy RK4 loop"
+            lab = ("NumPy RK4 loop" if kind == "numpy" else
+                   f"jaxsync {dtype}" + (" (JAX step alone)" if km == "jax" else ""))
             axs[0].loglog([p["N"] for p in s], [p["agent_steps_per_s"] for p in s], st, label=lab)
             if kind == "jax":
                 axs[1].semilogx([p["N"] for p in s], [p["compile_s_est"] for p in s], st,

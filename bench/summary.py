@@ -178,8 +178,10 @@ def _roofline(name):
                    f"({p['flops']['per_agent_step_all']:.0f} all) | {g(p['gflops_model'])} | "
                    f"{dense:.1f} | {100 * p['fraction_of_dense_matmul']:.1f}% | {thin:.1f} | "
                    f"{100 * p['fraction_of_thin_matmul']:.0f}% | "
-                   f"{p['xla_bytes_per_agent_step']:.0f} | "
-                   f"{p['achieved_bytes_per_s_xla'] / 1e9:.1f} | {p['load'][-1][0]} |")
+                   + (f"{p['xla_bytes_per_agent_step']:.0f} | "
+                      f"{p['achieved_bytes_per_s_xla'] / 1e9:.1f} | " if step == "JAX" else
+                      "- (the JAX step's) | - | ")
+                   + f"{p['load'][-1][0]} |")
     out += ["", f"| ceiling (same run, {rec.get('devices', 1)} XLA CPU device(s)) | dtype | rate |",
             "|---|---|---|"]
     for r in rec["matmul"]:
