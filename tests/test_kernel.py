@@ -1,13 +1,8 @@
 """The compiled CPU kernel (jaxsync/sim/kernel.py) against the JAX step it replaces
 (integrate.rk4_step, itself checked against independent DDE solves in test_sim.py): the
 same trajectories to rounding, for every kind of delay, padded batches, float32 and
-sharded batches; its start step; and what happens without a compiler."""
+sharded batches; its history weights; and what happens without a compiler."""
 
-import json
-import os
-import subprocess
-import sys
-import textwrap
 import warnings
 
 import numpy as np
@@ -19,6 +14,7 @@ from jaxsync.sim import kernel
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import assemble, delay_table, pack
 
+from devices import run_on_cpu_devices
 from test_sim import paper
 
 
@@ -142,18 +138,7 @@ def test_kernel_history_weights():
 def test_kernel_sharded_equals_jax(tmp_path):
     """Over 2 XLA CPU devices (shard_map around the kernel) the batch equals the JAX
     step's, unsharded, to 1e-12 (3 samples: padded to 4)."""
-    script = tmp_path / "shard.py"
-    script.write_text(textwrap.dedent("""
-        import json
-        import numpy as np, jax
-        import jaxsync
-        from importlib import resources
-        from jaxsync.sim.network import assemble, pack
-        from jaxsync.sim.batch import run_batch
-        assert len(jax.devices()) == 2, jax.devices()
-        with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
-            s = jaxsync.load_scenario(f)
-        d = jaxsync.design(s)
+    res = run_on_cpu_devices(2, """
         rng = np.random.default_rng(1)
         ms = [assemble(d, s.network.agents, s.network.edges, rng.uniform(0, 0.6, 5), seed=k)
               for k in range(3)]
@@ -162,12 +147,7 @@ def test_kernel_sharded_equals_jax(tmp_path):
         b = run_batch(pk, 3.0, 0.01, points=31, shard=True, kernel_mode="c")
         print(json.dumps({"diff": float(np.max(np.abs(a.y - b.y))),
                           "scale": float(np.max(np.abs(a.y)))}))
-    """))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                         env=env, timeout=300)
-    assert out.returncode == 0, out.stderr
-    res = json.loads(out.stdout.strip().splitlines()[-1])
+    """, tmp_path)
     assert res["scale"] > 0.1
     assert res["diff"] <= 1e-12 * res["scale"]
 

@@ -4,10 +4,8 @@ own convergence order, batching, sharding, recompilation and divergence handling
 
 import dataclasses
 import json
-import os
 import subprocess
 import sys
-import textwrap
 from importlib import resources
 
 import numpy as np
@@ -19,6 +17,7 @@ from jaxsync.sim import batch as sim_batch
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import NetworkModel, assemble, pack
 
+from devices import run_on_cpu_devices
 from paper import DISCRETE_HEAD
 from reference import (simulate_reference_continuous, simulate_reference_discrete,
                        sync_error as ref_sync_error)
@@ -222,18 +221,7 @@ def test_batch_equals_separate_runs_and_no_recompilation(case2):
 def test_sharded_equals_unsharded(tmp_path):
     """With three host devices the sharded batch equals the unsharded one: 5 samples (padded
     to 6) and 2 samples (fewer than the devices, padded to 3)."""
-    script = tmp_path / "shard.py"
-    script.write_text(textwrap.dedent("""
-        import json, sys
-        import numpy as np, jax
-        import jaxsync
-        from importlib import resources
-        from jaxsync.sim.network import assemble, pack
-        from jaxsync.sim.batch import run_batch
-        assert len(jax.devices()) == 3, jax.devices()
-        with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
-            s = jaxsync.load_scenario(f)
-        d = jaxsync.design(s)
+    res = run_on_cpu_devices(3, """
         rng = np.random.default_rng(0)
         ms = [assemble(d, s.network.agents, s.network.edges, rng.uniform(0, 0.6, 5), seed=k)
               for k in range(5)]
@@ -243,12 +231,7 @@ def test_sharded_equals_unsharded(tmp_path):
         a2 = run_batch(pack(ms[:2], 0.01, tau_max=0.6), 3.0, 0.01, points=31, shard=True)
         diff = max(float(np.max(np.abs(a.y - b.y))), float(np.max(np.abs(a2.y - b.y[:2]))))
         print(json.dumps({"diff": diff, "scale": float(np.max(np.abs(b.y)))}))
-    """))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                         env=env, timeout=300)
-    assert out.returncode == 0, out.stderr
-    res = json.loads(out.stdout.strip().splitlines()[-1])
+    """, tmp_path)
     assert res["diff"] <= 1e-12 * res["scale"]
 
 

@@ -167,24 +167,16 @@ def generate(params: dict) -> str:
         L.append("      T* slot = c.buf + (i * c.L + c.nm) * 2 * NQ;")
         L += [f"      slot[{j}] = hv{j}; slot[NQ + {j}] = c.h * hm{j};" for j in range(q)]
         L.append("    }")
-        # RK4 sum (stage 1 starts it from the state)
-        for j in range(o):
-            L.append(f"    const T ax{j} = (ST == 0 ? p.x0[{j} * M + r] : p.xa[{j} * M + r])"
-                     f" + wt * dx{j}; p.xa[{j} * M + r] = ax{j};")
-        for j in range(n):
-            L.append(f"    const T ah{j} = (ST == 0 ? p.h0[{j} * N + i] : p.ha[{j} * N + i])"
-                     f" + wt * dh{j}; p.ha[{j} * N + i] = ah{j};")
-            L.append(f"    const T ac{j} = (ST == 0 ? p.c0[{j} * N + i] : p.ca[{j} * N + i])"
-                     f" + wt * dc{j}; p.ca[{j} * N + i] = ac{j};")
+        # RK4 sum (stage 1 starts it from the state), then the next stage state, for the
+        # agent's x ([component][slot of its type]), xhat and chi ([component][agent])
+        parts = (("x", "dx", o, "M + r"), ("h", "dh", n, "N + i"), ("c", "dc", n, "N + i"))
+        for v, d, dim, at in parts:
+            L += [f"    const T a{v}{j} = (ST == 0 ? p.{v}0[{j} * {at}] : p.{v}a[{j} * {at}])"
+                  f" + wt * {d}{j}; p.{v}a[{j} * {at}] = a{v}{j};" for j in range(dim)]
         L.append("    if (ST < 3) {")
-        for j in range(o):
-            L.append(f"      const T sx{j} = p.x0[{j} * M + r] + cst * dx{j}; "
-                     f"p.xs[{j} * M + r] = sx{j};")
-        for j in range(n):
-            L.append(f"      const T sh{j} = p.h0[{j} * N + i] + cst * dh{j}; "
-                     f"p.hs[{j} * N + i] = sh{j};")
-            L.append(f"      const T sc{j} = p.c0[{j} * N + i] + cst * dc{j}; "
-                     f"p.cs[{j} * N + i] = sc{j};")
+        for v, d, dim, at in parts:
+            L += [f"      const T s{v}{j} = p.{v}0[{j} * {at}] + cst * {d}{j}; "
+                  f"p.{v}s[{j} * {at}] = s{v}{j};" for j in range(dim)]
         L += ["  " + t for t in _next_inputs(Ckk, n, q, py, "sx", "sc")]
         L.append("    } else {          // the step's end: stage 1 inputs of the next step")
         L += ["  " + t for t in _next_inputs(Ckk, n, q, py, "ax", "ac")]
