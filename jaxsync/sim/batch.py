@@ -58,8 +58,7 @@ def _init_carry(layout: Layout, b, dtype):
 def _kernel_steps(target: str, n_dev: int, h: float, K, b, state, buf, n, steps):
     """``steps`` steps from step n by the compiled kernel (kernel.py), each device running
     its own shard of the batch (``shard_map``: XLA cannot partition a foreign call)."""
-    keys = ("base", "hw", "flag", "u", "arrive", "arrive_w", "src", "dst", "w", "deg")
-    bk = {k: b[k] for k in keys}
+    bk = {k: b[k] for k in kernel.INPUTS}
 
     def f(bk, state, buf, n, steps, K):
         return kernel.kernel_steps(target, bk, state, buf, n, steps, h, K)
@@ -217,9 +216,7 @@ def advance(layout: Layout, stride: int, n_out: int, h: float, params, b, carry,
 
 def _kernel_target(packed: Packed, kernel_mode: str | None) -> str | None:
     """The compiled kernel's FFI target for this batch, or None (JAX step)."""
-    m = kernel.mode() if kernel_mode is None else kernel_mode
-    if m not in ("auto", "jax", "c"):
-        raise ValueError(f"kernel_mode={m!r}: use auto, jax or c")
+    m = kernel.mode(kernel_mode)
     if m == "jax" or packed.layout.time == "discrete":
         return None
     if jax.default_backend() != "cpu":
@@ -235,9 +232,9 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
               label: str = "simulate", kernel_mode: str | None = None) -> BatchResult:
     """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk.
 
-    ``kernel_mode`` (default: ``$JAXSYNC_KERNEL``, else ``auto``): ``auto`` runs the regular
-    continuous-time steps in the compiled CPU kernel (kernel.py) where it builds, ``jax``
-    never, ``c`` always (an error where it cannot be built)."""
+    ``kernel_mode`` (default: ``$JAXSYNC_KERNEL``, else ``auto``): ``auto`` runs the
+    continuous-time steps n >= 2 in the compiled CPU kernel (kernel.py) where it builds,
+    ``jax`` never, ``c`` always (an error where it cannot be built)."""
     layout = packed.layout
     S = len(packed.n_agents)
     discrete = layout.time == "discrete"

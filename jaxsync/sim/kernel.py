@@ -51,11 +51,22 @@ _WARNED = {"done": False}
 CALLS = {"traced": 0}                # kernel calls traced (tests check it is used)
 
 
-def mode() -> str:
-    """``JAXSYNC_KERNEL``: ``auto`` (default: use the kernel where it builds), ``jax``
+MODES = ("auto", "jax", "c")
+
+#: the packed batch arrays (network.pack, delay_table) the kernel reads
+INPUTS = ("base", "hw", "flag", "u", "arrive", "arrive_w", "src", "dst", "w", "deg")
+
+
+def mode(explicit: str | None = None) -> str:
+    """The kernel mode: ``explicit`` (run_batch's ``kernel_mode``) or else
+    ``JAXSYNC_KERNEL``: ``auto`` (default: use the kernel where it builds), ``jax``
     (never) or ``c`` (always; a failed build is an error)."""
+    if explicit is not None:
+        if explicit not in MODES:
+            raise ValueError(f"kernel_mode={explicit!r}: use auto, jax or c")
+        return explicit
     m = os.environ.get("JAXSYNC_KERNEL", "auto").strip().lower() or "auto"
-    if m not in ("auto", "jax", "c"):
+    if m not in MODES:
         raise ScenarioError(f"JAXSYNC_KERNEL={m!r}: use auto, jax or c")
     return m
 
@@ -427,10 +438,6 @@ static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
 """
 
 
-def _source(params: dict) -> str:
-    return generate(params)
-
-
 def _cache_dir() -> Path:
     d = os.environ.get("JAXSYNC_CACHE")
     return Path(d) if d else Path.home() / ".cache" / "jaxsync" / "kernels"
@@ -454,7 +461,7 @@ def build(params: dict, required: bool = False) -> str | None:
     """Compile (or find in the cache) and register the kernel of ``params``; its FFI
     target name, or None where it cannot be built (``required``: raise instead)."""
     import jax
-    src = _source(params)
+    src = generate(params)
     cxx = os.environ.get("CXX", "g++")
     key = hashlib.sha256((src + " ".join(FLAGS) + cxx + _cpu_tag()
                           + jax.__version__).encode()).hexdigest()[:16]
