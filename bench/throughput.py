@@ -5,6 +5,9 @@ and the same Hermite history, in one run. Medians over repeats; ratios recorded.
     python bench/throughput.py [--N 2000] [--steps 2000] [--repeats 5] [--dtype float64]
     python bench/throughput.py --N 2000 --batch 2 --devices 2   # both cores
 
+The main rates record 11 output points (the simulator's stepping); the kernel is also
+timed at run_batch's default of 1001 points with y recorded ("dense_outputs").
+
 ``--batch B`` simulates B networks of N agents (seeds 0 .. B-1) in one batch, ``--devices
 D`` shards it over D XLA CPU devices (an XLA CPU device runs its kernels on one thread, so
 one network uses one core). The NumPy loop always runs one network in this process (one
@@ -172,6 +175,8 @@ def main() -> None:
     ap.add_argument("--kernel", default="both", choices=["both", "c", "jax", "auto"],
                     help="the regular steps in the compiled kernel (c), in JAX (jax), or both "
                          "side by side (default; the record's main rate is the kernel's)")
+    ap.add_argument("--no-dense", action="store_true",
+                    help="skip the kernel's run at 1001 recorded output points")
     ap.add_argument("--out", default=None, help="default bench/results/throughput_N<N>.json")
     args = ap.parse_args()
     ensure_cpu_devices(args.devices)
@@ -191,11 +196,20 @@ def main() -> None:
         t0 = time.perf_counter()
         run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype, kernel_mode=mode)
         compile_and_first[mode] = time.perf_counter() - t0
+    # the kernel at run_batch's default output density too (1001 points with y: over
+    # 2,000 steps an output every 2 steps), against the 11 points of the main rate
+    dense = "c" in modes and not args.no_dense
+    if dense:
+        run_batch(pk, T, h, points=1001, record_y=True, dtype=args.dtype, kernel_mode="c")
+    dense_times = []
     for _ in range(args.repeats):            # interleaved: the machine's drift hits both
         for mode in modes:
             r = run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype,
                           kernel_mode=mode)
             times[mode].append(r.wall)
+        if dense:
+            dense_times.append(run_batch(pk, T, h, points=1001, record_y=True,
+                                         dtype=args.dtype, kernel_mode="c").wall)
     jax_times = times[modes[0]]
     np_sim = NumpyRK4(m, h)
     np_times = []
@@ -219,6 +233,10 @@ def main() -> None:
            "by_kernel_mode": {m_: {"wall_s": times[m_], "agent_steps_per_s": rates[m_],
                                    "compile_plus_first_run_s": compile_and_first[m_]}
                               for m_ in modes},
+           "dense_outputs": ({"points": 1001, "record_y": True, "kernel": "c",
+                              "wall_s": dense_times, "agent_steps_per_s":
+                              args.batch * args.N * args.steps / statistics.median(dense_times)}
+                             if dense else None),
            "jax_agent_steps_per_s": jax_rate, "numpy_agent_steps_per_s": np_rate,
            "ratio_jax_over_numpy": jax_rate / np_rate,
            "max_abs_difference_jax_vs_numpy": agree,
@@ -232,7 +250,9 @@ def main() -> None:
     out.write_text(json.dumps(rec, indent=2) + "\n")
     print(f"N = {args.N} x batch {args.batch} on {len(jax.devices())} device(s): jaxsync "
           f"{jax_rate:.3g} agent-steps/s (median of {args.repeats}; "
-          + ", ".join(f"{m_}: {v:.3g}" for m_, v in rates.items()) + "), "
+          + ", ".join(f"{m_}: {v:.3g}" for m_, v in rates.items())
+          + (f"; kernel at 1001 outputs: {rec['dense_outputs']['agent_steps_per_s']:.3g}"
+             if dense else "") + "), "
           f"NumPy RK4 {np_rate:.3g} agent-steps/s, ratio {jax_rate / np_rate:.1f}x; "
           f"max |y_jax - y_numpy| = {agree:.2e}; wrote {out}")
 

@@ -194,3 +194,41 @@ def test_gain_is_an_input_not_a_rebuild(case2):
     scale = np.nanmax(np.abs(a.y))
     assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
     assert np.nanmax(np.abs(c.y - b.y)) > 1e-3 * scale      # K did change the run
+
+
+def test_kernel_divergence_equals_jax_step(case2):
+    """An uncertified design (rho = 1, eps = 3: delay margin 0.397) with delays up to 0.5
+    diverges; the kernel does the per-output divergence test, freeze and sync error
+    itself. Against the JAX step's path: the same diverged flags, the same output at which
+    the diverged sample is frozen (NaN sync error from there, y = 0), t_sync, and the
+    trajectories to rounding, also with short chunks (a sample that enters a kernel call
+    already diverged) and without recorded y."""
+    import dataclasses
+    s, d = case2
+    s_bad = dataclasses.replace(s, design=dataclasses.replace(s.design, rho=1.0, eps=3.0))
+    with pytest.warns(UserWarning, match="(?i)not certified"):
+        d_bad = design(s_bad)
+    ms = [assemble(d_bad, s.network.agents, s.network.edges, s.network.delays, seed=0),
+          assemble(d_bad, s.network.agents, s.network.edges, np.full(5, 0.1), seed=0)]
+    pk = pack(ms, 0.01)
+    a = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="jax")
+    assert a.diverged.tolist() == [True, False]
+    k_bad = int(np.argmax(np.isnan(a.sync_error[0])))
+    assert 0 < k_bad < 100                       # it diverges inside the run
+    scale = np.max(np.abs(a.y[1]))
+    for chunk in (200, 7):
+        b = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", chunk_outputs=chunk)
+        assert b.diverged.tolist() == [True, False]
+        np.testing.assert_array_equal(np.isnan(b.sync_error), np.isnan(a.sync_error))
+        np.testing.assert_array_equal(b.t_sync, a.t_sync)
+        assert np.all(b.y[0, k_bad:] == 0)
+        assert np.max(np.abs(b.y[1] - a.y[1])) <= 1e-12 * scale
+        # before its freeze the diverging sample tracks the JAX step to rounding, relative
+        # to its size at each output (it grows by 1e8)
+        ya, yb = a.y[0, :k_bad], b.y[0, :k_bad]
+        size = np.max(np.abs(ya), axis=(1, 2))
+        assert np.all(np.max(np.abs(ya - yb), axis=(1, 2)) <= 1e-9 * size)
+    c = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", record_y=False)
+    assert c.y is None
+    np.testing.assert_allclose(c.sync_error, b.sync_error, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(c.t_sync, a.t_sync)

@@ -55,20 +55,24 @@ def _init_carry(layout: Layout, b, dtype):
     return state
 
 
-def _kernel_steps(target: str, n_dev: int, h: float, K, b, state, buf, n, steps):
-    """``steps`` steps from step n by the compiled kernel (kernel.py), each device running
-    its own shard of the batch (``shard_map``: XLA cannot partition a foreign call)."""
-    bk = {k: b[k] for k in kernel.INPUTS}
+def _kernel_outputs(target: str, n_dev: int, h: float, K, b, state, buf, n, n_out, steps,
+                    thr, div, record_y, p):
+    """``n_out`` outputs of ``steps`` steps each from step n by the compiled kernel
+    (kernel.kernel_outputs), each device running its own shard of the batch (``shard_map``:
+    XLA cannot partition a foreign call)."""
+    bk = {k: b[k] for k in kernel.INPUTS + ("valid",)}
 
-    def f(bk, state, buf, n, steps, K):
-        return kernel.kernel_steps(target, bk, state, buf, n, steps, h, K)
+    def f(bk, state, buf, n, steps, K, thr, div):
+        return kernel.kernel_outputs(target, bk, state, buf, n, n_out, steps, h, K, thr, div,
+                                     record_y, p)
 
     if n_dev <= 1:
-        return f(bk, state, buf, n, steps, K)
+        return f(bk, state, buf, n, steps, K, thr, div)
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("batch",))
     P, R = PartitionSpec("batch"), PartitionSpec()
-    return jax.shard_map(f, mesh=mesh, in_specs=(P, P, P, R, R, R), out_specs=(P, P),
-                         check_vma=False)(bk, state, buf, n, steps, K)
+    return jax.shard_map(f, mesh=mesh, in_specs=(P, P, P, R, R, R, P, P),
+                         out_specs=(P, P, P, P, P), check_vma=False)(
+        bk, state, buf, n, steps, K, thr, div)
 
 
 def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
@@ -78,7 +82,7 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
     The step counter n is shared by the batch (it is not vmapped), so the ring-buffer
     writes are in-place dynamic-update-slices rather than batched scatters. With a
     compiled kernel ``target`` (continuous time), steps 0 and 1 run in JAX and every later
-    step in the kernel.
+    step in the kernel (:func:`_kernel_chunk`).
     """
     TRACE_COUNT["chunk"] += 1
     discrete = layout.time == "discrete"
@@ -105,15 +109,7 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
 
     def one_out(c, _):
         state, buf, n, last_bad, div, e0, size0 = c
-        if use_kernel:
-            # steps 0 and 1 (the first-step treatments) in JAX, the rest in the kernel
-            k = jnp.clip(2 - n, 0, stride)
-            state, buf = jax.lax.fori_loop(
-                0, k, lambda j, sb: vstep(b, sb[0], sb[1], n + j), (state, buf))
-            state, buf = _kernel_steps(target, n_dev, h, params["K"], b, state, buf,
-                                       n + k, stride - k)
-        else:
-            state, buf = jax_steps(state, buf, n)
+        state, buf = jax_steps(state, buf, n)
         n = n + stride
         size = jax.vmap(state_size)(state)
         div = div | ~jnp.isfinite(size) | (size > GROWTH * jnp.maximum(size0, 1.0))
@@ -128,9 +124,53 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
         last_bad = jnp.where(e >= b["tol"] * e0, n // stride, last_bad)
         return (state, buf, n, last_bad, div, e0, size0), ((e, y) if record_y else (e,))
 
+    if use_kernel:
+        return _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target,
+                             n_dev, vstep)
     carry, rec = jax.lax.scan(one_out, carry, None, length=n_out)
     # outputs come time-major from the scan: make them sample-major
     return carry, tuple(jnp.swapaxes(r, 0, 1) for r in rec)
+
+
+def _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target, n_dev,
+                  vstep):
+    """_chunk with the compiled kernel: the outputs whose steps include steps 0 or 1 (the
+    first-step treatments, in JAX) one at a time, then every other output of the chunk in
+    one kernel call, which also does the per-output work (divergence test and freeze, y,
+    sync error); only t_sync's bookkeeping stays here. The same results as the JAX step's
+    path to rounding (tests/test_kernel.py)."""
+    state, buf, n, last_bad, div, e0, size0 = carry
+    thr = GROWTH * jnp.maximum(size0, 1.0)
+    p = params["C"].shape[0]
+    n_first = n
+    es, ys = [], []
+
+    def call(state, buf, n, k_out, steps, div):
+        return _kernel_outputs(target, n_dev, h, params["K"], b, state, buf, n, k_out, steps,
+                               thr, div, record_y, p)
+
+    m0 = min(n_out, -(-2 // stride))        # outputs that may hold step 0 or 1
+    for _ in range(m0):
+        k = jnp.clip(2 - n, 0, stride)
+        state, buf = jax.lax.fori_loop(
+            0, k, lambda j, sb: vstep(b, sb[0], sb[1], n + j), (state, buf))
+        state, buf, e, y, div = call(state, buf, n + k, 1, stride - k, div)
+        n = n + stride
+        es.append(e)
+        ys.append(y)
+    if n_out > m0:
+        state, buf, e, y, div = call(state, buf, n, n_out - m0, stride, div)
+        n = n + (n_out - m0) * stride
+        es.append(e)
+        ys.append(y)
+    e = jnp.concatenate(es, axis=1)
+    # t_sync's last violation, as one_out's running update: the latest output index with
+    # e >= tol e(0) (NaN, once diverged, never is)
+    idx = (n_first + stride * jnp.arange(1, n_out + 1, dtype=n.dtype)) // stride
+    hit = e >= (b["tol"] * e0)[:, None]
+    last_bad = jnp.maximum(last_bad, jnp.max(jnp.where(hit, idx[None, :], -1), axis=1))
+    rec = (e, jnp.concatenate(ys, axis=1)) if record_y else (e,)
+    return (state, buf, n, last_bad, div, e0, size0), rec
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 8, 9))

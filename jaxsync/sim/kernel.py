@@ -20,8 +20,12 @@ step), stage 1 of 0 < tau <= h from the cubic through v(t_{n-2}), v(t_{n-1}),
 v'(t_{n-1}), v(t_n), tau = 0 from the stage's own value, 0 before the arrival and the
 moment-matched stage inputs of the arrival step (network._arrival_weights): exactly
 integrate.rk4_step for n >= 2, in another order of floating-point operations. Steps 0 and
-1 (the first-step treatments) stay in JAX. tests/test_kernel.py checks the two agree to
-rounding (1e-12 of the outputs' scale; measured about 1e-14).
+1 (the first-step treatments) stay in JAX. One call runs a whole chunk of outputs (many
+strides of steps) and does batch._chunk's per-output work itself: the divergence test
+(``max |state| > GROWTH max(size(0), 1)`` or not finite: the sample's state and history
+set to 0, and it is not stepped again), y = C_k x and the sync error of metrics.py.
+tests/test_kernel.py checks the two agree to rounding (1e-12 of the outputs' scale;
+measured about 1e-14), divergence included.
 
 ``run_batch`` uses it for forward simulation on CPU devices (it is not differentiable: the
 tuner's ``advance`` stays pure JAX); ``JAXSYNC_KERNEL=jax`` (or ``kernel_mode='jax'``) turns
@@ -141,7 +145,7 @@ def generate(params: dict) -> str:
     nzp = -(-nz // 8) * 8 if nz > 4 else 4
     nt = len(params["Ak"])
     orders = [np.asarray(a).shape[0] for a in params["Ak"]]
-    L = ['#include <cstdint>\n#include <cstring>\n#include <utility>\n#include <vector>\n'
+    L = ['#include <algorithm>\n#include <cmath>\n#include <cstdint>\n#include <cstring>\n#include <limits>\n#include <utility>\n#include <vector>\n'
          '#include "xla/ffi/api/ffi.h"\nnamespace ffi = xla::ffi;\n',
          f"constexpr int NP = {n}, NQ = {q}, NY = {py}, NZ = {nz}, NZP = {nzp}, NT = {nt};",
          f"constexpr int ORD[{nt}] = {{{', '.join(map(str, orders))}}};", _HEAD]
@@ -203,10 +207,22 @@ def generate(params: dict) -> str:
         L += [f"    const T c{j} = p.c0[{j} * N + i];" for j in range(n)]
         L += _next_inputs(Ckk, n, q, py, "x", "c")
         L.append("  }\n}")
+        # the outputs y = C_k x of its agents (rows of NY, packed agent order)
+        L.append(f"template <typename T> static void output_{k}(const Ptr<T>& p, "
+                 f"int64_t off, int64_t M, T* __restrict Y) {{")
+        L.append("  for (int64_t r = 0; r < M; ++r) {")
+        L += [f"    const T x{j} = p.x0[{j} * M + r];" for j in range(o)]
+        L += _affine("yy", [(Ckk, "x")])
+        L += [f"    Y[(off + r) * NY + {j}] = yy{j};" for j in range(py)]
+        L.append("  }\n}")
     L.append("template <typename T> static void prologue(const Ctx<T>& c, Ptr<T>* p, "
              "const int64_t* off, const int64_t* M) {")
     L += [f"  prologue_{k}<T>(c, p[{k}], off[{k}], M[{k}]);" for k in range(nt)]
     L.append("  delay_pass<T, 0>(c, c.n);\n}")
+    L.append("template <typename T> static void output(Ptr<T>* p, const int64_t* off, "
+             "const int64_t* M, T* Y) {")
+    L += [f"  output_{k}<T>(p[{k}], off[{k}], M[{k}], Y);" for k in range(nt)]
+    L.append("}")
     L.append("template <typename T, int ST> static void stage(const Ctx<T>& c, Ptr<T>* p, "
              "const int64_t* off, const int64_t* M) {")
     L += [f"  stage_{k}<T, ST>(c, p[{k}], off[{k}], M[{k}]);" for k in range(nt)]
@@ -222,8 +238,11 @@ def generate(params: dict) -> str:
                  f"ffi::Buffer<ffi::S32> base, ffi::Buffer<{DT}> hw, ffi::Buffer<ffi::S32> flag, "
                  f"ffi::Buffer<{DT}> u, ffi::Buffer<ffi::S32> arrive, ffi::Buffer<{DT}> aw, "
                  f"ffi::Buffer<ffi::S32> nsteps, ffi::Buffer<ffi::S32> src, ffi::Buffer<ffi::S32> dst, ffi::Buffer<{DT}> wgt, "
-                 f"ffi::Buffer<{DT}> deg, ffi::Buffer<{DT}> kgain, {xs_out}, ffi::ResultBuffer<{DT}> oxhat, "
-                 f"ffi::ResultBuffer<{DT}> ochi, ffi::ResultBuffer<{DT}> obuf, "
+                 f"ffi::Buffer<{DT}> deg, ffi::Buffer<{DT}> kgain, ffi::Buffer<{DT}> thr, "
+                 f"ffi::Buffer<ffi::S32> divin, ffi::Buffer<ffi::S32> valid, {xs_out}, "
+                 f"ffi::ResultBuffer<{DT}> oxhat, ffi::ResultBuffer<{DT}> ochi, "
+                 f"ffi::ResultBuffer<{DT}> obuf, ffi::ResultBuffer<{DT}> oe, "
+                 f"ffi::ResultBuffer<{DT}> oy, ffi::ResultBuffer<ffi::S32> odiv, "
                  f"double h) {{")
         L.append(f"  Arrays<{T}> a;")
         for k in range(nt):
@@ -237,8 +256,16 @@ def generate(params: dict) -> str:
   a.src = src.typed_data(); a.dst = dst.typed_data(); a.wgt = wgt.typed_data();
   a.deg = deg.typed_data(); a.u = u.typed_data(); a.arrive = arrive.typed_data();
   a.aw = aw.typed_data(); a.K = kgain.typed_data();
+  a.thr = thr.typed_data(); a.divin = divin.typed_data(); a.valid = valid.typed_data();
+  a.e = oe->typed_data(); a.y = oy->typed_data(); a.div = odiv->typed_data();
+  auto ed = oe->dimensions();
+  a.nout = ed[1]; a.record_y = oy->element_count() > 0;
   if (kgain.element_count() != NQ * NP)
     return ffi::Error::InvalidArgument("jaxsync kernel: K has the wrong shape");
+  if (ed[0] != a.S || thr.element_count() != a.S || divin.element_count() != a.S
+      || valid.element_count() != a.S * a.N
+      || (a.record_y && oy->element_count() != a.S * a.nout * a.N * NY))
+    return ffi::Error::InvalidArgument("jaxsync kernel: output or mask shapes mismatch");
   return run<{T}>(a, n.typed_data()[0], nsteps.typed_data()[0], ({T})h);
 }}""")
         L.append(f"XLA_FFI_DEFINE_HANDLER_SYMBOL({name}, {name}Impl, ffi::Ffi::Bind()\n{args}"
@@ -248,8 +275,10 @@ def generate(params: dict) -> str:
                  f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<DT>>()\n"
                  f"    .Arg<ffi::Buffer<ffi::S32>>()\n"
                  f"    .Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<ffi::S32>>()\n"
-                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>()\n{rets}"
+                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>()\n"
+                 f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<ffi::S32>>()\n{rets}"
                  f"    .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>()\n"
+                 f"    .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<ffi::S32>>()\n"
                  f"    .Attr<double>(\"h\"));".replace("DT", DT))
     return "\n".join(L) + "\n"
 
@@ -339,6 +368,8 @@ template <typename T> struct Arrays {
   const int32_t* base; const T* hw; const int32_t* flag;
   const T* u; const int32_t* arrive; const T* aw;
   const int32_t* src; const int32_t* dst; const T* wgt; const T* deg; const T* K;
+  const T* thr; const int32_t* divin; const int32_t* valid;   // per sample / agent
+  T* e; T* y; int32_t* div; int64_t nout; bool record_y;       // per output
 };
 
 template <typename T, typename B, typename R>
@@ -365,10 +396,49 @@ static void graph(int64_t N, const int64_t* rp, const int32_t* src, const T* wg,
   }
 }
 
+// Does any state entry of a sample leave [-thr, thr] (or is not finite)? batch.py's
+// divergence test: max |entry| > GROWTH max(size(0), 1), or not finite.
+template <typename T>
+static int out_of(const T* __restrict v, int64_t m, T thr) {
+  int bad = 0;                               // an int (not bool) flag: the loop vectorises
+  for (int64_t r = 0; r < m; ++r) bad |= !(std::abs(v[r]) <= thr);
+  return bad;
+}
+template <typename T>
+static bool diverged(const Ptr<T>* p, const int64_t* M, int64_t N, T thr) {
+  int bad = out_of<T>(p[0].h0, N * NP, thr) | out_of<T>(p[0].c0, N * NP, thr);
+  for (int k = 0; k < NT; ++k) bad |= out_of<T>(p[k].x0, M[k] * ORD[k], thr);
+  return bad != 0;
+}
+
+// The sync error of metrics.sync_error: max over output components of
+// max_i y_i - min_i y_i over the sample's valid agents.
+template <typename T>
+static T sync_error(const T* Y, const int32_t* valid, int64_t N) {
+  T hi[NY], lo[NY];
+  for (int j = 0; j < NY; ++j) { hi[j] = -std::numeric_limits<T>::infinity();
+                                 lo[j] = std::numeric_limits<T>::infinity(); }
+  for (int64_t i = 0; i < N; ++i)
+    if (valid[i])
+      for (int j = 0; j < NY; ++j) { hi[j] = std::max(hi[j], Y[i * NY + j]);
+                                     lo[j] = std::min(lo[j], Y[i * NY + j]); }
+  T e = -std::numeric_limits<T>::infinity();
+  for (int j = 0; j < NY; ++j) {
+    const T d = hi[j] - lo[j];
+    if (d != d) return d;                    // NaN propagates, as in jnp.max
+    e = std::max(e, d);
+  }
+  return e;
+}
+
+// Per sample: nout outputs of `steps` RK4 steps each from step n0 (>= 2 where steps > 0);
+// after each, the divergence test (a diverged sample's state and history are set to 0
+// and it is not stepped again: its zero state would stay zero), its y (if recorded) and
+// its sync error (NaN once diverged), as batch._chunk does for the JAX step.
 template <typename T>
 static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
   const int64_t N = a.N, E = a.E, L = a.L;
-  if (steps < 0 || (steps > 0 && n0 < 2))
+  if (steps < 0 || (steps > 0 && a.nout > 0 && n0 < 2))
     return ffi::Error::InvalidArgument("jaxsync kernel: steps 0 and 1 belong to the JAX step");
   if (L < 2) return ffi::Error::InvalidArgument("jaxsync kernel: history buffer too short");
   int64_t off[NT + 1]; off[0] = 0;
@@ -384,7 +454,7 @@ static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
         return ffi::Error::InvalidArgument("jaxsync kernel: edges not sorted by receiver");
     }
   int64_t nx = 0; for (int k = 0; k < NT; ++k) nx += a.slots[k] * ORD[k];
-  std::vector<T> X(3 * nx), P(6 * N * NP), W(N * NQ), Z(N * NZP, T(0)), G(N * NZP);
+  std::vector<T> X(3 * nx), P(6 * N * NP), W(N * NQ), Z(N * NZP, T(0)), G(N * NZP), Y(N * NY);
   std::vector<int64_t> rp(N + 1);
   for (int64_t s = 0; s < a.S; ++s) {
     Ptr<T> p[NT];
@@ -412,17 +482,39 @@ static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
     c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = W.data();
     c.Z = Z.data(); c.G = G.data();
     c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
-    if (steps > 0) { c.n = n0; c.nm = wrap(n0, L); prologue<T>(c, p, off, a.slots); }
-    for (int64_t step = 0; step < steps; ++step) {
-      c.n = n0 + step; c.nm = wrap(c.n, L);
-      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 0>(c, p, off, a.slots);
-      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 1>(c, p, off, a.slots);
-      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 2>(c, p, off, a.slots);
-      graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 3>(c, p, off, a.slots);
-      for (int k = 0; k < NT; ++k) {            // the RK4 sum is the new state
-        std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
+    bool dead = a.divin[s] != 0;
+    const T thr = a.thr[s];
+    if (steps > 0 && a.nout > 0 && !dead) {
+      c.n = n0; c.nm = wrap(n0, L); prologue<T>(c, p, off, a.slots);
+    }
+    for (int64_t k_out = 0; k_out < a.nout; ++k_out) {
+      const int64_t n1 = n0 + k_out * steps;
+      for (int64_t step = 0; step < steps && !dead; ++step) {
+        c.n = n1 + step; c.nm = wrap(c.n, L);
+        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 0>(c, p, off, a.slots);
+        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 1>(c, p, off, a.slots);
+        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 2>(c, p, off, a.slots);
+        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 3>(c, p, off, a.slots);
+        for (int k = 0; k < NT; ++k) {            // the RK4 sum is the new state
+          std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
+        }
+      }
+      if (!dead && diverged<T>(p, a.slots, N, thr)) {      // frozen at zero from here
+        dead = true;
+        for (int k = 0; k < NT; ++k) std::fill(p[k].x0, p[k].x0 + a.slots[k] * ORD[k], T(0));
+        std::fill(p[0].h0, p[0].h0 + N * NP, T(0)); std::fill(p[0].c0, p[0].c0 + N * NP, T(0));
+        std::fill(c.buf, c.buf + L * N * 2 * NQ, T(0));
+      }
+      T* ys = a.record_y ? a.y + (s * a.nout + k_out) * N * NY : Y.data();
+      if (dead) {
+        std::fill(ys, ys + N * NY, T(0));
+        a.e[s * a.nout + k_out] = std::numeric_limits<T>::quiet_NaN();
+      } else {
+        output<T>(p, off, a.slots, ys);
+        a.e[s * a.nout + k_out] = sync_error<T>(ys, a.valid + s * N, N);
       }
     }
+    a.div[s] = dead;
     for (int k = 0; k < NT; ++k) {
       const int64_t M = a.slots[k], o = ORD[k];
       T* xk = a.x[k] + s * M * o;
@@ -507,18 +599,28 @@ def build(params: dict, required: bool = False) -> str | None:
     return name
 
 
-def kernel_steps(target: str, b: dict, state: dict, buf, n, steps, h: float, K):
-    """``steps`` (traced, >= 0) RK4 steps from step ``n >= 2`` (traced) of every sample
-    (leading axis) by the compiled kernel: (state, buf) as integrate.rk4_step would give
-    after as many calls."""
+def kernel_outputs(target: str, b: dict, state: dict, buf, n, n_out: int, steps, h: float,
+                   K, thr, div, record_y: bool, p: int):
+    """``n_out`` (static) outputs of ``steps`` (traced, >= 0) RK4 steps each from step
+    ``n >= 2`` (traced) of every sample (leading axis) by the compiled kernel, with
+    batch._chunk's per-output work done in the kernel too: after each output a sample whose
+    state leaves [-thr, thr] (per sample, ``GROWTH max(size(0), 1)``) or is not finite is
+    set to zero, state and history, and flagged. Returns ``(state, buf, e, y, div)``:
+    state and buf as integrate.rk4_step would give after as many calls (and the freezes),
+    e (S, n_out) the sync error after each output (NaN once diverged), y (S, n_out, N, p)
+    (S, 0, N, p) unless ``record_y``; p: the outputs per agent) and div (S,) bool."""
     import jax
     import jax.numpy as jnp
     CALLS["traced"] += 1
     xs = tuple(state["x"])
     dt = buf.dtype
+    S, N = buf.shape[:2]
     suffix = "64" if dt == jnp.float64 else "32"
     outs = tuple(jax.ShapeDtypeStruct(a.shape, a.dtype) for a in
                  (*xs, state["xhat"], state["chi"], buf))
+    outs += (jax.ShapeDtypeStruct((S, n_out), dt),
+             jax.ShapeDtypeStruct((S, n_out if record_y else 0, N, p), dt),
+             jax.ShapeDtypeStruct((S,), jnp.int32))
     nt = len(xs)
     aliases = {k: k for k in range(nt + 3)}
     call = jax.ffi.ffi_call(f"{target}_{suffix}", outs, input_output_aliases=aliases,
@@ -527,5 +629,7 @@ def kernel_steps(target: str, b: dict, state: dict, buf, n, steps, h: float, K):
     res = call(*xs, state["xhat"], state["chi"], buf, i32(n), b["base"], b["hw"].astype(dt),
                b["flag"], b["u"].astype(dt), b["arrive"], b["arrive_w"].astype(dt), i32(steps),
                b["src"], b["dst"], b["w"].astype(dt), b["deg"].astype(dt),
-               jnp.asarray(K, dt), h=np.float64(h))
-    return {"x": tuple(res[:nt]), "xhat": res[nt], "chi": res[nt + 1]}, res[nt + 2]
+               jnp.asarray(K, dt), jnp.asarray(thr, dt), jnp.asarray(div, jnp.int32),
+               jnp.asarray(b["valid"], jnp.int32), h=np.float64(h))
+    state = {"x": tuple(res[:nt]), "xhat": res[nt], "chi": res[nt + 1]}
+    return state, res[nt + 2], res[nt + 3], res[nt + 4], res[nt + 5] != 0
