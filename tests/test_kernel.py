@@ -196,7 +196,40 @@ def test_gain_is_an_input_not_a_rebuild(case2):
     assert np.nanmax(np.abs(c.y - b.y)) > 1e-3 * scale      # K did change the run
 
 
-def test_kernel_divergence_equals_jax_step(case2):
+@pytest.mark.parametrize("sizes,threads,plan", [([400], 3, (3, 3)), ([300, 260], 4, (4, 2)),
+                                                ([7, 23, 40], 2, (2, 1))])
+def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch):
+    """The kernel's threads: one sample's agents split in 3 (each type's agents unevenly,
+    one barrier per stage; 3 threads on this 2-core machine also tests a descheduled
+    thread at a barrier), two teams of two threads, one thread per sample: the JAX step's
+    trajectories to 1e-12 of their scale (MIN_AGENTS lowered: the default splits a
+    sample's agents only from N = 8,192 on 2 threads)."""
+    monkeypatch.setattr(kernel, "MIN_AGENTS", 128)
+    s, d = case2
+    pk = pack(_random_models(s, d, sizes, seed=7), 0.01, tau_max=0.6)
+    assert kernel.plan(len(sizes), pk.layout.n_agents, threads) == plan
+    a = run_batch(pk, 3.0, 0.01, points=31, kernel_mode="jax", shard=False)
+    b = run_batch(pk, 3.0, 0.01, points=31, kernel_mode="c", shard=False,
+                  kernel_threads=threads)
+    scale = np.nanmax(np.abs(a.y))
+    assert scale > 0.1
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+
+
+def test_kernel_threads_option_errors(case2, monkeypatch):
+    """A bad thread count is refused in one line, from the argument or the environment."""
+    s, d = case2
+    pk = pack([assemble(d, s.network.agents, s.network.edges, s.network.delays)], 0.01)
+    with pytest.raises(ValueError, match="kernel_threads=0"):
+        run_batch(pk, 0.1, 0.01, points=2, kernel_mode="c", kernel_threads=0)
+    monkeypatch.setenv("JAXSYNC_THREADS", "many")
+    with pytest.raises(ScenarioError, match="JAXSYNC_THREADS='many'"):
+        run_batch(pk, 0.1, 0.01, points=2, kernel_mode="c")
+    monkeypatch.setenv("JAXSYNC_THREADS", "3")
+    assert kernel.threads(1) == 3
+
+
+def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
     """An uncertified design (rho = 1, eps = 3: delay margin 0.397) with delays up to 0.5
     diverges; the kernel does the per-output divergence test, freeze and sync error
     itself. Against the JAX step's path: the same diverged flags, the same output at which
@@ -228,6 +261,14 @@ def test_kernel_divergence_equals_jax_step(case2):
         ya, yb = a.y[0, :k_bad], b.y[0, :k_bad]
         size = np.max(np.abs(ya), axis=(1, 2))
         assert np.all(np.max(np.abs(ya - yb), axis=(1, 2)) <= 1e-9 * size)
+    # two teams of two threads that split each sample's 5 agents: thread 0's freeze reaches
+    # the other thread of its team
+    monkeypatch.setattr(kernel, "MIN_AGENTS", 2)
+    assert kernel.plan(2, 5, 4) == (4, 2)
+    t = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", kernel_threads=4, shard=False)
+    np.testing.assert_array_equal(np.isnan(t.sync_error), np.isnan(a.sync_error))
+    np.testing.assert_array_equal(t.t_sync, a.t_sync)
+    assert np.all(t.y[0, k_bad:] == 0) and np.max(np.abs(t.y[1] - a.y[1])) <= 1e-12 * scale
     c = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", record_y=False)
     assert c.y is None
     np.testing.assert_allclose(c.sync_error, b.sync_error, rtol=1e-12, atol=0)

@@ -56,7 +56,7 @@ def _init_carry(layout: Layout, b, dtype):
 
 
 def _kernel_outputs(target: str, n_dev: int, h: float, K, b, state, buf, n, n_out, steps,
-                    thr, div, record_y, p):
+                    thr, div, record_y, p, plan):
     """``n_out`` outputs of ``steps`` steps each from step n by the compiled kernel
     (kernel.kernel_outputs), each device running its own shard of the batch (``shard_map``:
     XLA cannot partition a foreign call)."""
@@ -64,7 +64,7 @@ def _kernel_outputs(target: str, n_dev: int, h: float, K, b, state, buf, n, n_ou
 
     def f(bk, state, buf, n, steps, K, thr, div):
         return kernel.kernel_outputs(target, bk, state, buf, n, n_out, steps, h, K, thr, div,
-                                     record_y, p)
+                                     record_y, p, plan)
 
     if n_dev <= 1:
         return f(bk, state, buf, n, steps, K, thr, div)
@@ -76,7 +76,8 @@ def _kernel_outputs(target: str, n_dev: int, h: float, K, b, state, buf, n, n_ou
 
 
 def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
-           params, b, carry, target: str | None = None, n_dev: int = 1):
+           params, b, carry, target: str | None = None, n_dev: int = 1,
+           plan: tuple[int, int] = (1, 1)):
     """Advance every sample by n_out * stride steps, recording every stride steps.
 
     The step counter n is shared by the batch (it is not vmapped), so the ring-buffer
@@ -126,14 +127,14 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
 
     if use_kernel:
         return _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target,
-                             n_dev, vstep)
+                             n_dev, vstep, plan)
     carry, rec = jax.lax.scan(one_out, carry, None, length=n_out)
     # outputs come time-major from the scan: make them sample-major
     return carry, tuple(jnp.swapaxes(r, 0, 1) for r in rec)
 
 
 def _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target, n_dev,
-                  vstep):
+                  vstep, plan):
     """_chunk with the compiled kernel: the outputs whose steps include steps 0 or 1 (the
     first-step treatments, in JAX) one at a time, then every other output of the chunk in
     one kernel call, which also does the per-output work (divergence test and freeze, y,
@@ -147,7 +148,7 @@ def _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target, 
 
     def call(state, buf, n, k_out, steps, div):
         return _kernel_outputs(target, n_dev, h, params["K"], b, state, buf, n, k_out, steps,
-                               thr, div, record_y, p)
+                               thr, div, record_y, p, plan)
 
     m0 = min(n_out, -(-2 // stride))        # outputs that may hold step 0 or 1
     for _ in range(m0):
@@ -173,10 +174,11 @@ def _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target, 
     return (state, buf, n, last_bad, div, e0, size0), rec
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 8, 9))
+@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 8, 9, 10))
 def _run_chunk(layout, stride, n_out, record_y, h, params, batch, carry, target=None,
-               n_dev=1):
-    return _chunk(layout, stride, n_out, record_y, h, params, batch, carry, target, n_dev)
+               n_dev=1, plan=(1, 1)):
+    return _chunk(layout, stride, n_out, record_y, h, params, batch, carry, target, n_dev,
+                  plan)
 
 
 def divisor_stride(n_steps: int, points: int) -> int:
@@ -269,12 +271,16 @@ def _kernel_target(packed: Packed, kernel_mode: str | None) -> str | None:
 def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
               chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
-              label: str = "simulate", kernel_mode: str | None = None) -> BatchResult:
+              label: str = "simulate", kernel_mode: str | None = None,
+              kernel_threads: int | None = None) -> BatchResult:
     """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk.
 
     ``kernel_mode`` (default: ``$JAXSYNC_KERNEL``, else ``auto``): ``auto`` runs the
     continuous-time steps n >= 2 in the compiled CPU kernel (kernel.py) where it builds,
-    ``jax`` never, ``c`` always (an error where it cannot be built)."""
+    ``jax`` never, ``c`` always (an error where it cannot be built). ``kernel_threads``
+    (default: ``$JAXSYNC_THREADS``, else the CPU cores over the devices the batch is
+    sharded on): the threads each kernel call uses, over samples, or over one sample's
+    agents where there are fewer samples than threads (kernel.plan)."""
     layout = packed.layout
     S = len(packed.n_agents)
     discrete = layout.time == "discrete"
@@ -289,6 +295,8 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     params, b, carry = prepare(packed, tol=tol, dtype=dtype, shard=shard)
     target = _kernel_target(packed, kernel_mode)
     n_dev = n_devices(S, shard)
+    # the kernel's threads per call: over each device's samples, or one sample's agents
+    plan = kernel.plan(-(-S // n_dev), layout.n_agents, kernel.threads(n_dev, kernel_threads))
     p = params["C"].shape[0]
     e0 = carry[5]
     y0 = jax.vmap(lambda x: outputs(layout, params, x))(carry[0]["x"])
@@ -298,7 +306,7 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     for c in range(n_chunks):
         t0 = _time.perf_counter()
         carry, rec = _run_chunk(layout, stride, per, record_y, h, params, b, carry, target,
-                                n_dev)
+                                n_dev, plan if target else (1, 1))
         jax.block_until_ready(carry)
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec[0]))

@@ -61,6 +61,50 @@ MODES = ("auto", "jax", "c")
 INPUTS = ("base", "hw", "flag", "u", "arrive", "arrive_w", "src", "dst", "w", "deg")
 
 
+#: agents per thread below which a sample's agents are not split between threads: the
+#: graph sum of each stage reads the columns the other threads have just written, and on
+#: the 2-core test machine one network ran slower on 2 threads than on 1 up to N = 5,000
+#: (N = 1,000: 0.4x; 5,000: 1.0x; 10,000: 1.3x; 20,000: 1.7x; BENCHMARKS.md)
+MIN_AGENTS = 4096
+
+
+def threads(n_dev: int = 1, explicit: int | None = None) -> int:
+    """Threads per kernel call: ``explicit`` (run_batch's ``kernel_threads``), else
+    ``JAXSYNC_THREADS``, else this process's CPU cores shared by the ``n_dev`` devices the
+    batch runs on (each device makes its own call)."""
+    if explicit is None:
+        raw = os.environ.get("JAXSYNC_THREADS", "").strip()
+        if raw:
+            try:
+                explicit = int(raw)
+            except ValueError:
+                explicit = 0
+            if explicit < 1:
+                raise ScenarioError(f"JAXSYNC_THREADS={raw!r}: set a positive number of "
+                                    f"threads or unset it (default: the CPU cores)")
+        else:
+            try:
+                cores = len(os.sched_getaffinity(0))
+            except AttributeError:       # not on Linux
+                cores = os.cpu_count() or 1
+            return max(1, cores // max(1, n_dev))
+    if explicit < 1:
+        raise ValueError(f"kernel_threads={explicit}: use a positive number of threads")
+    return int(explicit)
+
+
+def plan(S: int, N: int, threads: int) -> tuple[int, int]:
+    """``(threads, team)`` for one call on S samples of N agents: teams of ``team`` threads
+    take the samples in turn, a team's threads split a sample's agents (at least
+    MIN_AGENTS each). One thread per sample where there are as many samples as threads."""
+    if threads <= 1 or S < 1:
+        return 1, 1
+    if S >= threads:
+        return threads, 1
+    team = max(1, min(threads // S, N // MIN_AGENTS))
+    return team * min(S, threads // team), team
+
+
 def mode(explicit: str | None = None) -> str:
     """The kernel mode: ``explicit`` (run_batch's ``kernel_mode``) or else
     ``JAXSYNC_KERNEL``: ``auto`` (default: use the kernel where it builds), ``jax``
@@ -145,7 +189,7 @@ def generate(params: dict) -> str:
     nzp = -(-nz // 8) * 8 if nz > 4 else 4
     nt = len(params["Ak"])
     orders = [np.asarray(a).shape[0] for a in params["Ak"]]
-    L = ['#include <algorithm>\n#include <cmath>\n#include <cstdint>\n#include <cstring>\n#include <limits>\n#include <utility>\n#include <vector>\n'
+    L = ['#include <algorithm>\n#include <atomic>\n#include <cmath>\n#include <cstdint>\n#include <cstring>\n#include <limits>\n#include <memory>\n#include <thread>\n#include <type_traits>\n#include <utility>\n#include <vector>\n'
          '#include "xla/ffi/api/ffi.h"\nnamespace ffi = xla::ffi;\n',
          f"constexpr int NP = {n}, NQ = {q}, NY = {py}, NZ = {nz}, NZP = {nzp}, NT = {nt};",
          f"constexpr int ORD[{nt}] = {{{', '.join(map(str, orders))}}};", _HEAD]
@@ -155,7 +199,7 @@ def generate(params: dict) -> str:
         Akk, Bkk, Ckk = (np.asarray(params[m][k], float) for m in ("Ak", "Bk", "Ck"))
         # the stage function of type k
         L.append(f"template <typename T, int ST> static void stage_{k}(const Ctx<T>& c, "
-                 f"const Ptr<T>& p, int64_t off, int64_t M) {{")
+                 f"const Ptr<T>& p, int64_t off, int64_t M, int64_t r0, int64_t r1) {{")
         L.append("  const T* __restrict X = ST == 0 ? p.x0 : p.xs;")
         L.append("  const T* __restrict H = ST == 0 ? p.h0 : p.hs;")
         L.append("  const T* __restrict Cc = ST == 0 ? p.c0 : p.cs;")
@@ -163,7 +207,7 @@ def generate(params: dict) -> str:
         L.append("  const T wt = (ST == 0 || ST == 3) ? c.h / 6 : c.h / 3;")
         L.append("  const int64_t N = c.N;")
         L.append(_load_K(q, n))
-        L.append("#pragma GCC ivdep\n  for (int64_t r = 0; r < M; ++r) {")
+        L.append("#pragma GCC ivdep\n  for (int64_t r = r0; r < r1; ++r) {")
         L.append("    const int64_t i = off + r;")
         L += [f"    const T x{j} = X[{j} * M + r];" for j in range(o)]
         L += [f"    const T h{j} = H[{j} * N + i]; const T c{j} = Cc[{j} * N + i];"
@@ -198,10 +242,10 @@ def generate(params: dict) -> str:
         L.append("    }\n  }\n}")
         # the inputs of stage 1 from the state (the first step of a call)
         L.append(f"template <typename T> static void prologue_{k}(const Ctx<T>& c, "
-                 f"const Ptr<T>& p, int64_t off, int64_t M) {{")
+                 f"const Ptr<T>& p, int64_t off, int64_t M, int64_t r0, int64_t r1) {{")
         L.append("  const int64_t N = c.N;")
         L.append(_load_K(q, n))
-        L.append("  for (int64_t r = 0; r < M; ++r) {")
+        L.append("  for (int64_t r = r0; r < r1; ++r) {")
         L.append("    const int64_t i = off + r;")
         L += [f"    const T x{j} = p.x0[{j} * M + r];" for j in range(o)]
         L += [f"    const T c{j} = p.c0[{j} * N + i];" for j in range(n)]
@@ -215,18 +259,26 @@ def generate(params: dict) -> str:
         L += _affine("yy", [(Ckk, "x")])
         L += [f"    Y[(off + r) * NY + {j}] = yy{j};" for j in range(py)]
         L.append("  }\n}")
+    # the dispatchers: every type's loop over this thread's agents r0[k] <= r < r1[k] of
+    # that type (all of them in one thread), then the delayed inputs of the same agents
     L.append("template <typename T> static void prologue(const Ctx<T>& c, Ptr<T>* p, "
-             "const int64_t* off, const int64_t* M) {")
-    L += [f"  prologue_{k}<T>(c, p[{k}], off[{k}], M[{k}]);" for k in range(nt)]
-    L.append("  delay_pass<T, 0>(c, c.n);\n}")
+             "const int64_t* off, const int64_t* M, const int64_t* r0, const int64_t* r1) {")
+    L += [f"  prologue_{k}<T>(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
+          for k in range(nt)]
+    L += [f"  delay_pass<T, 0>(c, c.n, off[{k}] + r0[{k}], off[{k}] + r1[{k}]);"
+          for k in range(nt)]
+    L.append("}")
     L.append("template <typename T> static void output(Ptr<T>* p, const int64_t* off, "
              "const int64_t* M, T* Y) {")
     L += [f"  output_{k}<T>(p[{k}], off[{k}], M[{k}], Y);" for k in range(nt)]
     L.append("}")
     L.append("template <typename T, int ST> static void stage(const Ctx<T>& c, Ptr<T>* p, "
-             "const int64_t* off, const int64_t* M) {")
-    L += [f"  stage_{k}<T, ST>(c, p[{k}], off[{k}], M[{k}]);" for k in range(nt)]
-    L.append("  delay_pass<T, (ST + 1) % 4>(c, ST == 3 ? c.n + 1 : c.n);\n}")
+             "const int64_t* off, const int64_t* M, const int64_t* r0, const int64_t* r1) {")
+    L += [f"  stage_{k}<T, ST>(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
+          for k in range(nt)]
+    L += [f"  delay_pass<T, (ST + 1) % 4>(c, ST == 3 ? c.n + 1 : c.n, off[{k}] + r0[{k}], "
+          f"off[{k}] + r1[{k}]);" for k in range(nt)]
+    L.append("}")
     L.append(_BODY)
     args = "".join("    .Arg<ffi::Buffer<DT>>()\n" for _ in range(nt))
     rets = "".join("    .Ret<ffi::Buffer<DT>>()\n" for _ in range(nt))
@@ -243,7 +295,7 @@ def generate(params: dict) -> str:
                  f"ffi::ResultBuffer<{DT}> oxhat, ffi::ResultBuffer<{DT}> ochi, "
                  f"ffi::ResultBuffer<{DT}> obuf, ffi::ResultBuffer<{DT}> oe, "
                  f"ffi::ResultBuffer<{DT}> oy, ffi::ResultBuffer<ffi::S32> odiv, "
-                 f"double h) {{")
+                 f"double h, int64_t threads, int64_t team) {{")
         L.append(f"  Arrays<{T}> a;")
         for k in range(nt):
             L.append(f"  a.x[{k}] = copy_in<{T}>(x{k}, ox{k}); a.slots[{k}] = "
@@ -266,7 +318,7 @@ def generate(params: dict) -> str:
       || valid.element_count() != a.S * a.N
       || (a.record_y && oy->element_count() != a.S * a.nout * a.N * NY))
     return ffi::Error::InvalidArgument("jaxsync kernel: output or mask shapes mismatch");
-  return run<{T}>(a, n.typed_data()[0], nsteps.typed_data()[0], ({T})h);
+  return run<{T}>(a, n.typed_data()[0], nsteps.typed_data()[0], ({T})h, threads, team);
 }}""")
         L.append(f"XLA_FFI_DEFINE_HANDLER_SYMBOL({name}, {name}Impl, ffi::Ffi::Bind()\n{args}"
                  f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>()\n"
@@ -279,7 +331,8 @@ def generate(params: dict) -> str:
                  f"    .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<ffi::S32>>().Arg<ffi::Buffer<ffi::S32>>()\n{rets}"
                  f"    .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>()\n"
                  f"    .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<ffi::S32>>()\n"
-                 f"    .Attr<double>(\"h\"));".replace("DT", DT))
+                 f"    .Attr<double>(\"h\").Attr<int64_t>(\"threads\").Attr<int64_t>(\"team\"));"
+                 .replace("DT", DT))
     return "\n".join(L) + "\n"
 
 
@@ -293,7 +346,7 @@ template <typename T> struct Ctx {
   const T* K;                        // the protocol gain, v = -K chi (row-major q x n)
   const int32_t* base; const T* hw; const int32_t* flag;
   const T* u; const int32_t* arrive; const T* aw;
-  T* buf; T* W; T* Z; const T* G;
+  T* buf; T* W; T* Z; const T* G;   // Z: the graph columns this stage writes
 };
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
 
@@ -337,10 +390,10 @@ static inline void delayed(const Ctx<T>& c, int64_t i, int64_t nm, const T* vnow
 // network._arrival_weights from v, h v' at t_0 and t_1 (stage 1: 0, as before).
 // A scalar loop: its per-agent buffer reads would keep the stage loops from vectorising.
 template <typename T, int ST>
-static void delay_pass(const Ctx<T>& c, int64_t n) {
+static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
   constexpr int CI = ST == 0 ? 0 : (ST == 3 ? 2 : 1);
   const int64_t nm = wrap(n, c.L);
-  for (int64_t i = 0; i < c.N; ++i) {
+  for (int64_t i = i0; i < i1; ++i) {
     T vv[NQ], ww[NQ];
     for (int j = 0; j < NQ; ++j) vv[j] = c.W[j * c.N + i];
     delayed<T, CI>(c, i, nm, vv, ww);
@@ -381,11 +434,12 @@ static T* copy_in(B& in, R& out) {
 }
 
 
-// G_i = deg_i Z_i - sum_{e in row i} a_e Z_{src_e}: rows of NZP columns (padding is 0)
+// G_i = deg_i Z_i - sum_{e in row i} a_e Z_{src_e} for rows i0 <= i < i1: rows of NZP
+// columns (padding is 0)
 template <typename T>
-static void graph(int64_t N, const int64_t* rp, const int32_t* src, const T* wg, const T* dg,
-                  const T* __restrict Z, T* __restrict G) {
-  for (int64_t i = 0; i < N; ++i) {
+static void graph(int64_t i0, int64_t i1, const int64_t* rp, const int32_t* src, const T* wg,
+                  const T* dg, const T* __restrict Z, T* __restrict G) {
+  for (int64_t i = i0; i < i1; ++i) {
     T acc[NZP];
     for (int j = 0; j < NZP; ++j) acc[j] = dg[i] * Z[i * NZP + j];
     for (int64_t e = rp[i]; e < rp[i + 1]; ++e) {
@@ -431,16 +485,154 @@ static T sync_error(const T* Y, const int32_t* valid, int64_t N) {
   return e;
 }
 
+// A reusable barrier for the threads of one team (spinning, then yielding).
+struct Barrier {
+  std::atomic<int> count{0}, gen{0};
+  int n;
+  explicit Barrier(int n_) : n(n_) {}
+  void wait() {
+    if (n == 1) return;
+    const int g = gen.load(std::memory_order_acquire);
+    if (count.fetch_add(1, std::memory_order_acq_rel) == n - 1) {
+      count.store(0, std::memory_order_relaxed);
+      gen.store(g + 1, std::memory_order_release);
+    } else {
+      for (int spin = 0; gen.load(std::memory_order_acquire) == g; ++spin)
+        if (spin > 200000) std::this_thread::yield();
+    }
+  }
+};
+
+// What the threads of one team share while they run one sample: the scratch arrays
+// (state, stage state and RK4 sum per type and for xhat, chi; delayed inputs W; two
+// sets of graph columns Z, written by one stage and read by the next one's graph sum;
+// the graph sums G; outputs Y; the receiver-sorted edges' row starts) and the flag.
+template <typename T> struct Team {
+  std::vector<T> X, P, W, Z, G, Y;
+  std::vector<int64_t> rp;
+  Barrier bar;
+  std::atomic<int> dead{0};
+  Team(int64_t nx, int64_t N, int n) : X(3 * nx), P(6 * N * NP), W(N * NQ),
+      Z(2 * N * NZP, T(0)), G(N * NZP), Y(N * NY), rp(N + 1), bar(n) {}
+};
+
+// Thread `tid` of a team of `nth` runs sample s: per agent type its share of that type's
+// agents r0[k] <= r < r1[k] (contiguous, so every loop stays one vectorised loop), one
+// barrier after each RK4 stage (the next graph sum reads every agent's columns); thread 0
+// does the per-output divergence test, y and sync error between two barriers.
+template <typename T>
+static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Team<T>& tm,
+                       int tid, int nth, const int64_t* off, int64_t nx) {
+  const int64_t N = a.N, E = a.E, L = a.L;
+  int64_t r0[NT], r1[NT];
+  for (int k = 0; k < NT; ++k) { r0[k] = a.slots[k] * tid / nth;
+                                 r1[k] = a.slots[k] * (tid + 1) / nth; }
+  tm.bar.wait();                             // the team's scratch is free
+  Ptr<T> p[NT];
+  int64_t xo = 0;
+  for (int k = 0; k < NT; ++k) {
+    const int64_t M = a.slots[k], o = ORD[k];
+    p[k].x0 = tm.X.data() + xo; p[k].xs = tm.X.data() + nx + xo;
+    p[k].xa = tm.X.data() + 2 * nx + xo;
+    T* P = tm.P.data();
+    p[k].h0 = P; p[k].hs = P + N * NP; p[k].ha = P + 2 * N * NP;
+    p[k].c0 = P + 3 * N * NP; p[k].cs = P + 4 * N * NP; p[k].ca = P + 5 * N * NP;
+    const T* xk = a.x[k] + s * M * o;
+    for (int64_t r = r0[k]; r < r1[k]; ++r)
+      for (int64_t j = 0; j < o; ++j) p[k].x0[j * M + r] = xk[r * o + j];
+    xo += M * o;
+  }
+  T* xh = a.xhat + s * N * NP; T* ch = a.chi + s * N * NP;
+  for (int k = 0; k < NT; ++k)
+    for (int64_t i = off[k] + r0[k]; i < off[k] + r1[k]; ++i)
+      for (int j = 0; j < NP; ++j) { p[0].h0[j * N + i] = xh[i * NP + j];
+                                     p[0].c0[j * N + i] = ch[i * NP + j]; }
+  const int32_t* src = a.src + s * E; const int32_t* dst = a.dst + s * E;
+  const T* wg = a.wgt + s * E; const T* dg = a.deg + s * N;
+  if (tid == 0) {
+    for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; tm.rp[i] = e; }
+    tm.dead = a.divin[s] != 0;
+  }
+  Ctx<T> c;
+  c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
+  c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = tm.W.data();
+  c.G = tm.G.data();
+  c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
+  T* Zw = tm.Z.data(); T* Zr = tm.Z.data() + N * NZP;   // written / read by the graph sum
+  const int64_t* rp = tm.rp.data();
+  tm.bar.wait();
+  bool dead = tm.dead;
+  auto sweep = [&](auto st) {                // one stage: graph sum, stage loops, barrier
+    constexpr int ST = decltype(st)::value;
+    for (int k = 0; k < NT; ++k)
+      graph<T>(off[k] + r0[k], off[k] + r1[k], rp, src, wg, dg, Zr, tm.G.data());
+    c.Z = Zw; stage<T, ST>(c, p, off, a.slots, r0, r1);
+    std::swap(Zw, Zr);
+    tm.bar.wait();
+  };
+  if (steps > 0 && a.nout > 0 && !dead) {
+    c.n = n0; c.nm = wrap(n0, L); c.Z = Zw; prologue<T>(c, p, off, a.slots, r0, r1);
+    std::swap(Zw, Zr);
+    tm.bar.wait();
+  }
+  const T thr = a.thr[s];
+  for (int64_t k_out = 0; k_out < a.nout; ++k_out) {
+    const int64_t n1 = n0 + k_out * steps;
+    for (int64_t step = 0; step < steps && !dead; ++step) {
+      c.n = n1 + step; c.nm = wrap(c.n, L);
+      sweep(std::integral_constant<int, 0>()); sweep(std::integral_constant<int, 1>());
+      sweep(std::integral_constant<int, 2>()); sweep(std::integral_constant<int, 3>());
+      for (int k = 0; k < NT; ++k) {            // the RK4 sum is the new state
+        std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
+      }
+    }
+    if (tid == 0) {
+      if (!dead && diverged<T>(p, a.slots, N, thr)) {      // frozen at zero from here
+        dead = true;
+        for (int k = 0; k < NT; ++k) std::fill(p[k].x0, p[k].x0 + a.slots[k] * ORD[k], T(0));
+        std::fill(p[0].h0, p[0].h0 + N * NP, T(0)); std::fill(p[0].c0, p[0].c0 + N * NP, T(0));
+        std::fill(c.buf, c.buf + L * N * 2 * NQ, T(0));
+      }
+      T* ys = a.record_y ? a.y + (s * a.nout + k_out) * N * NY : tm.Y.data();
+      if (dead) {
+        std::fill(ys, ys + N * NY, T(0));
+        a.e[s * a.nout + k_out] = std::numeric_limits<T>::quiet_NaN();
+      } else {
+        output<T>(p, off, a.slots, ys);
+        a.e[s * a.nout + k_out] = sync_error<T>(ys, a.valid + s * N, N);
+      }
+      tm.dead = dead;
+    }
+    if (nth > 1) { tm.bar.wait(); dead = tm.dead; }
+  }
+  if (tid == 0) a.div[s] = dead;
+  for (int k = 0; k < NT; ++k) {
+    const int64_t M = a.slots[k], o = ORD[k];
+    T* xk = a.x[k] + s * M * o;
+    for (int64_t r = r0[k]; r < r1[k]; ++r)
+      for (int64_t j = 0; j < o; ++j) xk[r * o + j] = p[k].x0[j * M + r];
+  }
+  for (int k = 0; k < NT; ++k)
+    for (int64_t i = off[k] + r0[k]; i < off[k] + r1[k]; ++i)
+      for (int j = 0; j < NP; ++j) { xh[i * NP + j] = p[0].h0[j * N + i];
+                                     ch[i * NP + j] = p[0].c0[j * N + i]; }
+}
+
 // Per sample: nout outputs of `steps` RK4 steps each from step n0 (>= 2 where steps > 0);
 // after each, the divergence test (a diverged sample's state and history are set to 0
 // and it is not stepped again: its zero state would stay zero), its y (if recorded) and
 // its sync error (NaN once diverged), as batch._chunk does for the JAX step.
+// `threads` threads in teams of `team`: the teams take the samples in turn, a team's
+// threads split each sample's agents (team 1: one thread per sample).
 template <typename T>
-static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
+static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h, int64_t threads,
+                      int64_t team) {
   const int64_t N = a.N, E = a.E, L = a.L;
   if (steps < 0 || (steps > 0 && a.nout > 0 && n0 < 2))
     return ffi::Error::InvalidArgument("jaxsync kernel: steps 0 and 1 belong to the JAX step");
   if (L < 2) return ffi::Error::InvalidArgument("jaxsync kernel: history buffer too short");
+  if (threads < 1 || team < 1 || threads % team)
+    return ffi::Error::InvalidArgument("jaxsync kernel: threads must be a multiple of team");
   int64_t off[NT + 1]; off[0] = 0;
   for (int k = 0; k < NT; ++k) off[k + 1] = off[k] + a.slots[k];
   if (off[NT] != N) return ffi::Error::InvalidArgument("jaxsync kernel: agent count mismatch");
@@ -454,77 +646,19 @@ static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h) {
         return ffi::Error::InvalidArgument("jaxsync kernel: edges not sorted by receiver");
     }
   int64_t nx = 0; for (int k = 0; k < NT; ++k) nx += a.slots[k] * ORD[k];
-  std::vector<T> X(3 * nx), P(6 * N * NP), W(N * NQ), Z(N * NZP, T(0)), G(N * NZP), Y(N * NY);
-  std::vector<int64_t> rp(N + 1);
-  for (int64_t s = 0; s < a.S; ++s) {
-    Ptr<T> p[NT];
-    int64_t xo = 0;
-    for (int k = 0; k < NT; ++k) {
-      const int64_t M = a.slots[k], o = ORD[k];
-      p[k].x0 = X.data() + xo; p[k].xs = X.data() + nx + xo; p[k].xa = X.data() + 2 * nx + xo;
-      p[k].h0 = P.data(); p[k].hs = P.data() + N * NP; p[k].ha = P.data() + 2 * N * NP;
-      p[k].c0 = P.data() + 3 * N * NP; p[k].cs = P.data() + 4 * N * NP;
-      p[k].ca = P.data() + 5 * N * NP;
-      const T* xk = a.x[k] + s * M * o;
-      for (int64_t r = 0; r < M; ++r)
-        for (int64_t j = 0; j < o; ++j) p[k].x0[j * M + r] = xk[r * o + j];
-      xo += M * o;
-    }
-    T* xh = a.xhat + s * N * NP; T* ch = a.chi + s * N * NP;
-    for (int64_t i = 0; i < N; ++i)
-      for (int j = 0; j < NP; ++j) { p[0].h0[j * N + i] = xh[i * NP + j];
-                                     p[0].c0[j * N + i] = ch[i * NP + j]; }
-    const int32_t* src = a.src + s * E; const int32_t* dst = a.dst + s * E;
-    const T* wg = a.wgt + s * E; const T* dg = a.deg + s * N;
-    for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; rp[i] = e; }
-    Ctx<T> c;
-    c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
-    c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = W.data();
-    c.Z = Z.data(); c.G = G.data();
-    c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
-    bool dead = a.divin[s] != 0;
-    const T thr = a.thr[s];
-    if (steps > 0 && a.nout > 0 && !dead) {
-      c.n = n0; c.nm = wrap(n0, L); prologue<T>(c, p, off, a.slots);
-    }
-    for (int64_t k_out = 0; k_out < a.nout; ++k_out) {
-      const int64_t n1 = n0 + k_out * steps;
-      for (int64_t step = 0; step < steps && !dead; ++step) {
-        c.n = n1 + step; c.nm = wrap(c.n, L);
-        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 0>(c, p, off, a.slots);
-        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 1>(c, p, off, a.slots);
-        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 2>(c, p, off, a.slots);
-        graph<T>(N, rp.data(), src, wg, dg, Z.data(), G.data()); stage<T, 3>(c, p, off, a.slots);
-        for (int k = 0; k < NT; ++k) {            // the RK4 sum is the new state
-          std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
-        }
-      }
-      if (!dead && diverged<T>(p, a.slots, N, thr)) {      // frozen at zero from here
-        dead = true;
-        for (int k = 0; k < NT; ++k) std::fill(p[k].x0, p[k].x0 + a.slots[k] * ORD[k], T(0));
-        std::fill(p[0].h0, p[0].h0 + N * NP, T(0)); std::fill(p[0].c0, p[0].c0 + N * NP, T(0));
-        std::fill(c.buf, c.buf + L * N * 2 * NQ, T(0));
-      }
-      T* ys = a.record_y ? a.y + (s * a.nout + k_out) * N * NY : Y.data();
-      if (dead) {
-        std::fill(ys, ys + N * NY, T(0));
-        a.e[s * a.nout + k_out] = std::numeric_limits<T>::quiet_NaN();
-      } else {
-        output<T>(p, off, a.slots, ys);
-        a.e[s * a.nout + k_out] = sync_error<T>(ys, a.valid + s * N, N);
-      }
-    }
-    a.div[s] = dead;
-    for (int k = 0; k < NT; ++k) {
-      const int64_t M = a.slots[k], o = ORD[k];
-      T* xk = a.x[k] + s * M * o;
-      for (int64_t r = 0; r < M; ++r)
-        for (int64_t j = 0; j < o; ++j) xk[r * o + j] = p[k].x0[j * M + r];
-    }
-    for (int64_t i = 0; i < N; ++i)
-      for (int j = 0; j < NP; ++j) { xh[i * NP + j] = p[0].h0[j * N + i];
-                                     ch[i * NP + j] = p[0].c0[j * N + i]; }
-  }
+  const int64_t teams = std::max<int64_t>(1, std::min<int64_t>(threads / team, a.S));
+  std::vector<std::unique_ptr<Team<T>>> tms;
+  for (int64_t t = 0; t < teams; ++t)
+    tms.emplace_back(new Team<T>(nx, N, (int)team));
+  auto work = [&](int64_t t, int tid) {
+    for (int64_t s = t; s < a.S; s += teams)
+      run_sample<T>(a, s, n0, steps, h, *tms[t], tid, (int)team, off, nx);
+  };
+  std::vector<std::thread> pool;
+  for (int64_t w = 1; w < teams * team; ++w)
+    pool.emplace_back(work, w / team, (int)(w % team));
+  work(0, 0);
+  for (auto& th : pool) th.join();
   return ffi::Error::Success();
 }
 """
@@ -545,8 +679,8 @@ def _cpu_tag() -> str:
     return platform.machine()
 
 
-FLAGS = ["-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-fno-math-errno",
-         "-w"]
+FLAGS = ["-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread",
+         "-fno-math-errno", "-w"]
 
 
 def build(params: dict, required: bool = False) -> str | None:
@@ -600,7 +734,7 @@ def build(params: dict, required: bool = False) -> str | None:
 
 
 def kernel_outputs(target: str, b: dict, state: dict, buf, n, n_out: int, steps, h: float,
-                   K, thr, div, record_y: bool, p: int):
+                   K, thr, div, record_y: bool, p: int, plan: tuple[int, int] = (1, 1)):
     """``n_out`` (static) outputs of ``steps`` (traced, >= 0) RK4 steps each from step
     ``n >= 2`` (traced) of every sample (leading axis) by the compiled kernel, with
     batch._chunk's per-output work done in the kernel too: after each output a sample whose
@@ -608,7 +742,8 @@ def kernel_outputs(target: str, b: dict, state: dict, buf, n, n_out: int, steps,
     set to zero, state and history, and flagged. Returns ``(state, buf, e, y, div)``:
     state and buf as integrate.rk4_step would give after as many calls (and the freezes),
     e (S, n_out) the sync error after each output (NaN once diverged), y (S, n_out, N, p)
-    (S, 0, N, p) unless ``record_y``; p: the outputs per agent) and div (S,) bool."""
+    (S, 0, N, p) unless ``record_y``; p: the outputs per agent) and div (S,) bool.
+    ``plan``: (threads, team) of :func:`plan` for this call's samples."""
     import jax
     import jax.numpy as jnp
     CALLS["traced"] += 1
@@ -622,6 +757,7 @@ def kernel_outputs(target: str, b: dict, state: dict, buf, n, n_out: int, steps,
              jax.ShapeDtypeStruct((S, n_out if record_y else 0, N, p), dt),
              jax.ShapeDtypeStruct((S,), jnp.int32))
     nt = len(xs)
+    nth, team = plan
     aliases = {k: k for k in range(nt + 3)}
     call = jax.ffi.ffi_call(f"{target}_{suffix}", outs, input_output_aliases=aliases,
                             vmap_method="sequential")
@@ -630,6 +766,7 @@ def kernel_outputs(target: str, b: dict, state: dict, buf, n, n_out: int, steps,
                b["flag"], b["u"].astype(dt), b["arrive"], b["arrive_w"].astype(dt), i32(steps),
                b["src"], b["dst"], b["w"].astype(dt), b["deg"].astype(dt),
                jnp.asarray(K, dt), jnp.asarray(thr, dt), jnp.asarray(div, jnp.int32),
-               jnp.asarray(b["valid"], jnp.int32), h=np.float64(h))
+               jnp.asarray(b["valid"], jnp.int32), h=np.float64(h),
+               threads=np.int64(nth), team=np.int64(team))
     state = {"x": tuple(res[:nt]), "xhat": res[nt], "chi": res[nt + 1]}
     return state, res[nt + 2], res[nt + 3], res[nt + 4], res[nt + 5] != 0
