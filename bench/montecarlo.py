@@ -4,6 +4,7 @@ states), against running them one at a time, and of a whole study (run_study).
 
     python bench/montecarlo.py                 # batch 1024, T = 20, dt = 0.01, + study
     python bench/montecarlo.py --devices 2     # the batch sharded over 2 XLA CPU devices
+    python bench/montecarlo.py --threads 2 --no-study   # one device, the kernel on 2 threads
     python bench/montecarlo.py --no-study --batch 256
 
 The batch and the one-at-a-time runs use one fixed layout (agent slots, padded edges,
@@ -14,12 +15,13 @@ batch size. Times are whole run_batch calls (packing excluded, device transfer i
 bench/study_mc.toml (2 families x 128 samples, N = 50, T = 20) through
 jaxsync.study.run_study into a temporary folder, timed whole (compile included).
 
-Writes bench/results/montecarlo[_dev<d>].json.
+Writes bench/results/montecarlo[_dev<d>][_threads<t>].json.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -36,6 +38,9 @@ def main() -> None:
     ap.add_argument("--single", type=int, default=16, help="one-at-a-time subset size")
     ap.add_argument("--dtype", default="float64")
     ap.add_argument("--devices", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="the compiled kernel's threads per call (default: $JAXSYNC_THREADS, "
+                         "else the cores over the devices)")
     ap.add_argument("--study", action=argparse.BooleanOptionalAction, default=True)
     args = ap.parse_args()
     sys.path.insert(0, str(HERE))
@@ -57,10 +62,11 @@ def main() -> None:
     E = max(len(m.edges) for m in models)
     kw = dict(tau_max=0.6, type_slots=slots, n_edges=E, type_names=("a1", "a2", "a3"))
     run = dict(points=int(round(T / dt / 10)) + 1, record_y=False, dtype=args.dtype,
-               chunk_outputs=10)
+               chunk_outputs=10, kernel_threads=args.threads)
     warm = dict(run, points=11)              # T = 1: the same chunk (stride 10, 10 outputs)
     rec = {"benchmark": "montecarlo", "N": N, "T": T, "dt": dt, "dtype": args.dtype,
-           "devices": [str(d) for d in jax.devices()], "machine": machine()}
+           "devices": [str(d) for d in jax.devices()], "machine": machine(),
+           "kernel_threads": args.threads or os.environ.get("JAXSYNC_THREADS")}
 
     # ---- the batch
     pk = pack(models, dt, **kw)
@@ -111,7 +117,8 @@ def main() -> None:
                                 "SQLite, summary and plots"}
         print(f"study ({n} samples of N = 50, T = 20): {wall:.3g} s, {n / wall:.3g} samples/s",
               flush=True)
-    name = "montecarlo.json" if args.devices == 1 else f"montecarlo_dev{args.devices}.json"
+    name = "montecarlo" + (f"_dev{args.devices}" if args.devices > 1 else "") + (
+        f"_threads{args.threads}" if args.threads else "") + ".json"
     print(f"wrote {write(name, rec)}")
 
 

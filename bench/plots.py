@@ -83,16 +83,20 @@ def scaling() -> list[Path]:
     size = [p for p in pts if p["sweep"] == "size"]
     if size:
         fig, axs = plt.subplots(1, 3, figsize=(13, 4))
-        for kind, dtype, km, st in (("jax", "float64", "c", "o-"), ("jax", "float32", "c", "s-"),
-                                    ("jax", "float64", "jax", "o:"),
-                                    ("numpy", "float64", None, "D--")):
+        for kind, dtype, km, th, st in (("jax", "float64", "c", 1, "o-"),
+                                        ("jax", "float32", "c", 1, "s-"),
+                                        ("jax", "float64", "c", 2, "^-"),
+                                        ("jax", "float64", "jax", 1, "o:"),
+                                        ("numpy", "float64", None, 1, "D--")):
             s = sorted([p for p in size if p["kind"] == kind and p["dtype"] == dtype
+                        and p.get("threads", 1) == th
                         and (kind == "numpy" or p.get("kernel", "jax") == km)],
                        key=lambda p: p["N"])
             if not s:
                 continue
             lab = ("NumPy RK4 loop" if kind == "numpy" else
-                   f"jaxsync {dtype}" + (" (JAX step alone)" if km == "jax" else ""))
+                   f"jaxsync {dtype}" + (" (JAX step alone)" if km == "jax" else "")
+                   + (f", kernel on {th} threads" if th > 1 else ""))
             axs[0].loglog([p["N"] for p in s], [p["agent_steps_per_s"] for p in s], st, label=lab)
             if kind == "jax":
                 axs[1].semilogx([p["N"] for p in s], [p["compile_s_est"] for p in s], st,

@@ -5,10 +5,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}   # tiny products: BLAS threads only spin
+export JAXSYNC_THREADS=${JAXSYNC_THREADS:-1}   # the kernel: one thread per call, so each XLA device below is one core (its threads are measured explicitly)
 PY=${PYTHON:-python}
 $PY bench/throughput.py --N 2000             # one network vs the NumPy loop
 taskset -c 1 $PY bench/throughput.py --N 2000 --out bench/results/throughput_N2000_pinned.json   # the same on one core
 $PY bench/throughput.py --N 2000 --batch 2 --devices 2   # both cores
+$PY bench/throughput.py --N 2000 --batch 2 --threads 2 --out bench/results/throughput_N2000_B2_threads2.json   # both cores, one device: the kernel's 2 threads
 $PY bench/throughput.py --N 100000 --steps 100 --numpy-steps 10 --repeats 3
 $PY bench/graph_coupling.py                  # the graph sum alone, four formulations
 $PY bench/rows_layout.py --N 2000 20000      # an alternative step layout vs the shipped one
@@ -23,5 +25,6 @@ $PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidt
 $PY bench/roofline.py --devices 2 --dtypes float64 --out roofline_dev2.json   # 2 networks on 2 cores
 $PY bench/montecarlo.py                      # batch of 1024 x N = 50 vs one at a time, study
 $PY bench/montecarlo.py --devices 2 --no-study   # the same batch over 2 XLA CPU devices
+$PY bench/montecarlo.py --threads 2 --no-study   # the same batch on one device, the kernel on 2 threads
 $PY bench/plots.py
 $PY bench/summary.py > bench/results/tables.md

@@ -14,7 +14,9 @@ Every point runs in a fresh subprocess, so its compile time is a cold compile an
 peak memory (``ru_maxrss``, which includes the ~0.3 GB of the Python + JAX runtime; the
 RSS before simulating is recorded too) is its own. ``--devices 2`` forces two XLA CPU
 devices (``--xla_force_host_platform_device_count=2``), over which run_batch shards the
-batch (one per core). Steps per point: about --work agent-steps per repeat (at least 20
+batch (one per core). The compiled kernel runs on one thread per call (``threads``: 1)
+except in the size sweep's 2-thread points (one network's agents split over 2 threads,
+N >= 10,000). Steps per point: about --work agent-steps per repeat (at least 20
 steps). Writes bench/results/scaling.json (merged with earlier points of other parts).
 """
 
@@ -70,12 +72,15 @@ def worker(spec: dict) -> dict:
         out["devices"] = len(jax.devices())
         t0 = time.perf_counter()
         km = out["kernel"] = spec.get("kernel", "c")
-        run_batch(pk, T, dt, points=2, record_y=False, dtype=spec["dtype"], kernel_mode=km)
+        th = spec.get("threads", 1)        # the kernel's threads per call (one core: 1)
+        run_batch(pk, T, dt, points=2, record_y=False, dtype=spec["dtype"], kernel_mode=km,
+                  kernel_threads=th)
         out["compile_plus_first_run_s"] = time.perf_counter() - t0
         walls = []
         for _ in range(spec["repeats"]):
             walls.append(run_batch(pk, T, dt, points=2, record_y=False,
-                                   dtype=spec["dtype"], kernel_mode=km).wall)
+                                   dtype=spec["dtype"], kernel_mode=km,
+                                   kernel_threads=th).wall)
         out["wall_s"] = walls
         out["compile_s_est"] = out["compile_plus_first_run_s"] - median(walls)
         out["agent_steps_per_s"] = N * B * steps / median(walls)
@@ -147,6 +152,9 @@ def main() -> None:
     if args.part in ("size", "all"):
         for N in args.sizes:
             specs.append({"sweep": "size", "kind": "jax", "dtype": "float64", "N": N})
+        for N in [N for N in args.sizes if N >= 10000]:   # one network, its agents on 2 threads
+            specs.append({"sweep": "size", "kind": "jax", "dtype": "float64", "N": N,
+                          "threads": 2})
         for N in args.sizes:        # the same without the compiled kernel (the JAX step)
             specs.append({"sweep": "size", "kind": "jax", "dtype": "float64", "N": N,
                           "kernel": "jax"})
@@ -178,7 +186,8 @@ def main() -> None:
             print(f"{s}: ERROR {r['error'][-300:]}", flush=True)
         else:
             extra = (f", compile {r['compile_s_est']:.2f} s" if "compile_s_est" in r else "")
-            print(f"{r['sweep']:5s} {r['kind']:5s} {r.get('kernel', 'c')} {r['dtype']} N={r['N']:>6} "
+            print(f"{r['sweep']:5s} {r['kind']:5s} {r.get('kernel', 'c')} {r['dtype']} "
+                  f"threads={r.get('threads', 1)} N={r['N']:>6} "
                   f"B={r.get('batch', 1):>4} dev={r.get('devices', 1)}: "
                   f"{r['agent_steps_per_s']:.3g} agent-steps/s{extra}, "
                   f"max RSS {r['max_rss_mb']:.0f} MB, load {r['load'][0]}", flush=True)

@@ -117,18 +117,21 @@ def scaling():
     size = [p for p in pts if p["sweep"] == "size"]
     Ns = sorted({p["N"] for p in size})
 
-    def find(kind, dtype, N, kernel="c"):
+    def find(kind, dtype, N, kernel="c", threads=1):
         return next((p for p in size if p["kind"] == kind and p["dtype"] == dtype
-                     and p["N"] == N and (kind == "numpy" or p.get("kernel", "jax") == kernel)),
-                    None)
-    out += ["| N | jaxsync f64 agent-steps/s | JAX step alone f64 | jaxsync f32 | NumPy RK4 | "
+                     and p["N"] == N and p.get("threads", 1) == threads
+                     and (kind == "numpy" or p.get("kernel", "jax") == kernel)), None)
+    out += ["| N | jaxsync f64 agent-steps/s | kernel on 2 threads | JAX step alone f64 | "
+            "jaxsync f32 | NumPy RK4 | "
             "f64 / NumPy | compile f64 [s] | compile f32 [s] | peak RSS f64 [MB] | "
-            "NumPy peak RSS [MB] | load |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "NumPy peak RSS [MB] | load |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for N in Ns:
         a, b, c = find("jax", "float64", N), find("jax", "float32", N), find("numpy", "float64", N)
         j = find("jax", "float64", N, "jax")
+        t2 = find("jax", "float64", N, threads=2)
         ratio = a["agent_steps_per_s"] / c["agent_steps_per_s"] if a and c else None
         out.append(f"| {N:,} | {g(a and a['agent_steps_per_s'])} | "
+                   f"{g(t2 and t2['agent_steps_per_s'])} | "
                    f"{g(j and j['agent_steps_per_s'])} | "
                    f"{g(b and b['agent_steps_per_s'])} | {g(c and c['agent_steps_per_s'])} | "
                    f"{g(ratio, '.3g')} | {g(a and a['compile_s_est'], '.2g')} | "
@@ -204,6 +207,8 @@ def throughput():
         r = json.loads(p.read_text())
         aff = r.get("machine", {}).get("cpu_affinity")
         pin = f" (pinned to CPU {aff[0]})" if aff and len(aff) == 1 else ""
+        if r.get("kernel_threads") and int(r["kernel_threads"]) > 1:
+            pin += f", kernel on {r['kernel_threads']} threads"
         bk = r.get("by_kernel_mode", {})
         j = bk.get("jax", {}).get("agent_steps_per_s")
         kr = r["jax_agent_steps_per_s"] / j if j and r.get("kernel") == "c" else None
@@ -247,7 +252,8 @@ def montecarlo():
     out = ["| run | samples | wall [s] | samples/s | agent-steps/s | load |",
            "|---|---|---|---|---|---|"]
     for name, lab in (("montecarlo.json", "1 CPU device"), ("montecarlo_dev2.json",
-                                                            "2 XLA CPU devices")):
+                                                            "2 XLA CPU devices"),
+                      ("montecarlo_threads2.json", "1 CPU device, the kernel on 2 threads")):
         rec = _j(name)
         if not rec:
             continue

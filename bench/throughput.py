@@ -10,7 +10,8 @@ timed at run_batch's default of 1001 points with y recorded ("dense_outputs").
 
 ``--batch B`` simulates B networks of N agents (seeds 0 .. B-1) in one batch, ``--devices
 D`` shards it over D XLA CPU devices (an XLA CPU device runs its kernels on one thread, so
-one network uses one core). The NumPy loop always runs one network in this process (one
+one network uses one core), ``--threads T`` gives the compiled kernel T threads per call
+(over the samples; bench/run_all.sh sets JAXSYNC_THREADS=1, so a device is one core). The NumPy loop always runs one network in this process (one
 core; NumPy's BLAS threads are irrelevant for these tiny products).
 
 Writes bench/results/throughput_N<N>[_B<B>_dev<D>].json.
@@ -175,6 +176,9 @@ def main() -> None:
     ap.add_argument("--kernel", default="both", choices=["both", "c", "jax", "auto"],
                     help="the regular steps in the compiled kernel (c), in JAX (jax), or both "
                          "side by side (default; the record's main rate is the kernel's)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="the kernel's threads per call (default: $JAXSYNC_THREADS, else the "
+                         "cores over the devices)")
     ap.add_argument("--no-dense", action="store_true",
                     help="skip the kernel's run at 1001 recorded output points")
     ap.add_argument("--out", default=None, help="default bench/results/throughput_N<N>.json")
@@ -194,22 +198,25 @@ def main() -> None:
     compile_and_first, times = {}, {m_: [] for m_ in modes}
     for mode in modes:
         t0 = time.perf_counter()
-        run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype, kernel_mode=mode)
+        run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype, kernel_mode=mode,
+                  kernel_threads=args.threads)
         compile_and_first[mode] = time.perf_counter() - t0
     # the kernel at run_batch's default output density too (1001 points with y: over
     # 2,000 steps an output every 2 steps), against the 11 points of the main rate
     dense = "c" in modes and not args.no_dense
     if dense:
-        run_batch(pk, T, h, points=1001, record_y=True, dtype=args.dtype, kernel_mode="c")
+        run_batch(pk, T, h, points=1001, record_y=True, dtype=args.dtype, kernel_mode="c",
+                  kernel_threads=args.threads)
     dense_times = []
     for _ in range(args.repeats):            # interleaved: the machine's drift hits both
         for mode in modes:
             r = run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype,
-                          kernel_mode=mode)
+                          kernel_mode=mode, kernel_threads=args.threads)
             times[mode].append(r.wall)
         if dense:
             dense_times.append(run_batch(pk, T, h, points=1001, record_y=True,
-                                         dtype=args.dtype, kernel_mode="c").wall)
+                                         dtype=args.dtype, kernel_mode="c",
+                                         kernel_threads=args.threads).wall)
     jax_times = times[modes[0]]
     np_sim = NumpyRK4(m, h)
     np_times = []
@@ -228,7 +235,8 @@ def main() -> None:
     rec = {"benchmark": "throughput", "N": args.N, "batch": args.batch,
            "devices": len(jax.devices()), "dt": h, "dtype": args.dtype,
            "edges": int(len(m.edges)), "jax_steps": args.steps, "numpy_steps": args.numpy_steps,
-           "kernel": modes[0], "jax_wall_s": jax_times, "numpy_wall_s": np_times,
+           "kernel": modes[0], "kernel_threads": args.threads or os.environ.get("JAXSYNC_THREADS"),
+           "jax_wall_s": jax_times, "numpy_wall_s": np_times,
            "jax_compile_plus_first_run_s": compile_and_first[modes[0]],
            "by_kernel_mode": {m_: {"wall_s": times[m_], "agent_steps_per_s": rates[m_],
                                    "compile_plus_first_run_s": compile_and_first[m_]}
