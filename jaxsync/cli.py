@@ -164,11 +164,12 @@ def cpu_devices() -> str | None:
     """One XLA CPU device per core, set before JAX starts; returns an error message for a
     bad ``JAXSYNC_CPU_DEVICES``, else None.
 
-    An XLA CPU device runs its kernels on (about) one thread, so a batch is spread over the
-    cores only when it is sharded over several devices (sim/batch.py shards over
-    ``jax.devices()``; BENCHMARKS.md: 1.5x for 1024 x N = 50 on 2 cores). Nothing is changed when JAX
-    is already imported or XLA_FLAGS already sets the count; ``JAXSYNC_CPU_DEVICES=1``
-    turns it off. GPUs are not affected."""
+    An XLA CPU device runs its kernels on (about) one thread, so the JAX step spreads a
+    batch over the cores only when it is sharded over several devices (sim/batch.py shards
+    over ``jax.devices()``; BENCHMARKS.md: 1.8x for 1024 x N = 50 on 2 cores; the compiled
+    kernel's threads do the same on one device). Nothing is changed when JAX is already
+    imported or XLA_FLAGS already sets the count; ``JAXSYNC_CPU_DEVICES=1`` turns it off.
+    GPUs are not affected."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "jax" in sys.modules or "xla_force_host_platform_device_count" in flags:
         return None
