@@ -214,6 +214,8 @@ def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch)
     scale = np.nanmax(np.abs(a.y))
     assert scale > 0.1
     assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+    np.testing.assert_array_equal(b.t_sync, a.t_sync)
 
 
 def test_kernel_threads_option_errors(case2, monkeypatch):

@@ -296,7 +296,8 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     target = _kernel_target(packed, kernel_mode)
     n_dev = n_devices(S, shard)
     # the kernel's threads per call: over each device's samples, or one sample's agents
-    plan = kernel.plan(-(-S // n_dev), layout.n_agents, kernel.threads(n_dev, kernel_threads))
+    plan = (kernel.plan(-(-S // n_dev), layout.n_agents, kernel.threads(n_dev, kernel_threads))
+            if target else (1, 1))
     p = params["C"].shape[0]
     e0 = carry[5]
     y0 = jax.vmap(lambda x: outputs(layout, params, x))(carry[0]["x"])
@@ -306,7 +307,7 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     for c in range(n_chunks):
         t0 = _time.perf_counter()
         carry, rec = _run_chunk(layout, stride, per, record_y, h, params, b, carry, target,
-                                n_dev, plan if target else (1, 1))
+                                n_dev, plan)
         jax.block_until_ready(carry)
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec[0]))

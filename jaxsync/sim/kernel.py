@@ -497,8 +497,8 @@ struct Barrier {
       count.store(0, std::memory_order_relaxed);
       gen.store(g + 1, std::memory_order_release);
     } else {
-      for (int spin = 0; gen.load(std::memory_order_acquire) == g; ++spin)
-        if (spin > 200000) std::this_thread::yield();
+      for (int spin = 0; gen.load(std::memory_order_acquire) == g;)
+        if (spin < 200000) ++spin; else std::this_thread::yield();
     }
   }
 };
@@ -654,11 +654,28 @@ static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h, int64_t thre
     for (int64_t s = t; s < a.S; s += teams)
       run_sample<T>(a, s, n0, steps, h, *tms[t], tid, (int)team, off, nx);
   };
+  // start every thread before any works: if one cannot be started, the others are sent
+  // home and the main thread runs every sample alone (no barrier waits for a missing one)
+  std::atomic<int> go{0};                    // 0 wait, 1 work, 2 return
   std::vector<std::thread> pool;
-  for (int64_t w = 1; w < teams * team; ++w)
-    pool.emplace_back(work, w / team, (int)(w % team));
-  work(0, 0);
+  bool started = true;
+  try {
+    for (int64_t w = 1; w < teams * team; ++w)
+      pool.emplace_back([&, w] {
+        int g;
+        while ((g = go.load(std::memory_order_acquire)) == 0) std::this_thread::yield();
+        if (g == 1) work(w / team, (int)(w % team));
+      });
+  } catch (const std::exception&) {
+    started = false;
+  }
+  go.store(started ? 1 : 2, std::memory_order_release);
+  if (started) work(0, 0);
   for (auto& th : pool) th.join();
+  if (!started) {
+    Team<T> one(nx, N, 1);
+    for (int64_t s = 0; s < a.S; ++s) run_sample<T>(a, s, n0, steps, h, one, 0, 1, off, nx);
+  }
   return ffi::Error::Success();
 }
 """
