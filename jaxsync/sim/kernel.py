@@ -261,23 +261,21 @@ def generate(params: dict) -> str:
         L.append("  }\n}")
     # the dispatchers: every type's loop over this thread's agents r0[k] <= r < r1[k] of
     # that type (all of them in one thread), then the delayed inputs of the same agents
-    L.append("template <typename T> static void prologue(const Ctx<T>& c, Ptr<T>* p, "
-             "const int64_t* off, const int64_t* M, const int64_t* r0, const int64_t* r1) {")
-    L += [f"  prologue_{k}<T>(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
-          for k in range(nt)]
-    L += [f"  delay_pass<T, 0>(c, c.n, off[{k}] + r0[{k}], off[{k}] + r1[{k}]);"
-          for k in range(nt)]
-    L.append("}")
+    args = ("const Ctx<T>& c, Ptr<T>* p, const int64_t* off, const int64_t* M, "
+            "const int64_t* r0, const int64_t* r1")
+    for tmpl, fn, targs, delay in (("template <typename T>", "prologue", "<T>", "0, c.n"),
+                                   ("template <typename T, int ST>", "stage", "<T, ST>",
+                                    "(ST + 1) % 4, ST == 3 ? c.n + 1 : c.n")):
+        ci, n_at = delay.split(", ", 1)
+        L.append(f"{tmpl} static void {fn}({args}) {{")
+        L += [f"  {fn}_{k}{targs}(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
+              for k in range(nt)]
+        L += [f"  delay_pass<T, {ci}>(c, {n_at}, off[{k}] + r0[{k}], off[{k}] + r1[{k}]);"
+              for k in range(nt)]
+        L.append("}")
     L.append("template <typename T> static void output(Ptr<T>* p, const int64_t* off, "
              "const int64_t* M, T* Y) {")
     L += [f"  output_{k}<T>(p[{k}], off[{k}], M[{k}], Y);" for k in range(nt)]
-    L.append("}")
-    L.append("template <typename T, int ST> static void stage(const Ctx<T>& c, Ptr<T>* p, "
-             "const int64_t* off, const int64_t* M, const int64_t* r0, const int64_t* r1) {")
-    L += [f"  stage_{k}<T, ST>(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
-          for k in range(nt)]
-    L += [f"  delay_pass<T, (ST + 1) % 4>(c, ST == 3 ? c.n + 1 : c.n, off[{k}] + r0[{k}], "
-          f"off[{k}] + r1[{k}]);" for k in range(nt)]
     L.append("}")
     L.append(_BODY)
     args = "".join("    .Arg<ffi::Buffer<DT>>()\n" for _ in range(nt))
