@@ -200,9 +200,11 @@ def generate(params: dict) -> str:
         # the stage function of type k
         L.append(f"template <typename T, int ST> static void stage_{k}(const Ctx<T>& c, "
                  f"const Ptr<T>& p, int64_t off, int64_t M, int64_t r0, int64_t r1) {{")
-        L.append("  const T* __restrict X = ST == 0 ? p.x0 : p.xs;")
-        L.append("  const T* __restrict H = ST == 0 ? p.h0 : p.hs;")
-        L.append("  const T* __restrict Cc = ST == 0 ? p.c0 : p.cs;")
+        # not __restrict: at stages 2-4 they are the stage-state arrays the loop writes
+        # (each element read before it is written; ivdep keeps the loop vectorised)
+        L.append("  const T* X = ST == 0 ? p.x0 : p.xs;")
+        L.append("  const T* H = ST == 0 ? p.h0 : p.hs;")
+        L.append("  const T* Cc = ST == 0 ? p.c0 : p.cs;")
         L.append("  const T cst = ST == 0 ? c.h / 2 : (ST == 1 ? c.h / 2 : c.h);")
         L.append("  const T wt = (ST == 0 || ST == 3) ? c.h / 6 : c.h / 3;")
         L.append("  const int64_t N = c.N;")
