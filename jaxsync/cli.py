@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 from .errors import JaxsyncError
+from .sim.kernel import cores    # no JAX import: the device count is set before JAX starts
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
@@ -152,14 +153,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _cores() -> int:
-    """CPU cores this process may run on (its affinity set where the OS tells it)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:           # not on Linux
-        return os.cpu_count() or 1
-
-
 def cpu_devices() -> str | None:
     """One XLA CPU device per core, set before JAX starts; returns an error message for a
     bad ``JAXSYNC_CPU_DEVICES``, else None.
@@ -175,7 +168,7 @@ def cpu_devices() -> str | None:
         return None
     raw = os.environ.get("JAXSYNC_CPU_DEVICES", "")
     try:
-        n = int(raw) if raw else _cores()
+        n = int(raw) if raw else cores()
     except ValueError:
         n = 0
     if n < 1:

@@ -126,15 +126,14 @@ def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
         return (state, buf, n, last_bad, div, e0, size0), ((e, y) if record_y else (e,))
 
     if use_kernel:
-        return _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target,
-                             n_dev, vstep, plan)
+        return _kernel_chunk(stride, n_out, record_y, h, params, b, carry, target, n_dev,
+                             vstep, plan)
     carry, rec = jax.lax.scan(one_out, carry, None, length=n_out)
     # outputs come time-major from the scan: make them sample-major
     return carry, tuple(jnp.swapaxes(r, 0, 1) for r in rec)
 
 
-def _kernel_chunk(layout, stride, n_out, record_y, h, params, b, carry, target, n_dev,
-                  vstep, plan):
+def _kernel_chunk(stride, n_out, record_y, h, params, b, carry, target, n_dev, vstep, plan):
     """_chunk with the compiled kernel: the outputs whose steps include steps 0 or 1 (the
     first-step treatments, in JAX) one at a time, then every other output of the chunk in
     one kernel call, which also does the per-output work (divergence test and freeze, y,

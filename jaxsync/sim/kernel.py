@@ -25,7 +25,10 @@ strides of steps) and does batch._chunk's per-output work itself: the divergence
 (``max |state| > GROWTH max(size(0), 1)`` or not finite: the sample's state and history
 set to 0, and it is not stepped again), y = C_k x and the sync error of metrics.py.
 tests/test_kernel.py checks the two agree to rounding (1e-12 of the outputs' scale;
-measured about 1e-14), divergence included.
+measured about 1e-14), divergence included. A call runs on threads (:func:`threads`,
+:func:`plan`): teams of threads take the samples in turn; with fewer samples than threads
+a team splits each sample's agents (contiguous ranges per type; one barrier per RK4
+stage, the graph columns double-buffered), from MIN_AGENTS agents per thread.
 
 ``run_batch`` uses it for forward simulation on CPU devices (it is not differentiable: the
 tuner's ``advance`` stays pure JAX); ``JAXSYNC_KERNEL=jax`` (or ``kernel_mode='jax'``) turns
@@ -68,6 +71,14 @@ INPUTS = ("base", "hw", "flag", "u", "arrive", "arrive_w", "src", "dst", "w", "d
 MIN_AGENTS = 4096
 
 
+def cores() -> int:
+    """CPU cores this process may run on (its affinity set where the OS tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:           # not on Linux
+        return os.cpu_count() or 1
+
+
 def threads(n_dev: int = 1, explicit: int | None = None) -> int:
     """Threads per kernel call: ``explicit`` (run_batch's ``kernel_threads``), else
     ``JAXSYNC_THREADS``, else this process's CPU cores shared by the ``n_dev`` devices the
@@ -83,11 +94,7 @@ def threads(n_dev: int = 1, explicit: int | None = None) -> int:
                 raise ScenarioError(f"JAXSYNC_THREADS={raw!r}: set a positive number of "
                                     f"threads or unset it (default: the CPU cores)")
         else:
-            try:
-                cores = len(os.sched_getaffinity(0))
-            except AttributeError:       # not on Linux
-                cores = os.cpu_count() or 1
-            return max(1, cores // max(1, n_dev))
+            return max(1, cores() // max(1, n_dev))
     if explicit < 1:
         raise ValueError(f"kernel_threads={explicit}: use a positive number of threads")
     return int(explicit)
