@@ -135,6 +135,24 @@ def test_kernel_history_weights():
     assert abs(c[1] * 1 + c[2] * 1 + c[3] * (-1) - uu) < 1e-14
 
 
+def test_stage4_and_next_stage1_share_their_lookup():
+    """c = 1 of step n and c = 0 of step n + 1 query the same point t_{n+1} - tau; where
+    that point is in the next step's interval (base one more; delays above one step) the
+    table gives both the same u and weights, bit for bit (the kernel then reuses stage
+    4's input), and that u is the closed form: (n + 1) + base_0 + u = n + 1 - tau / h."""
+    dt = 0.01
+    tau = np.concatenate([np.random.default_rng(3).uniform(0, 0.6, 2000),
+                          [0.0, 0.005, 0.01, 0.0150001, 0.02, 0.3, 0.6]])
+    tab = delay_table(tau[None], dt, np.ones((1, tau.size), bool))
+    base, u, hw = tab["base"][0], tab["u"][0], tab["hw"][0]
+    nxt = base[:, 2] == base[:, 0] + 1
+    assert nxt.sum() > 0.9 * tau.size and np.all(nxt == (tau / dt > 1 + 1e-9))
+    np.testing.assert_array_equal(u[nxt, 2], u[nxt, 0])
+    np.testing.assert_array_equal(hw[nxt, 2], hw[nxt, 0])
+    np.testing.assert_allclose((base[nxt, 0] + u[nxt, 0]), -tau[nxt] / dt, atol=1e-12)
+    assert np.all((u[nxt, 0] >= 0) & (u[nxt, 0] < 1))
+
+
 def test_kernel_sharded_equals_jax(tmp_path):
     """Over 2 XLA CPU devices (shard_map around the kernel) the batch equals the JAX
     step's, unsharded, to 1e-12 (3 samples: padded to 4)."""

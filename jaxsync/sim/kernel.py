@@ -272,14 +272,15 @@ def generate(params: dict) -> str:
     # that type (all of them in one thread), then the delayed inputs of the same agents
     args = ("const Ctx<T>& c, Ptr<T>* p, const int64_t* off, const int64_t* M, "
             "const int64_t* r0, const int64_t* r1")
-    for tmpl, fn, targs, delay in (("template <typename T>", "prologue", "<T>", "0, c.n"),
+    for tmpl, fn, targs, delay in (("template <typename T>", "prologue", "<T>",
+                                    "0, false, c.n"),
                                    ("template <typename T, int ST>", "stage", "<T, ST>",
-                                    "(ST + 1) % 4, ST == 3 ? c.n + 1 : c.n")):
-        ci, n_at = delay.split(", ", 1)
+                                    "(ST + 1) % 4, true, ST == 3 ? c.n + 1 : c.n")):
+        ci, reuse, n_at = delay.split(", ", 2)
         L.append(f"{tmpl} static void {fn}({args}) {{")
         L += [f"  {fn}_{k}{targs}(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
               for k in range(nt)]
-        L += [f"  delay_pass<T, {ci}>(c, {n_at}, off[{k}] + r0[{k}], off[{k}] + r1[{k}]);"
+        L += [f"  delay_pass<T, {ci}, {reuse}>(c, {n_at}, off[{k}] + r0[{k}], off[{k}] + r1[{k}]);"
               for k in range(nt)]
         L.append("}")
     L.append("template <typename T> static void output(Ptr<T>* p, const int64_t* off, "
@@ -354,6 +355,8 @@ template <typename T> struct Ctx {
   const int32_t* base; const T* hw; const int32_t* flag;
   const T* u; const int32_t* arrive; const T* aw;
   T* buf; T* W; T* Z; const T* G;   // Z: the graph columns this stage writes
+  const T* Zr;                       // those the previous stage wrote (its delayed inputs)
+  const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
 };
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
 
@@ -382,7 +385,7 @@ static inline void delayed(const Ctx<T>& c, int64_t i, int64_t nm, const T* vnow
       const int64_t km = k0 == 0 ? c.L - 1 : k0 - 1;
       const T* gm = c.buf + (i * c.L + km) * 2 * NQ;
       const T vb = v + cw[2] * vnow[j] + cw[3] * gm[j];
-      v = (f & 2) ? vb : v + cw[2] * g1[j] + cw[3] * g1[NQ + j];
+      v = (f & 2) ? vb : v + (cw[2] * g1[j] + cw[3] * g1[NQ + j]);   // as at CI = 2
     } else {
       v += cw[2] * g1[j] + cw[3] * g1[NQ + j];
     }
@@ -390,31 +393,72 @@ static inline void delayed(const Ctx<T>& c, int64_t i, int64_t nm, const T* vnow
   }
 }
 
-// The delayed inputs of stage ST of step n for all agents (W holds their own v on
-// entry), also into their graph columns: the Hermite value (delayed), 0 before the
-// arrival (query t_n + c h - tau < 0; at c = 1 also = 0: the left limit), and in the
-// arrival step (t_n < tau < t_{n+1}, n >= 1) the moment-matched stage inputs of
+// The delayed input of stage ST of step n for agent i (W holds its own v on entry), also
+// into its graph columns: the Hermite value (delayed), 0 before the arrival (query
+// t_n + c h - tau < 0; at c = 1 also = 0: the left limit), and in the arrival step
+// (t_n < tau < t_{n+1}, n >= 1) the moment-matched stage inputs of
 // network._arrival_weights from v, h v' at t_0 and t_1 (stage 1: 0, as before).
-// A scalar loop: its per-agent buffer reads would keep the stage loops from vectorising.
 template <typename T, int ST>
-static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
+static inline void delay_one(const Ctx<T>& c, int64_t n, int64_t nm, int64_t i) {
   constexpr int CI = ST == 0 ? 0 : (ST == 3 ? 2 : 1);
+  T vv[NQ], ww[NQ];
+  for (int j = 0; j < NQ; ++j) vv[j] = c.W[j * c.N + i];
+  delayed<T, CI>(c, i, nm, vv, ww);
+  const T tq = T(n + c.base[i * 3 + CI]) + c.u[i * 3 + CI];
+  const bool before = CI == 2 ? tq <= T(0) : tq < T(0);
+  if (before)
+    for (int j = 0; j < NQ; ++j) ww[j] = T(0);
+  if (ST > 0 && n == c.arrive[i]) {
+    const T* cw = c.aw + (i * 3 + (ST - 1)) * 4;
+    const T* s0 = c.buf + i * c.L * 2 * NQ; const T* s1 = s0 + 2 * NQ;
+    for (int j = 0; j < NQ; ++j)
+      ww[j] = cw[0] * s0[j] + cw[1] * s0[NQ + j] + cw[2] * s1[j] + cw[3] * s1[NQ + j];
+  }
+  for (int j = 0; j < NQ; ++j) { c.W[j * c.N + i] = ww[j]; c.Z[i * NZP + NY + NP + j] = ww[j]; }
+}
+
+// The delayed inputs of stage ST of step n for agents i0 <= i < i1 (delay_one).
+// Without REUSE (the first stage of a call) or at stages 2 and 4: a scalar loop, whose
+// per-agent buffer reads would keep the stage loops from vectorising. With REUSE, two of
+// a step's four passes take the previous pass's values (its graph columns, Zr) in a
+// vectorised loop and recompute only the exceptions: stage 3 queries the point stage 2
+// does (c = 1/2, the same history), so it takes stage 2's input but for tau = 0 (its own
+// value) and the arrival step; stage 1 of step n + 1 queries t_{n+1} - tau as stage 4 of
+// step n did and takes its input from step c.from[i] on (the look-ups agree entry for
+// entry: same interval, u and weights, not a small delay; the query past 0, where stage
+// 4 has its left limit 0) but in the step after the arrival (stage 4's was the arrival's).
+template <typename T, int ST, bool REUSE>
+static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
   const int64_t nm = wrap(n, c.L);
-  for (int64_t i = i0; i < i1; ++i) {
-    T vv[NQ], ww[NQ];
-    for (int j = 0; j < NQ; ++j) vv[j] = c.W[j * c.N + i];
-    delayed<T, CI>(c, i, nm, vv, ww);
-    const T tq = T(n + c.base[i * 3 + CI]) + c.u[i * 3 + CI];
-    const bool before = CI == 2 ? tq <= T(0) : tq < T(0);
-    if (before)
-      for (int j = 0; j < NQ; ++j) ww[j] = T(0);
-    if (ST > 0 && n == c.arrive[i]) {
-      const T* cw = c.aw + (i * 3 + (ST - 1)) * 4;
-      const T* s0 = c.buf + i * c.L * 2 * NQ; const T* s1 = s0 + 2 * NQ;
-      for (int j = 0; j < NQ; ++j)
-        ww[j] = cw[0] * s0[j] + cw[1] * s0[NQ + j] + cw[2] * s1[j] + cw[3] * s1[NQ + j];
+  const T* __restrict zr = c.Zr + NY + NP;
+  T* __restrict zw = c.Z + NY + NP;
+  const int32_t* __restrict fl = c.flag; const int32_t* __restrict ar = c.arrive;
+  const int32_t* __restrict fr = c.from; const int32_t n32 = (int32_t)n;
+  if (REUSE && ST == 2) {
+    for (int j = 0; j < NQ; ++j) {
+      T* __restrict w = c.W + j * c.N;
+      for (int64_t i = i0; i < i1; ++i) {
+        const T own = w[i], prev = zr[i * NZP + j];   // both loaded: the loop vectorises
+        const T v = (fl[i] & 1) ? own : prev;
+        w[i] = v; zw[i * NZP + j] = v;
+      }
     }
-    for (int j = 0; j < NQ; ++j) { c.W[j * c.N + i] = ww[j]; c.Z[i * NZP + NY + NP + j] = ww[j]; }
+    for (int64_t i = i0; i < i1; ++i)
+      if (ar[i] == n) delay_one<T, ST>(c, n, nm, i);
+  } else if (REUSE && ST == 0) {
+    for (int j = 0; j < NQ; ++j) {
+      T* __restrict w = c.W + j * c.N;
+      for (int64_t i = i0; i < i1; ++i) {
+        const bool take = (n32 >= fr[i]) & (n32 - 1 != ar[i]);   // no branch
+        const T own = w[i], prev = zr[i * NZP + j];
+        const T v = take ? prev : own;
+        w[i] = v; zw[i * NZP + j] = v;
+      }
+    }
+    for (int64_t i = i0; i < i1; ++i)
+      if (n32 < fr[i] || n32 - 1 == ar[i]) delay_one<T, ST>(c, n, nm, i);
+  } else {
+    for (int64_t i = i0; i < i1; ++i) delay_one<T, ST>(c, n, nm, i);
   }
 }
 """
@@ -517,10 +561,11 @@ struct Barrier {
 template <typename T> struct Team {
   std::vector<T> X, P, W, Z, G, Y;
   std::vector<int64_t> rp;
+  std::vector<int32_t> from;
   Barrier bar;
   std::atomic<int> dead{0};
   Team(int64_t nx, int64_t N, int n) : X(3 * nx), P(6 * N * NP), W(N * NQ),
-      Z(2 * N * NZP, T(0)), G(N * NZP), Y(N * NY), rp(N + 1), bar(n) {}
+      Z(2 * N * NZP, T(0)), G(N * NZP), Y(N * NY), rp(N + 1), from(N), bar(n) {}
 };
 
 // Thread `tid` of a team of `nth` runs sample s: per agent type its share of that type's
@@ -558,6 +603,20 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   const T* wg = a.wgt + s * E; const T* dg = a.deg + s * N;
   if (tid == 0) {
     for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; tm.rp[i] = e; }
+    const int32_t* bs = a.base + s * N * 3; const T* us = a.u + s * N * 3;
+    const T* hs = a.hw + s * N * 12; const int32_t* fs = a.flag + s * N;
+    for (int64_t i = 0; i < N; ++i) {            // see delay_pass
+      const int64_t b = bs[i * 3];
+      const bool fuse = fs[i] == 0 && bs[i * 3 + 2] == b + 1 && us[i * 3 + 2] == us[i * 3]
+          && std::equal(hs + i * 12, hs + i * 12 + 4, hs + i * 12 + 8);
+      tm.from[i] = std::numeric_limits<int32_t>::max();
+      const T ui = us[i * 3];
+      if (!fuse || !(ui >= T(0) && ui < T(2))) continue;
+      int64_t f = std::max<int64_t>(0, -b);    // the first step whose query is past 0
+      for (int t = 0; t < 4 && f > 0 && T(f - 1 + b) + ui > T(0); ++t) --f;
+      for (int t = 0; t < 4 && !(T(f + b) + ui > T(0)); ++t) ++f;
+      if (T(f + b) + ui > T(0) && (f == 0 || !(T(f - 1 + b) + ui > T(0)))) tm.from[i] = (int32_t)f;
+    }
     tm.dead = a.divin[s] != 0;
   }
   Ctx<T> c;
@@ -565,6 +624,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = tm.W.data();
   c.G = tm.G.data();
   c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
+  c.from = tm.from.data();
   T* Zw = tm.Z.data(); T* Zr = tm.Z.data() + N * NZP;   // written / read by the graph sum
   const int64_t* rp = tm.rp.data();
   tm.bar.wait();
@@ -573,7 +633,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
     constexpr int ST = decltype(st)::value;
     for (int k = 0; k < NT; ++k)
       graph<T>(off[k] + r0[k], off[k] + r1[k], rp, src, wg, dg, Zr, tm.G.data());
-    c.Z = Zw; stage<T, ST>(c, p, off, a.slots, r0, r1);
+    c.Z = Zw; c.Zr = Zr; stage<T, ST>(c, p, off, a.slots, r0, r1);
     std::swap(Zw, Zr);
     tm.bar.wait();
   };

@@ -200,6 +200,11 @@ def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray) -> dict:
         base.append(b)
         u.append(q - b)
     base, u = np.stack(base, -1), np.stack(u, -1)
+    # c = 1 queries t_{n+1} - tau, the point stage 1 of the next step queries: where it
+    # is in the next interval (base one more), the same u (not (1 - r) - b, which rounds
+    # differently), so the kernel can reuse stage 4's input for the next stage 1
+    nxt = base[..., 2] == base[..., 0] + 1
+    u[..., 2] = np.where(nxt, u[..., 0], u[..., 2])
     # a delay that snaps to 0 (below 1e-9 dt) is 0: the stage's own value
     exact = (r == 0) & valid
     birk = (base[..., 0] == -1) & ~exact
