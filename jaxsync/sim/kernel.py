@@ -458,7 +458,16 @@ static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
     for (int64_t i = i0; i < i1; ++i)
       if (n32 < fr[i] || n32 - 1 == ar[i]) delay_one<T, ST>(c, n, nm, i);
   } else {
-    for (int64_t i = i0; i < i1; ++i) delay_one<T, ST>(c, n, nm, i);
+    constexpr int CI = ST == 0 ? 0 : (ST == 3 ? 2 : 1);
+    constexpr int64_t AHEAD = 16;
+    for (int64_t i = i0; i < i1; ++i) {
+      if (i + AHEAD < i1) {       // the history rows of a later agent (no stride to detect)
+        int64_t k = nm + c.base[(i + AHEAD) * 3 + CI];
+        k += k < 0 ? c.L : 0;
+        __builtin_prefetch(c.buf + ((i + AHEAD) * c.L + k) * 2 * NQ);
+      }
+      delay_one<T, ST>(c, n, nm, i);
+    }
   }
 }
 """
