@@ -158,8 +158,10 @@ def scaling():
 
 
 def roofline():
-    """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json)."""
-    return "\n\n".join(t for t in (_roofline(f) for f in ("roofline.json", "roofline_dev2.json"))
+    """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json; a rerun of
+    it, where one was recorded, in roofline_dev2_rerun.json)."""
+    return "\n\n".join(t for t in (_roofline(f) for f in ("roofline.json", "roofline_dev2.json",
+                                                         "roofline_dev2_rerun.json"))
                        if t)
 
 
@@ -209,6 +211,8 @@ def throughput():
         pin = f" (pinned to CPU {aff[0]})" if aff and len(aff) == 1 else ""
         if r.get("kernel_threads") and int(r["kernel_threads"]) > 1:
             pin += f", kernel on {r['kernel_threads']} threads"
+        if p.stem.endswith("_rerun"):
+            pin += ", rerun"
         bk = r.get("by_kernel_mode", {})
         j = bk.get("jax", {}).get("agent_steps_per_s")
         kr = r["jax_agent_steps_per_s"] / j if j and r.get("kernel") == "c" else None
