@@ -204,6 +204,7 @@ def throughput():
     out = _header("N", "batch x devices", "jaxsync agent-steps/s (compiled kernel)",
                   "JAX step alone", "kernel / JAX step",
                   "NumPy RK4 agent-steps/s (1 network)", "ratio to NumPy",
+                  "paired ratio (median of the repeats')",
                   "compile + first run [s]", "max abs y difference")
     for p in sorted(RES.glob("throughput_N*.json")):
         r = json.loads(p.read_text())
@@ -220,6 +221,7 @@ def throughput():
                    f"{g(r['jax_agent_steps_per_s'])} | {g(j)} | {g(kr, '.2g')}x | "
                    f"{g(r['numpy_agent_steps_per_s'])} | "
                    f"{g(r['ratio_jax_over_numpy'], '.2g')}x | "
+                   f"{g(r.get('ratio_paired_median'), '.2g')}{'x' if r.get('ratio_paired_median') else ''} | "
                    f"{g(r['jax_compile_plus_first_run_s'], '.2g')} | "
                    f"{g(r['max_abs_difference_jax_vs_numpy'], '.1e')} |")
     return "\n".join(out)

@@ -1,6 +1,8 @@
 """Throughput of the continuous-time simulator: agent-steps per second, jaxsync (JAX, one
 jitted scan) side by side with a vectorised NumPy RK4 loop of the same model, the same step
-and the same Hermite history, in one run. Medians over repeats; ratios recorded.
+and the same Hermite history, in one run, interleaved repeat by repeat. Medians over
+repeats; recorded: the ratio of the median rates and the median of the repeats' own ratios
+("ratio_paired_median", which this VM's phases of speed move least).
 
     python bench/throughput.py [--N 2000] [--steps 2000] [--repeats 5] [--dtype float64]
     python bench/throughput.py --N 2000 --batch 2 --devices 2   # both cores
@@ -207,8 +209,11 @@ def main() -> None:
     if dense:
         run_batch(pk, T, h, points=1001, record_y=True, dtype=args.dtype, kernel_mode="c",
                   kernel_threads=args.threads)
-    dense_times = []
-    for _ in range(args.repeats):            # interleaved: the machine's drift hits both
+    dense_times, np_times = [], []
+    np_sim = NumpyRK4(m, h)
+    # interleaved, NumPy too: the machine's drift (this VM's speed moves in phases) hits
+    # every contender of a repeat alike, and the per-repeat ratios are recorded
+    for _ in range(args.repeats):
         for mode in modes:
             r = run_batch(pk, T, h, points=11, record_y=False, dtype=args.dtype,
                           kernel_mode=mode, kernel_threads=args.threads)
@@ -217,13 +222,10 @@ def main() -> None:
             dense_times.append(run_batch(pk, T, h, points=1001, record_y=True,
                                          dtype=args.dtype, kernel_mode="c",
                                          kernel_threads=args.threads).wall)
-    jax_times = times[modes[0]]
-    np_sim = NumpyRK4(m, h)
-    np_times = []
-    for _ in range(max(1, args.repeats // 2)):
         t0 = time.perf_counter()
         y_np = np_sim.run(args.numpy_steps)
         np_times.append(time.perf_counter() - t0)
+    jax_times = times[modes[0]]
     # same model, same step: the two agree (a correctness guard for the comparison)
     r_short = run_batch(pk, args.numpy_steps * h, h, points=2, record_y=True, dtype="float64",
                         kernel_mode=modes[0])
@@ -247,6 +249,11 @@ def main() -> None:
                              if dense else None),
            "jax_agent_steps_per_s": jax_rate, "numpy_agent_steps_per_s": np_rate,
            "ratio_jax_over_numpy": jax_rate / np_rate,
+           # the median of the repeats' own ratios (each jaxsync run against the NumPy run
+           # beside it)
+           "ratio_paired_median": statistics.median(
+               (args.batch * args.N * args.steps / tj) / (args.N * args.numpy_steps / tn)
+               for tj, tn in zip(jax_times, np_times)),
            "max_abs_difference_jax_vs_numpy": agree,
            "machine": {"platform": platform.platform(), "processor": platform.processor(),
                        "python": platform.python_version(),
@@ -261,7 +268,8 @@ def main() -> None:
           + ", ".join(f"{m_}: {v:.3g}" for m_, v in rates.items())
           + (f"; kernel at 1001 outputs: {rec['dense_outputs']['agent_steps_per_s']:.3g}"
              if dense else "") + "), "
-          f"NumPy RK4 {np_rate:.3g} agent-steps/s, ratio {jax_rate / np_rate:.1f}x; "
+          f"NumPy RK4 {np_rate:.3g} agent-steps/s, ratio {jax_rate / np_rate:.1f}x "
+          f"(paired: {rec['ratio_paired_median']:.1f}x); "
           f"max |y_jax - y_numpy| = {agree:.2e}; wrote {out}")
 
 
