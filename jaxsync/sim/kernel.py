@@ -19,8 +19,10 @@ ring buffer of (v, h v') as cubic Hermite interpolants (extrapolated for delays 
 step), stage 1 of 0 < tau <= h from the cubic through v(t_{n-2}), v(t_{n-1}),
 v'(t_{n-1}), v(t_n), tau = 0 from the stage's own value, 0 before the arrival and the
 moment-matched stage inputs of the arrival step (network._arrival_weights): exactly
-integrate.rk4_step for n >= 2, in another order of floating-point operations. Steps 0 and
-1 (the first-step treatments) stay in JAX. One call runs a whole chunk of outputs (many
+integrate.rk4_step for n >= 2, in another order of floating-point operations; two of a
+step's four look-ups reuse the previous one's value where it is the same query (stage 3
+that of stage 2; stage 1 of step n + 1 that of stage 4 of step n: ``delay_pass``). Steps 0
+and 1 (the first-step treatments) stay in JAX. One call runs a whole chunk of outputs (many
 strides of steps) and does batch._chunk's per-output work itself: the divergence test
 (``max |state| > GROWTH max(size(0), 1)`` or not finite: the sample's state and history
 set to 0, and it is not stepped again), y = C_k x and the sync error of metrics.py.
@@ -628,7 +630,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
     }
     tm.dead = a.divin[s] != 0;
   }
-  Ctx<T> c;
+  Ctx<T> c{};                                // Zr is set per stage (sweep)
   c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
   c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = tm.W.data();
   c.G = tm.G.data();
