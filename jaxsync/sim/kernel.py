@@ -180,6 +180,16 @@ def _next_inputs(Ck: np.ndarray, n: int, q: int, py: int, xv: str,
     return L
 
 
+def _next_protocol(n: int, q: int, py: int, cv: str) -> list[str]:
+    """Code for the next stage's chi graph columns of agent i (into Z) and its own input
+    v = -K chi (into W, for the delay pass), from next-stage values ``cv``."""
+    L = _minus_K("vw", cv, q, n)
+    L.append("    T* zi = c.Z + i * NZP;")
+    L += [f"    zi[{py + j}] = {cv}{j};" for j in range(n)]
+    L += [f"    c.W[{j} * c.N + i] = vw{j};" for j in range(q)]
+    return L
+
+
 def generate(params: dict) -> str:
     """The C++ source of the kernel for one closed loop (NumPy ``params`` of network.pack).
 
@@ -203,53 +213,71 @@ def generate(params: dict) -> str:
          f"constexpr int NP = {n}, NQ = {q}, NY = {py}, NZ = {nz}, NZP = {nzp}, NT = {nt};",
          f"constexpr int ORD[{nt}] = {{{', '.join(map(str, orders))}}};", _HEAD]
     FC = F @ C
+    # the protocol's stage function (the same for every agent type): xhat, chi of agents
+    # i0 <= i < i1, their history slot, the next stage's chi columns and own input v
+    L.append("template <typename T, int ST> static void proto(const Ctx<T>& c, "
+             "const Ptr<T>& p, int64_t i0, int64_t i1) {")
+    L.append("  const T* H = ST == 0 ? p.h0 : p.hs;")
+    L.append("  const T* Cc = ST == 0 ? p.c0 : p.cs;")
+    L.append("  const T cst = ST == 0 ? c.h / 2 : (ST == 1 ? c.h / 2 : c.h);")
+    L.append("  const T wt = (ST == 0 || ST == 3) ? c.h / 6 : c.h / 3;")
+    L.append("  const int64_t N = c.N;")
+    L.append(_load_K(q, n))
+    L.append("#pragma GCC ivdep\n  for (int64_t i = i0; i < i1; ++i) {")
+    L += [f"    const T h{j} = H[{j} * N + i]; const T c{j} = Cc[{j} * N + i];"
+          for j in range(n)]
+    L += [f"    const T w{j} = c.W[{j} * N + i];" for j in range(q)]
+    L += [f"    const T g{j} = c.G[(i - i0) * NZP + {j}];" for j in range(nz)]
+    # zeta = g[0:py], zh1 = g[py:py+n], zh2 = g[py+n:]
+    Gz = np.zeros((n, nz)); Gz[:, :py] = F; Gz[:, py + n:] = B
+    Gc = np.zeros((n, nz)); Gc[:, py:py + n] = -np.eye(n)
+    L += _affine("dh", [(A - FC, "h"), (Gz, "g")])
+    L += _affine("dc", [(A, "c"), (B, "w"), (np.eye(n), "h"), (Gc, "g")])
+    L.append("    if (ST == 0) {   // history slot of t_n: (v_n, h v'(t_n)), v = -K chi")
+    L += _minus_K("hv", "c", q, n)
+    L += _minus_K("hm", "dc", q, n)
+    L.append("      T* slot = c.buf + (i * c.L + c.nm) * 2 * NQ;")
+    L += [f"      slot[{j}] = hv{j}; slot[NQ + {j}] = c.h * hm{j};" for j in range(q)]
+    L.append("    }")
+    for v, d in (("h", "dh"), ("c", "dc")):     # at stage 1 the state is already loaded
+        L += [f"    const T a{v}{j} = (ST == 0 ? {v}{j} : p.{v}a[{j} * N + i])"
+              f" + wt * {d}{j}; p.{v}a[{j} * N + i] = a{v}{j};" for j in range(n)]
+    L.append("    if (ST < 3) {")
+    for v, d in (("h", "dh"), ("c", "dc")):
+        L += [f"      const T s{v}{j} = (ST == 0 ? {v}{j} : p.{v}0[{j} * N + i]) + cst * {d}{j}; "
+              f"p.{v}s[{j} * N + i] = s{v}{j};" for j in range(n)]
+    L += ["  " + t for t in _next_protocol(n, q, py, "sc")]
+    L.append("    } else {          // the step's end: stage 1 inputs of the next step")
+    L += ["  " + t for t in _next_protocol(n, q, py, "ac")]
+    L.append("    }\n  }\n}")
     for k in range(nt):
         o = orders[k]
         Akk, Bkk, Ckk = (np.asarray(params[m][k], float) for m in ("Ak", "Bk", "Ck"))
-        # the stage function of type k
+        # the stage function of agent type k: its x, and the next stage's y columns
         L.append(f"template <typename T, int ST> static void stage_{k}(const Ctx<T>& c, "
                  f"const Ptr<T>& p, int64_t off, int64_t M, int64_t r0, int64_t r1) {{")
         # not __restrict: at stages 2-4 they are the stage-state arrays the loop writes
         # (each element read before it is written; ivdep keeps the loop vectorised)
         L.append("  const T* X = ST == 0 ? p.x0 : p.xs;")
-        L.append("  const T* H = ST == 0 ? p.h0 : p.hs;")
-        L.append("  const T* Cc = ST == 0 ? p.c0 : p.cs;")
         L.append("  const T cst = ST == 0 ? c.h / 2 : (ST == 1 ? c.h / 2 : c.h);")
         L.append("  const T wt = (ST == 0 || ST == 3) ? c.h / 6 : c.h / 3;")
         L.append("  const int64_t N = c.N;")
-        L.append(_load_K(q, n))
         L.append("#pragma GCC ivdep\n  for (int64_t r = r0; r < r1; ++r) {")
         L.append("    const int64_t i = off + r;")
         L += [f"    const T x{j} = X[{j} * M + r];" for j in range(o)]
-        L += [f"    const T h{j} = H[{j} * N + i]; const T c{j} = Cc[{j} * N + i];"
-              for j in range(n)]
         L += [f"    const T w{j} = c.W[{j} * N + i];" for j in range(q)]
-        L += [f"    const T g{j} = c.G[i * NZP + {j}];" for j in range(nz)]
         L += _affine("dx", [(Akk, "x"), (Bkk, "w")])
-        # zeta = g[0:py], zh1 = g[py:py+n], zh2 = g[py+n:]
-        Gz = np.zeros((n, nz)); Gz[:, :py] = F; Gz[:, py + n:] = B
-        Gc = np.zeros((n, nz)); Gc[:, py:py + n] = -np.eye(n)
-        L += _affine("dh", [(A - FC, "h"), (Gz, "g")])
-        L += _affine("dc", [(A, "c"), (B, "w"), (np.eye(n), "h"), (Gc, "g")])
-        L.append("    if (ST == 0) {   // history slot of t_n: (v_n, h v'(t_n)), v = -K chi")
-        L += _minus_K("hv", "c", q, n)
-        L += _minus_K("hm", "dc", q, n)
-        L.append("      T* slot = c.buf + (i * c.L + c.nm) * 2 * NQ;")
-        L += [f"      slot[{j}] = hv{j}; slot[NQ + {j}] = c.h * hm{j};" for j in range(q)]
-        L.append("    }")
-        # RK4 sum (stage 1 starts it from the state), then the next stage state, for the
-        # agent's x ([component][slot of its type]), xhat and chi ([component][agent])
-        parts = (("x", "dx", o, "M + r"), ("h", "dh", n, "N + i"), ("c", "dc", n, "N + i"))
-        for v, d, dim, at in parts:
-            L += [f"    const T a{v}{j} = (ST == 0 ? p.{v}0[{j} * {at}] : p.{v}a[{j} * {at}])"
-                  f" + wt * {d}{j}; p.{v}a[{j} * {at}] = a{v}{j};" for j in range(dim)]
+        L += [f"    const T ax{j} = (ST == 0 ? x{j} : p.xa[{j} * M + r]) + wt * dx{j}; "
+              f"p.xa[{j} * M + r] = ax{j};" for j in range(o)]
+        L.append("    T* zi = c.Z + i * NZP;")
         L.append("    if (ST < 3) {")
-        for v, d, dim, at in parts:
-            L += [f"      const T s{v}{j} = p.{v}0[{j} * {at}] + cst * {d}{j}; "
-                  f"p.{v}s[{j} * {at}] = s{v}{j};" for j in range(dim)]
-        L += ["  " + t for t in _next_inputs(Ckk, n, q, py, "sx", "sc")]
+        L += [f"      const T sx{j} = (ST == 0 ? x{j} : p.x0[{j} * M + r]) + cst * dx{j}; "
+              f"p.xs[{j} * M + r] = sx{j};" for j in range(o)]
+        L += ["  " + t for t in _affine("yy", [(Ckk, "sx")])]
+        L += [f"      zi[{j}] = yy{j};" for j in range(py)]
         L.append("    } else {          // the step's end: stage 1 inputs of the next step")
-        L += ["  " + t for t in _next_inputs(Ckk, n, q, py, "ax", "ac")]
+        L += ["  " + t for t in _affine("yy", [(Ckk, "ax")])]
+        L += [f"      zi[{j}] = yy{j};" for j in range(py)]
         L.append("    }\n  }\n}")
         # the inputs of stage 1 from the state (the first step of a call)
         L.append(f"template <typename T> static void prologue_{k}(const Ctx<T>& c, "
@@ -270,21 +298,31 @@ def generate(params: dict) -> str:
         L += _affine("yy", [(Ckk, "x")])
         L += [f"    Y[(off + r) * NY + {j}] = yy{j};" for j in range(py)]
         L.append("  }\n}")
-    # the dispatchers: every type's loop over this thread's agents r0[k] <= r < r1[k] of
-    # that type (all of them in one thread), then the delayed inputs of the same agents
+    # the dispatchers. prologue: every type's loop over this thread's agents
+    # r0[k] <= r < r1[k] of that type, then their delayed inputs. stage: the same in blocks
+    # of BLK agents (graph sum, the type's x, the protocol, the delayed inputs of the
+    # block), so the arrays one pass writes and the next reads (G, W, Z) stay in L1
     args = ("const Ctx<T>& c, Ptr<T>* p, const int64_t* off, const int64_t* M, "
             "const int64_t* r0, const int64_t* r1")
-    for tmpl, fn, targs, delay in (("template <typename T>", "prologue", "<T>",
-                                    "0, false, c.n"),
-                                   ("template <typename T, int ST>", "stage", "<T, ST>",
-                                    "(ST + 1) % 4, true, ST == 3 ? c.n + 1 : c.n")):
-        ci, reuse, n_at = delay.split(", ", 2)
-        L.append(f"{tmpl} static void {fn}({args}) {{")
-        L += [f"  {fn}_{k}{targs}(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
-              for k in range(nt)]
-        L += [f"  delay_pass<T, {ci}, {reuse}>(c, {n_at}, off[{k}] + r0[{k}], off[{k}] + r1[{k}]);"
-              for k in range(nt)]
-        L.append("}")
+    L.append(f"template <typename T> static void prologue({args}) {{")
+    L += [f"  prologue_{k}<T>(c, p[{k}], off[{k}], M[{k}], r0[{k}], r1[{k}]);"
+          for k in range(nt)]
+    L += [f"  delay_pass<T, 0, false>(c, c.n, off[{k}] + r0[{k}], off[{k}] + r1[{k}]);"
+          for k in range(nt)]
+    L.append("}")
+    L.append(f"template <typename T, int ST, typename GF> static void stage({args}, "
+             "const GF& graph_rows) {")
+    L.append("  const int64_t nd = ST == 3 ? c.n + 1 : c.n;")
+    for k in range(nt):
+        L.append(f"  for (int64_t b = r0[{k}]; b < r1[{k}]; b += BLK) {{")
+        L.append(f"    const int64_t e = std::min(b + BLK, r1[{k}]), i0 = off[{k}] + b, "
+                 f"i1 = off[{k}] + e;")
+        L.append("    graph_rows(i0, i1);")
+        L.append(f"    stage_{k}<T, ST>(c, p[{k}], off[{k}], M[{k}], b, e);")
+        L.append("    proto<T, ST>(c, p[0], i0, i1);")
+        L.append("    delay_pass<T, (ST + 1) % 4, true>(c, nd, i0, i1);")
+        L.append("  }")
+    L.append("}")
     L.append("template <typename T> static void output(Ptr<T>* p, const int64_t* off, "
              "const int64_t* M, T* Y) {")
     L += [f"  output_{k}<T>(p[{k}], off[{k}], M[{k}], Y);" for k in range(nt)]
@@ -360,6 +398,7 @@ template <typename T> struct Ctx {
   const T* Zr;                       // those the previous stage wrote (its delayed inputs)
   const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
 };
+constexpr int64_t BLK = 128;          // agents per block of a stage (see stage)
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
 
 template <typename T> struct Ptr {
@@ -496,8 +535,8 @@ static T* copy_in(B& in, R& out) {
 }
 
 
-// G_i = deg_i Z_i - sum_{e in row i} a_e Z_{src_e} for rows i0 <= i < i1: rows of NZP
-// columns (padding is 0)
+// G_i = deg_i Z_i - sum_{e in row i} a_e Z_{src_e} for rows i0 <= i < i1 (into G's rows
+// i - i0: one block of a stage): rows of NZP columns (padding is 0)
 template <typename T>
 static void graph(int64_t i0, int64_t i1, const int64_t* rp, const int32_t* src, const T* wg,
                   const T* dg, const T* __restrict Z, T* __restrict G) {
@@ -508,7 +547,7 @@ static void graph(int64_t i0, int64_t i1, const int64_t* rp, const int32_t* src,
       const T ae = wg[e]; const T* zj = Z + (int64_t)src[e] * NZP;
       for (int j = 0; j < NZP; ++j) acc[j] -= ae * zj[j];
     }
-    for (int j = 0; j < NZP; ++j) G[i * NZP + j] = acc[j];
+    for (int j = 0; j < NZP; ++j) G[(i - i0) * NZP + j] = acc[j];
   }
 }
 
@@ -570,13 +609,13 @@ struct Barrier {
 // sets of graph columns Z, written by one stage and read by the next one's graph sum;
 // the graph sums G; outputs Y; the receiver-sorted edges' row starts) and the flag.
 template <typename T> struct Team {
-  std::vector<T> X, P, W, Z, G, Y;
+  std::vector<T> X, P, W, Z, Y;
   std::vector<int64_t> rp;
   std::vector<int32_t> from;
   Barrier bar;
   std::atomic<int> dead{0};
   Team(int64_t nx, int64_t N, int n) : X(3 * nx), P(6 * N * NP), W(N * NQ),
-      Z(2 * N * NZP, T(0)), G(N * NZP), Y(N * NY), rp(N + 1), from(N), bar(n) {}
+      Z(2 * N * NZP, T(0)), Y(N * NY), rp(N + 1), from(N), bar(n) {}
 };
 
 // Thread `tid` of a team of `nth` runs sample s: per agent type its share of that type's
@@ -633,7 +672,8 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   Ctx<T> c{};                                // Zr is set per stage (sweep)
   c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
   c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = tm.W.data();
-  c.G = tm.G.data();
+  alignas(64) T gblk[BLK * NZP];            // the graph sums of one block (stage)
+  c.G = gblk;
   c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
   c.from = tm.from.data();
   T* Zw = tm.Z.data(); T* Zr = tm.Z.data() + N * NZP;   // written / read by the graph sum
@@ -642,9 +682,9 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   bool dead = tm.dead;
   auto sweep = [&](auto st) {                // one stage: graph sum, stage loops, barrier
     constexpr int ST = decltype(st)::value;
-    for (int k = 0; k < NT; ++k)
-      graph<T>(off[k] + r0[k], off[k] + r1[k], rp, src, wg, dg, Zr, tm.G.data());
-    c.Z = Zw; c.Zr = Zr; stage<T, ST>(c, p, off, a.slots, r0, r1);
+    c.Z = Zw; c.Zr = Zr;
+    stage<T, ST>(c, p, off, a.slots, r0, r1, [&](int64_t i0, int64_t i1) {
+      graph<T>(i0, i1, rp, src, wg, dg, Zr, gblk); });
     std::swap(Zw, Zr);
     tm.bar.wait();
   };
