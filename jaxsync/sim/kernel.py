@@ -397,6 +397,7 @@ template <typename T> struct Ctx {
   T* buf; T* W; T* Z; const T* G;   // Z: the graph columns this stage writes
   const T* Zr;                       // those the previous stage wrote (its delayed inputs)
   const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
+  const int32_t* bq; const T* wq; const T* uq;   // base, hw, u at c = 1/2, 1 (see Team)
 };
 constexpr int64_t BLK = 128;          // agents per block of a stage (see stage)
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
@@ -458,11 +459,35 @@ static inline void delay_one(const Ctx<T>& c, int64_t n, int64_t nm, int64_t i) 
   for (int j = 0; j < NQ; ++j) { c.W[j * c.N + i] = ww[j]; c.Z[i * NZP + NY + NP + j] = ww[j]; }
 }
 
-// The delayed inputs of stage ST of step n for agents i0 <= i < i1 (delay_one).
-// Without REUSE (the first stage of a call) or at stages 2 and 4: a scalar loop, whose
-// per-agent buffer reads would keep the stage loops from vectorising. With REUSE, two of
-// a step's four passes take the previous pass's values (its graph columns, Zr) in a
-// vectorised loop and recompute only the exceptions: stage 3 queries the point stage 2
+// delayed() at CI = 1, 2 (no small-delay case there) and the before-arrival 0 of
+// delay_one for agents i0 <= i < i1, component j (buf and zw offset by j): one loop of
+// gathers from the ring buffer (its own function: the __restrict parameters tell GCC that
+// the gathers do not alias the stores). Tables: base bq, the weights w0..w3, u (Team).
+template <typename T, int CI>
+__attribute__((noinline)) static void lookup(
+    const T* __restrict buf, const int32_t* __restrict bq, const T* __restrict w0,
+    const T* __restrict w1, const T* __restrict w2, const T* __restrict w3,
+    const T* __restrict uq, const int32_t* __restrict fl, T* __restrict w, T* __restrict zw,
+    int64_t i0, int64_t i1, int64_t L, int64_t nm, int64_t n) {
+  for (int64_t i = i0; i < i1; ++i) {
+    int64_t k0 = nm + bq[i];
+    k0 += k0 < 0 ? L : 0;
+    const int64_t k1 = k0 + 1 == L ? 0 : k0 + 1;
+    const int64_t a0 = (i * L + k0) * 2 * NQ, a1 = (i * L + k1) * 2 * NQ;
+    const T v = w0[i] * buf[a0] + w1[i] * buf[a0 + NQ] + w2[i] * buf[a1] + w3[i] * buf[a1 + NQ];
+    const T tq = T(n + bq[i]) + uq[i];
+    const bool before = CI == 2 ? tq <= T(0) : tq < T(0);
+    const T o = before ? T(0) : ((fl[i] & 1) ? w[i] : v);
+    w[i] = o; zw[i * NZP] = o;
+  }
+}
+
+// The delayed inputs of stage ST of step n for agents i0 <= i < i1 (delay_one), a pass
+// of its own (per-agent buffer reads would keep the stage loops from vectorising).
+// Without REUSE (the first stage of a call): a scalar loop. Stages 2 and 4: lookup, a
+// vectorised loop of gathers, and delay_one for the arrival step. Two of a step's four
+// passes take the previous pass's values (its graph columns, Zr) in a vectorised loop
+// and recompute only the exceptions: stage 3 queries the point stage 2
 // does (c = 1/2, the same history), so it takes stage 2's input but for tau = 0 (its own
 // value) and the arrival step; stage 1 of step n + 1 queries t_{n+1} - tau as stage 4 of
 // step n did and takes its input from step c.from[i] on (the look-ups agree entry for
@@ -498,17 +523,17 @@ static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
     }
     for (int64_t i = i0; i < i1; ++i)
       if (n32 < fr[i] || n32 - 1 == ar[i]) delay_one<T, ST>(c, n, nm, i);
+  } else if (REUSE) {        // stages 2, 4: delayed() at CI = 1, 2 as one gathering loop
+    constexpr int CI = ST == 3 ? 2 : 1;
+    const int64_t N = c.N;
+    const T* w0 = c.wq + (CI - 1) * 4 * N;
+    for (int j = 0; j < NQ; ++j)
+      lookup<T, CI>(c.buf + j, c.bq + (CI - 1) * N, w0, w0 + N, w0 + 2 * N, w0 + 3 * N,
+                    c.uq + (CI - 1) * N, fl, c.W + j * N, zw + j, i0, i1, c.L, nm, n);
+    for (int64_t i = i0; i < i1; ++i)
+      if (ar[i] == n) delay_one<T, ST>(c, n, nm, i);
   } else {
-    constexpr int CI = ST == 0 ? 0 : (ST == 3 ? 2 : 1);
-    constexpr int64_t AHEAD = 16;
-    for (int64_t i = i0; i < i1; ++i) {
-      if (i + AHEAD < i1) {       // the history rows of a later agent (no stride to detect)
-        int64_t k = nm + c.base[(i + AHEAD) * 3 + CI];
-        k += k < 0 ? c.L : 0;
-        __builtin_prefetch(c.buf + ((i + AHEAD) * c.L + k) * 2 * NQ);
-      }
-      delay_one<T, ST>(c, n, nm, i);
-    }
+    for (int64_t i = i0; i < i1; ++i) delay_one<T, ST>(c, n, nm, i);
   }
 }
 """
@@ -611,11 +636,13 @@ struct Barrier {
 template <typename T> struct Team {
   std::vector<T> X, P, W, Z, Y;
   std::vector<int64_t> rp;
-  std::vector<int32_t> from;
+  std::vector<int32_t> from, bq;      // bq, wq, uq: base, hw, u at CI = 1, 2 as
+  std::vector<T> wq, uq;               // [CI - 1][agent], [CI - 1][weight][agent]
   Barrier bar;
   std::atomic<int> dead{0};
   Team(int64_t nx, int64_t N, int n) : X(3 * nx), P(6 * N * NP), W(N * NQ),
-      Z(2 * N * NZP, T(0)), Y(N * NY), rp(N + 1), from(N), bar(n) {}
+      Z(2 * N * NZP, T(0)), Y(N * NY), rp(N + 1), from(N), bq(2 * N),
+      wq(8 * N), uq(2 * N), bar(n) {}
 };
 
 // Thread `tid` of a team of `nth` runs sample s: per agent type its share of that type's
@@ -655,6 +682,11 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
     for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; tm.rp[i] = e; }
     const int32_t* bs = a.base + s * N * 3; const T* us = a.u + s * N * 3;
     const T* hs = a.hw + s * N * 12; const int32_t* fs = a.flag + s * N;
+    for (int64_t i = 0; i < N; ++i)              // contiguous, for delay_pass
+      for (int ci = 1; ci < 3; ++ci) {
+        tm.bq[(ci - 1) * N + i] = bs[i * 3 + ci]; tm.uq[(ci - 1) * N + i] = us[i * 3 + ci];
+        for (int w = 0; w < 4; ++w) tm.wq[((ci - 1) * 4 + w) * N + i] = hs[(i * 3 + ci) * 4 + w];
+      }
     for (int64_t i = 0; i < N; ++i) {            // see delay_pass
       const int64_t b = bs[i * 3];
       const bool fuse = fs[i] == 0 && bs[i * 3 + 2] == b + 1 && us[i * 3 + 2] == us[i * 3]
@@ -675,7 +707,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   alignas(64) T gblk[BLK * NZP];            // the graph sums of one block (stage)
   c.G = gblk;
   c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
-  c.from = tm.from.data();
+  c.from = tm.from.data(); c.bq = tm.bq.data(); c.wq = tm.wq.data(); c.uq = tm.uq.data();
   T* Zw = tm.Z.data(); T* Zr = tm.Z.data() + N * NZP;   // written / read by the graph sum
   const int64_t* rp = tm.rp.data();
   tm.bar.wait();
