@@ -16,7 +16,10 @@ its real FLOPs per agent-step are fewer than the model's, and is plotted at the 
 intensity). ``--devices D`` runs a batch of D networks sharded over D XLA CPU devices
 (one per core) and writes ``--out``.
 
-Ceilings, measured here: dense float64/float32 matmul 1000x1000 (NumPy BLAS and jax.jit),
+Ceilings, measured here: dense float64/float32 matmul 1000x1000 (NumPy BLAS and jax.jit;
+the better of the two is the roof, timed once up front and again just before each of the
+kernel's repeats: ``fraction_of_dense_matmul_paired_median`` is the median of the repeats'
+own fractions),
 the thin shapes the model uses ((20000, 8) @ (8, 8), (20000, 3) @ (3, 3), (20000, 8) @
 (8, 1), in a jitted fori_loop so dispatch does not count), and a STREAM-like triad
 a = b + s c (NumPy on 160 MB arrays; jax.jit on arrays in L2, L3 and beyond). Writes bench/results/roofline.json; bench/plots.py draws
@@ -146,6 +149,25 @@ def matmul_rates() -> list:
     return out
 
 
+class DenseRoof:
+    """The dense 1000^3 matmul rate (the better of NumPy's BLAS and jax.jit), timed on
+    demand, so main can time it between the kernel's repeats: this VM's speed moves in
+    phases, and a fraction of two rates measured minutes apart moves with them."""
+
+    def __init__(self, dtype: str):
+        rng = np.random.default_rng(0)
+        self.a = rng.standard_normal((1000, 1000)).astype(dtype)
+        self.b = rng.standard_normal((1000, 1000)).astype(dtype)
+        self.ja, self.jb = jnp.asarray(self.a), jnp.asarray(self.b)
+        self.f = jax.jit(lambda x, y: x @ y)
+        self.f(self.ja, self.jb).block_until_ready()
+
+    def gflops(self, repeats: int = 3) -> float:
+        t_np = _best(lambda: self.a @ self.b, repeats)
+        t_jx = _best(lambda: self.f(self.ja, self.jb).block_until_ready(), repeats)
+        return 2e9 / min(t_np, t_jx) / 1e9
+
+
 def bandwidth() -> list:
     """Triad bandwidth: NumPy on 160 MB arrays, and jax.jit fori_loops of a <- s a + c on
     arrays that fit L2 (512 KiB), L3 (32 MiB) or neither (160 MB): 24 bytes per element
@@ -199,8 +221,10 @@ def main() -> None:
             run = lambda: sb.run_batch(pk, steps * 0.01, 0.01, points=2,  # noqa: E731
                                        record_y=False, dtype=dtype, kernel_mode=kmode)
             run()
-            walls, loads = [], []
-            for _ in range(args.repeats):
+            roof = DenseRoof(dtype)
+            walls, loads, dense_now = [], [], []
+            for _ in range(args.repeats):     # the dense rate timed next to each repeat
+                dense_now.append(roof.gflops())
                 walls.append(run().wall)
                 loads.append(load())
             rate = D * N * steps / median(walls)
@@ -220,6 +244,13 @@ def main() -> None:
             bw = next(r["gbytes_per_s"] for r in rec["bandwidth"] if r.get("level") == "L2")
             pt["dense_matmul_roof_gflops"] = dense
             pt["fraction_of_dense_matmul"] = pt["gflops_model"] / dense
+            # paired: each repeat's rate against the dense rate timed just before it
+            pt["dense_matmul_paired_gflops"] = dense_now
+            pt["fraction_of_dense_matmul_paired"] = [
+                D * N * steps / w * fl["per_agent_step_model"] / 1e9 / g
+                for w, g in zip(walls, dense_now)]
+            pt["fraction_of_dense_matmul_paired_median"] = median(
+                pt["fraction_of_dense_matmul_paired"])
             pt["fraction_of_thin_matmul"] = pt["gflops_model"] / thin
             pt["l2_memory_roof_gflops"] = bw * pt["intensity_xla_flop_per_byte"]
             pt["achieved_bytes_per_s_xla"] = rate * pt["xla_bytes_per_agent_step"]
@@ -227,7 +258,9 @@ def main() -> None:
             print(f"N = {N} {dtype} kernel {kmode} x {D} device(s): {rate:.3g} agent-steps/s x "
                   f"{fl['per_agent_step_model']:.0f} FLOP/agent-step = "
                   f"{pt['gflops_model']:.2f} GFLOP/s; dense matmul (best) {dense:.1f} GFLOP/s "
-                  f"({100 * pt['fraction_of_dense_matmul']:.1f}%), thin (20000,8)@(8,8) "
+                  f"({100 * pt['fraction_of_dense_matmul']:.1f}%; paired with each repeat "
+                  f"{100 * pt['fraction_of_dense_matmul_paired_median']:.1f}%), "
+                  f"thin (20000,8)@(8,8) "
                   f"{thin:.2f} GFLOP/s ({100 * pt['fraction_of_thin_matmul']:.0f}%); XLA: "
                   f"{xc['flops'] / N:.0f} FLOP and {xc['bytes_accessed'] / N:.0f} B per "
                   f"agent-step, load {loads[-1][0]}", flush=True)

@@ -170,8 +170,9 @@ def _roofline(name):
     if not rec:
         return ""
     out = ["| N | dtype | step | networks x devices | agent-steps/s | model FLOP / agent-step | GFLOP/s | dense matmul "
-           "GFLOP/s (best of NumPy, jax) | fraction | jax thin (20000,8)@(8,8) | fraction | XLA bytes / agent-step "
-           "| achieved GB/s (XLA bytes) | load |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "GFLOP/s (best of NumPy, jax) | fraction | fraction, paired by repeat | jax thin (20000,8)@(8,8) | "
+           "fraction | XLA bytes / agent-step | achieved GB/s (XLA bytes) | load |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in rec["points"]:
         dense = p["dense_matmul_roof_gflops"]
         thin = next(r["gflops"] for r in rec["matmul"] if r["what"] ==
@@ -181,7 +182,10 @@ def _roofline(name):
                    f"{p.get('devices', 1)} | {g(p['agent_steps_per_s'])} | "
                    f"{p['flops']['per_agent_step_model']:.0f} "
                    f"({p['flops']['per_agent_step_all']:.0f} all) | {g(p['gflops_model'])} | "
-                   f"{dense:.1f} | {100 * p['fraction_of_dense_matmul']:.1f}% | {thin:.1f} | "
+                   f"{dense:.1f} | {100 * p['fraction_of_dense_matmul']:.1f}% | "
+                   + (f"{100 * p['fraction_of_dense_matmul_paired_median']:.1f}% | "
+                      if "fraction_of_dense_matmul_paired_median" in p else "- | ")
+                   + f"{thin:.1f} | "
                    f"{100 * p['fraction_of_thin_matmul']:.0f}% | "
                    + (f"{p['xla_bytes_per_agent_step']:.0f} | "
                       f"{p['achieved_bytes_per_s_xla'] / 1e9:.1f} | " if step == "JAX" else
