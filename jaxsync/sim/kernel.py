@@ -6,9 +6,12 @@ minor dimension is 1 to 8 (BENCHMARKS.md, "Why the throughput goals are missed")
 1.5e6 agent-steps/s; the step itself is about 600 floating-point operations per agent.
 This module writes the *same* step as C++ generated per closed loop: the matrices as
 literals (their zeros skipped: the compensated agents are sparse) except the protocol gain
-K, an input (so tuning, which changes only K, reuses one build), per agent type one loop
-over its agents in structure-of-arrays layout that the compiler vectorises, and the graph
-sum as a loop over the receiver-sorted edge list with 8 columns per row. It is compiled
+K, an input (so tuning, which changes only K, reuses one build); each RK4 stage in blocks
+of BLK agents (so what one pass writes and the next reads stays in L1): the block's graph
+sums (a loop over the receiver-sorted edge list with 8 columns per row), one loop over
+the block's agents of its type and one protocol loop shared by the types, both in
+structure-of-arrays layout that the compiler vectorises, then the block's delayed inputs
+(vectorised: reused or gathered, ``delay_pass``). It is compiled
 once per model with the system's C++ compiler (``$CXX``, default ``g++``; cached under
 ``$JAXSYNC_CACHE`` or ``~/.cache/jaxsync/kernels`` by a hash of the source, the flags, the
 CPU's feature flags and the JAX version).
@@ -193,13 +196,14 @@ def _next_protocol(n: int, q: int, py: int, cv: str) -> list[str]:
 def generate(params: dict) -> str:
     """The C++ source of the kernel for one closed loop (NumPy ``params`` of network.pack).
 
-    Per agent type k and RK4 stage, one loop over that type's agents (structure of
-    arrays, so the compiler vectorises it over agents) does everything local: the stage's
-    derivatives (`pscp-con`: xhat' = A xhat + B zh2 + F (zeta - C xhat),
-    chi' = A chi + B w + xhat - zh1; the agent x' = A_k x + B_k w), the RK4 sum, the next
-    stage state, the history write of t_n (stage 1), and the next stage's delayed input
-    and graph columns. The graph sum sum_j a_ij (Z_i - Z_j) is the only loop across
-    agents (rows of 8 columns: one vector operation per edge).
+    Per RK4 stage and block of agents, two loops (structure of arrays, so the compiler
+    vectorises them over agents) do everything local: per agent type k, the agent
+    x' = A_k x + B_k w, its RK4 sum, next stage state and next graph column y = C_k x;
+    for all types alike (``proto``), the protocol (`pscp-con`: xhat' = A xhat + B zh2 +
+    F (zeta - C xhat), chi' = A chi + B w + xhat - zh1), its RK4 sum and next stage state,
+    the history write of t_n (stage 1), the next stage's own input v = -K chi and chi
+    columns. The graph sum sum_j a_ij (Z_i - Z_j) is the only loop across agents (rows of
+    8 columns: one vector operation per edge), the delayed inputs a pass of their own.
     """
     A, B, C, F = (np.asarray(params[k], float) for k in ("A", "B", "C", "F"))
     q = np.shape(params["K"])[0]       # K itself is an input (the tuner changes it)
@@ -632,7 +636,8 @@ struct Barrier {
 // What the threads of one team share while they run one sample: the scratch arrays
 // (state, stage state and RK4 sum per type and for xhat, chi; delayed inputs W; two
 // sets of graph columns Z, written by one stage and read by the next one's graph sum;
-// the graph sums G; outputs Y; the receiver-sorted edges' row starts) and the flag.
+// outputs Y; the receiver-sorted edges' row starts; the per-agent look-up tables) and the
+// flag. The graph sums are per thread and block (run_sample's gblk).
 template <typename T> struct Team {
   std::vector<T> X, P, W, Z, Y;
   std::vector<int64_t> rp;
