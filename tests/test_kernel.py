@@ -236,6 +236,27 @@ def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch)
     np.testing.assert_array_equal(b.t_sync, a.t_sync)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_kernel_blocks_equal_jax_step(case2, threads, monkeypatch):
+    """Each stage runs in blocks of kernel.BLK = 128 agents of one type and thread: a
+    network of 1,500 agents (300, 600, 600 per type: full blocks and a partial one) on one
+    thread, and split over 2 (150, 300, 300 per type and thread): the JAX step's
+    trajectories to 1e-12 of their scale."""
+    monkeypatch.setattr(kernel, "MIN_AGENTS", 128)
+    s, d = case2
+    pk = pack(_random_models(s, d, [1500], seed=8), 0.01, tau_max=0.6)
+    per_thread = np.array(pk.layout.type_slots) // threads
+    assert np.all(per_thread > kernel.BLK) and np.all(per_thread % kernel.BLK > 0)
+    assert kernel.plan(1, pk.layout.n_agents, threads) == (threads, threads)
+    a = run_batch(pk, 2.0, 0.01, points=21, kernel_mode="jax", shard=False)
+    b = run_batch(pk, 2.0, 0.01, points=21, kernel_mode="c", shard=False,
+                  kernel_threads=threads)
+    scale = np.nanmax(np.abs(a.y))
+    assert scale > 0.1
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+
+
 def test_kernel_threads_option_errors(case2, monkeypatch):
     """A bad thread count is refused in one line, from the argument or the environment."""
     s, d = case2

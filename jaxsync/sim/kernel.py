@@ -75,6 +75,12 @@ INPUTS = ("base", "hw", "flag", "u", "arrive", "arrive_w", "src", "dst", "w", "d
 #: (N = 1,000: 0.4x; 5,000: 1.0x; 10,000: 1.3x; 20,000: 1.7x; BENCHMARKS.md)
 MIN_AGENTS = 4096
 
+#: Agents per block of an RK4 stage (the generated ``stage``): a block's graph sums, its
+#: agents' type and protocol loops and its delayed inputs run one after the other, so what
+#: one pass writes and the next reads stays in L1. Against 128 (BENCHMARKS.md, "Blocks and
+#: gathers"): 64 0.98x, 256 0.94x at N = 2,000.
+BLK = 128
+
 
 def cores() -> int:
     """CPU cores this process may run on (its affinity set where the OS tells it)."""
@@ -215,6 +221,7 @@ def generate(params: dict) -> str:
     L = ['#include <algorithm>\n#include <atomic>\n#include <cmath>\n#include <cstdint>\n#include <cstring>\n#include <limits>\n#include <memory>\n#include <thread>\n#include <type_traits>\n#include <utility>\n#include <vector>\n'
          '#include "xla/ffi/api/ffi.h"\nnamespace ffi = xla::ffi;\n',
          f"constexpr int NP = {n}, NQ = {q}, NY = {py}, NZ = {nz}, NZP = {nzp}, NT = {nt};",
+         f"constexpr int64_t BLK = {BLK};   // agents per block of a stage (see stage)",
          f"constexpr int ORD[{nt}] = {{{', '.join(map(str, orders))}}};", _HEAD]
     FC = F @ C
     # the protocol's stage function (the same for every agent type): xhat, chi of agents
@@ -403,7 +410,6 @@ template <typename T> struct Ctx {
   const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
   const int32_t* bq; const T* wq; const T* uq;   // base, hw, u at c = 1/2, 1 (see Team)
 };
-constexpr int64_t BLK = 128;          // agents per block of a stage (see stage)
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
 
 template <typename T> struct Ptr {
