@@ -158,11 +158,11 @@ def scaling():
 
 
 def roofline():
-    """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json; a rerun of
-    it, where one was recorded, in roofline_dev2_rerun.json)."""
-    return "\n\n".join(t for t in (_roofline(f) for f in ("roofline.json", "roofline_dev2.json",
-                                                         "roofline_dev2_rerun.json"))
-                       if t)
+    """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json; reruns of
+    it, where recorded, in roofline_dev2_rerun*.json, each its own table)."""
+    reruns = sorted(p.name for p in RES.glob("roofline_dev2_rerun*.json"))
+    return "\n\n".join(t for t in (_roofline(f) for f in ["roofline.json", "roofline_dev2.json"]
+                                   + reruns) if t)
 
 
 def _roofline(name):
