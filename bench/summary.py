@@ -158,11 +158,24 @@ def scaling():
 
 
 def roofline():
-    """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json; reruns of
-    it, where recorded, in roofline_dev2_rerun*.json, each its own table)."""
-    reruns = sorted(p.name for p in RES.glob("roofline_dev2_rerun*.json"))
-    return "\n\n".join(t for t in (_roofline(f) for f in ["roofline.json", "roofline_dev2.json"]
-                                   + reruns) if t)
+    """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json); reruns of
+    the latter (roofline_dev2_rerun*.json) as one row each of the compiled kernel at each N."""
+    out = [t for t in (_roofline(f) for f in ("roofline.json", "roofline_dev2.json")) if t]
+    runs = [(f, _j(f)) for f in ["roofline_dev2.json"]
+            + sorted(p.name for p in RES.glob("roofline_dev2_rerun*.json"))]
+    rows = [(f, r, p) for f, r in runs if r for p in r["points"] if p.get("kernel") == "c"]
+    if len(runs) > 1 and rows:
+        t = ["| run (2 networks x 2 devices, compiled kernel, float64) | N | repeats | "
+             "agent-steps/s | dense matmul GFLOP/s | fraction | fraction, paired by repeat "
+             "| load |", "|---|---|---|---|---|---|---|---|"]
+        for f, r, p in rows:
+            pair = p.get("fraction_of_dense_matmul_paired_median")
+            t.append(f"| {f} | {p['N']:,} | {len(p['wall_s'])} | {g(p['agent_steps_per_s'])} | "
+                     f"{p['dense_matmul_roof_gflops']:.1f} | "
+                     f"{100 * p['fraction_of_dense_matmul']:.1f}% | "
+                     f"{'-' if pair is None else f'{100 * pair:.1f}%'} | {p['load'][-1][0]} |")
+        out.append("\n".join(t))
+    return "\n\n".join(out)
 
 
 def _roofline(name):
