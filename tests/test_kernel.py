@@ -214,6 +214,21 @@ def test_gain_is_an_input_not_a_rebuild(case2):
     assert np.nanmax(np.abs(c.y - b.y)) > 1e-3 * scale      # K did change the run
 
 
+def _threads_equal_jax_step(pk, T, threads):
+    """Run pk unsharded over [0, T] (an output every 10 steps) with the JAX step and with
+    the kernel on `threads` threads; assert the kernel's outputs equal the JAX step's to
+    1e-12 of their scale and its sync errors to 1e-10; return both results."""
+    points = int(round(T / 0.1)) + 1
+    a = run_batch(pk, T, 0.01, points=points, kernel_mode="jax", shard=False)
+    b = run_batch(pk, T, 0.01, points=points, kernel_mode="c", shard=False,
+                  kernel_threads=threads)
+    scale = np.nanmax(np.abs(a.y))
+    assert scale > 0.1
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+    return a, b
+
+
 @pytest.mark.parametrize("sizes,threads,plan", [([400], 3, (3, 3)), ([300, 260], 4, (4, 2)),
                                                 ([7, 23, 40], 2, (2, 1))])
 def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch):
@@ -226,13 +241,7 @@ def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch)
     s, d = case2
     pk = pack(_random_models(s, d, sizes, seed=7), 0.01, tau_max=0.6)
     assert kernel.plan(len(sizes), pk.layout.n_agents, threads) == plan
-    a = run_batch(pk, 3.0, 0.01, points=31, kernel_mode="jax", shard=False)
-    b = run_batch(pk, 3.0, 0.01, points=31, kernel_mode="c", shard=False,
-                  kernel_threads=threads)
-    scale = np.nanmax(np.abs(a.y))
-    assert scale > 0.1
-    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
-    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+    a, b = _threads_equal_jax_step(pk, 3.0, threads)
     np.testing.assert_array_equal(b.t_sync, a.t_sync)
 
 
@@ -248,13 +257,7 @@ def test_kernel_blocks_equal_jax_step(case2, threads, monkeypatch):
     per_thread = np.array(pk.layout.type_slots) // threads
     assert np.all(per_thread > kernel.BLK) and np.all(per_thread % kernel.BLK > 0)
     assert kernel.plan(1, pk.layout.n_agents, threads) == (threads, threads)
-    a = run_batch(pk, 2.0, 0.01, points=21, kernel_mode="jax", shard=False)
-    b = run_batch(pk, 2.0, 0.01, points=21, kernel_mode="c", shard=False,
-                  kernel_threads=threads)
-    scale = np.nanmax(np.abs(a.y))
-    assert scale > 0.1
-    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
-    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+    _threads_equal_jax_step(pk, 2.0, threads)
 
 
 def test_kernel_threads_option_errors(case2, monkeypatch):
