@@ -176,27 +176,28 @@ def _load_K(q: int, n: int) -> str:
                            for r in range(q) for c in range(n))
 
 
-def _next_inputs(Ck: np.ndarray, n: int, q: int, py: int, xv: str,
-                 cv: str) -> list[str]:
-    """Code for the next stage's graph columns (y, chi) of agent i (into Z) and its own
-    input v = -K chi (into W, for the delay pass), from next-stage values ``xv``, ``cv``."""
-    L = _minus_K("vw", cv, q, n)
-    L += _affine("yy", [(np.asarray(Ck, float), xv)])
-    L.append("    T* zi = c.Z + i * NZP;")
-    L += [f"    zi[{j}] = yy{j};" for j in range(py)]
-    L += [f"    zi[{py + j}] = {cv}{j};" for j in range(n)]
-    L += [f"    c.W[{j} * c.N + i] = vw{j};" for j in range(q)]
-    return L
+def _next_y(Ck: np.ndarray, py: int, xv: str) -> list[str]:
+    """Code for the next stage's y graph columns y = C_k x of agent i (into its row zi of
+    Z, declared by the caller) from next-stage values ``xv``."""
+    return (_affine("yy", [(np.asarray(Ck, float), xv)])
+            + [f"    zi[{j}] = yy{j};" for j in range(py)])
 
 
 def _next_protocol(n: int, q: int, py: int, cv: str) -> list[str]:
-    """Code for the next stage's chi graph columns of agent i (into Z) and its own input
-    v = -K chi (into W, for the delay pass), from next-stage values ``cv``."""
+    """Code for the next stage's chi graph columns of agent i (declaring its row zi of Z)
+    and its own input v = -K chi (into W, for the delay pass), from next-stage values
+    ``cv``."""
     L = _minus_K("vw", cv, q, n)
     L.append("    T* zi = c.Z + i * NZP;")
     L += [f"    zi[{py + j}] = {cv}{j};" for j in range(n)]
     L += [f"    c.W[{j} * c.N + i] = vw{j};" for j in range(q)]
     return L
+
+
+def _next_inputs(Ck: np.ndarray, n: int, q: int, py: int, xv: str,
+                 cv: str) -> list[str]:
+    """Both: all next-stage graph columns (y, chi) and the own input of agent i."""
+    return _next_protocol(n, q, py, cv) + _next_y(Ck, py, xv)
 
 
 def generate(params: dict) -> str:
@@ -284,11 +285,9 @@ def generate(params: dict) -> str:
         L.append("    if (ST < 3) {")
         L += [f"      const T sx{j} = (ST == 0 ? x{j} : p.x0[{j} * M + r]) + cst * dx{j}; "
               f"p.xs[{j} * M + r] = sx{j};" for j in range(o)]
-        L += ["  " + t for t in _affine("yy", [(Ckk, "sx")])]
-        L += [f"      zi[{j}] = yy{j};" for j in range(py)]
+        L += ["  " + t for t in _next_y(Ckk, py, "sx")]
         L.append("    } else {          // the step's end: stage 1 inputs of the next step")
-        L += ["  " + t for t in _affine("yy", [(Ckk, "ax")])]
-        L += [f"      zi[{j}] = yy{j};" for j in range(py)]
+        L += ["  " + t for t in _next_y(Ckk, py, "ax")]
         L.append("    }\n  }\n}")
         # the inputs of stage 1 from the state (the first step of a call)
         L.append(f"template <typename T> static void prologue_{k}(const Ctx<T>& c, "
