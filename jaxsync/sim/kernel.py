@@ -407,7 +407,7 @@ template <typename T> struct Ctx {
   T* buf; T* W; T* Z; const T* G;   // Z: the graph columns this stage writes
   const T* Zr;                       // those the previous stage wrote (its delayed inputs)
   const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
-  const int32_t* bq; const T* wq; const T* uq;   // base, hw, u at c = 1/2, 1 (see Team)
+  const int32_t* bq; const T* uq;  // base, u at c = 1/2, 1 (see Team)
 };
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
 
@@ -471,20 +471,22 @@ static inline void delay_one(const Ctx<T>& c, int64_t n, int64_t nm, int64_t i) 
 // delayed() at CI = 1, 2 (no small-delay case there) and the before-arrival 0 of
 // delay_one for agents i0 <= i < i1, component j (buf and zw offset by j): one loop of
 // gathers from the ring buffer (its own function: the __restrict parameters tell GCC that
-// the gathers do not alias the stores). Tables: base bq, the weights w0..w3, u (Team).
+// the gathers do not alias the stores). Tables: base bq and u (Team); the Hermite weights
+// are computed from u as network.delay_table computes hw (loading them was 2% slower).
 template <typename T, int CI>
 __attribute__((noinline)) static void lookup(
-    const T* __restrict buf, const int32_t* __restrict bq, const T* __restrict w0,
-    const T* __restrict w1, const T* __restrict w2, const T* __restrict w3,
-    const T* __restrict uq, const int32_t* __restrict fl, T* __restrict w, T* __restrict zw,
+    const T* __restrict buf, const int32_t* __restrict bq, const T* __restrict uq,
+    const int32_t* __restrict fl, T* __restrict w, T* __restrict zw,
     int64_t i0, int64_t i1, int64_t L, int64_t nm, int64_t n) {
   for (int64_t i = i0; i < i1; ++i) {
     int64_t k0 = nm + bq[i];
     k0 += k0 < 0 ? L : 0;
     const int64_t k1 = k0 + 1 == L ? 0 : k0 + 1;
     const int64_t a0 = (i * L + k0) * 2 * NQ, a1 = (i * L + k1) * 2 * NQ;
-    const T v = w0[i] * buf[a0] + w1[i] * buf[a0 + NQ] + w2[i] * buf[a1] + w3[i] * buf[a1 + NQ];
-    const T tq = T(n + bq[i]) + uq[i];
+    const T u = uq[i], u2 = u * u, u3 = u * u * u;   // network.delay_table's hw
+    const T v = (T(2) * u3 - T(3) * u2 + T(1)) * buf[a0] + (u3 - T(2) * u2 + u) * buf[a0 + NQ]
+        + (T(-2) * u3 + T(3) * u2) * buf[a1] + (u3 - u2) * buf[a1 + NQ];
+    const T tq = T(n + bq[i]) + u;
     const bool before = CI == 2 ? tq <= T(0) : tq < T(0);
     const T o = before ? T(0) : ((fl[i] & 1) ? w[i] : v);
     w[i] = o; zw[i * NZP] = o;
@@ -535,10 +537,9 @@ static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
   } else if (REUSE) {        // stages 2, 4: delayed() at CI = 1, 2 as one gathering loop
     constexpr int CI = ST == 3 ? 2 : 1;
     const int64_t N = c.N;
-    const T* w0 = c.wq + (CI - 1) * 4 * N;
     for (int j = 0; j < NQ; ++j)
-      lookup<T, CI>(c.buf + j, c.bq + (CI - 1) * N, w0, w0 + N, w0 + 2 * N, w0 + 3 * N,
-                    c.uq + (CI - 1) * N, fl, c.W + j * N, zw + j, i0, i1, c.L, nm, n);
+      lookup<T, CI>(c.buf + j, c.bq + (CI - 1) * N, c.uq + (CI - 1) * N, fl, c.W + j * N,
+                    zw + j, i0, i1, c.L, nm, n);
     for (int64_t i = i0; i < i1; ++i)
       if (ar[i] == n) delay_one<T, ST>(c, n, nm, i);
   } else {
@@ -646,13 +647,13 @@ struct Barrier {
 template <typename T> struct Team {
   std::vector<T> X, P, W, Z, Y;
   std::vector<int64_t> rp;
-  std::vector<int32_t> from, bq;      // bq, wq, uq: base, hw, u at CI = 1, 2 as
-  std::vector<T> wq, uq;               // [CI - 1][agent], [CI - 1][weight][agent]
+  std::vector<int32_t> from, bq;      // bq, uq: base, u at CI = 1, 2 as [CI - 1][agent]
+  std::vector<T> uq;
   Barrier bar;
   std::atomic<int> dead{0};
   Team(int64_t nx, int64_t N, int n) : X(3 * nx), P(6 * N * NP), W(N * NQ),
       Z(2 * N * NZP, T(0)), Y(N * NY), rp(N + 1), from(N), bq(2 * N),
-      wq(8 * N), uq(2 * N), bar(n) {}
+      uq(2 * N), bar(n) {}
 };
 
 // Thread `tid` of a team of `nth` runs sample s: per agent type its share of that type's
@@ -695,7 +696,6 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
     for (int64_t i = 0; i < N; ++i)              // contiguous, for delay_pass
       for (int ci = 1; ci < 3; ++ci) {
         tm.bq[(ci - 1) * N + i] = bs[i * 3 + ci]; tm.uq[(ci - 1) * N + i] = us[i * 3 + ci];
-        for (int w = 0; w < 4; ++w) tm.wq[((ci - 1) * 4 + w) * N + i] = hs[(i * 3 + ci) * 4 + w];
       }
     for (int64_t i = 0; i < N; ++i) {            // see delay_pass
       const int64_t b = bs[i * 3];
@@ -717,7 +717,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   alignas(64) T gblk[BLK * NZP];            // the graph sums of one block (stage)
   c.G = gblk;
   c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
-  c.from = tm.from.data(); c.bq = tm.bq.data(); c.wq = tm.wq.data(); c.uq = tm.uq.data();
+  c.from = tm.from.data(); c.bq = tm.bq.data(); c.uq = tm.uq.data();
   T* Zw = tm.Z.data(); T* Zr = tm.Z.data() + N * NZP;   // written / read by the graph sum
   const int64_t* rp = tm.rp.data();
   tm.bar.wait();
