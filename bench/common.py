@@ -43,6 +43,20 @@ def ensure_cpu_devices(n: int) -> None:
         sys.exit(subprocess.call([sys.executable, *sys.argv], env=env))
 
 
+def ensure_one_core(cpu: int) -> None:
+    """Re-run this script confined to CPU ``cpu`` (its affinity, which the threads of NumPy's
+    BLAS, XLA and the kernel inherit) with one BLAS and one kernel thread, unless already
+    done: a per-core measurement whose dense-matmul roof is that core's alone. Call before
+    importing jax."""
+    if cpu not in os.sched_getaffinity(0):
+        sys.exit(f"--pin {cpu}: this process may run on CPUs {sorted(os.sched_getaffinity(0))}")
+    if os.environ.get("JAXSYNC_BENCH_CPU") != str(cpu):
+        os.sched_setaffinity(0, {cpu})
+        env = dict(os.environ, JAXSYNC_BENCH_CPU=str(cpu), OPENBLAS_NUM_THREADS="1",
+                   OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", JAXSYNC_THREADS="1")
+        sys.exit(subprocess.call([sys.executable, *sys.argv], env=env))
+
+
 def load() -> list[float]:
     """1, 5 and 15 minute load averages (recorded next to every timing)."""
     return [round(v, 2) for v in os.getloadavg()]

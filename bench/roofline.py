@@ -14,7 +14,8 @@ recorded too and gives the arithmetic intensity of the roofline plot (of the JAX
 the compiled kernel, ``--kernels c``, does the same arithmetic with its zeros skipped, so
 its real FLOPs per agent-step are fewer than the model's, and is plotted at the same
 intensity). ``--devices D`` runs a batch of D networks sharded over D XLA CPU devices
-(one per core) and writes ``--out``.
+(one per core) and writes ``--out``. ``--pin CPU`` runs everything on that one CPU with one
+BLAS thread and one kernel thread, so the roof is that core's own dense matmul rate.
 
 Ceilings, measured here: dense float64/float32 matmul 1000x1000 (NumPy BLAS and jax.jit;
 the better of the two is the roof, timed once up front and again just before each of the
@@ -29,6 +30,7 @@ bench/results/roofline.png.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -37,10 +39,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ensure_cpu_devices, load, machine, median, paper_model, write  # noqa: E402
+from common import (ensure_cpu_devices, ensure_one_core, load, machine, median,  # noqa: E402
+                    paper_model, write)
 
 if "--devices" in sys.argv:                      # before JAX starts: one device per core
     ensure_cpu_devices(int(sys.argv[sys.argv.index("--devices") + 1]))
+if "--pin" in sys.argv:                          # before JAX and BLAS start: one core
+    ensure_one_core(int(sys.argv[sys.argv.index("--pin") + 1]))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -206,10 +211,16 @@ def main() -> None:
                     help="run_batch kernel modes to measure (c: the compiled kernel)")
     ap.add_argument("--devices", type=int, default=1,
                     help="XLA CPU devices; a batch of that many networks is sharded over them")
+    ap.add_argument("--pin", type=int, default=None, metavar="CPU",
+                    help="run everything on this one CPU, the dense roof with one BLAS "
+                         "thread: the kernel's fraction of that core's own matmul rate")
     ap.add_argument("--out", default="roofline.json")
     args = ap.parse_args()
     D = len(jax.devices())
-    rec = {"benchmark": "roofline", "machine": machine(), "points": [], "devices": D}
+    rec = {"benchmark": "roofline", "machine": machine(), "points": [], "devices": D,
+           "pinned_cpu": args.pin,
+           "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+           else None}
     rec["matmul"] = matmul_rates()
     rec["bandwidth"] = bandwidth()
     for N in args.sizes:

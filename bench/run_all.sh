@@ -23,6 +23,8 @@ $PY bench/arrival_order.py                   # the order with sub-step delays an
 $PY bench/scaling.py                         # agent-steps/s vs N and vs batch size
 $PY bench/roofline.py                        # FLOPs x rate vs matmul / bandwidth ceilings
 $PY bench/roofline.py --devices 2 --dtypes float64 --out roofline_dev2.json   # 2 networks on 2 cores
+$PY bench/roofline.py --pin 1 --dtypes float64 --kernels c --out roofline_pin1.json   # one network on CPU 1 against that core's own dense rate
+$PY bench/roofline.py --pin 0 --dtypes float64 --kernels c --out roofline_pin0.json   # the same on CPU 0
 $PY bench/montecarlo.py                      # batch of 1024 x N = 50 vs one at a time, study
 $PY bench/montecarlo.py --devices 2 --no-study   # the same batch over 2 XLA CPU devices
 $PY bench/montecarlo.py --threads 2 --no-study   # the same batch on one device, the kernel on 2 threads

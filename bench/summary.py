@@ -159,7 +159,8 @@ def scaling():
 
 def roofline():
     """Both runs: one device (roofline.json) and 2 devices (roofline_dev2.json); reruns of
-    the latter (roofline_dev2_rerun*.json) as one row each of the compiled kernel at each N."""
+    the latter (roofline_dev2_rerun*.json) as one row each of the compiled kernel at each N;
+    the per-core runs (roofline_pin*.json, ``--pin CPU``) one row per point."""
     out = [t for t in (_roofline(f) for f in ("roofline.json", "roofline_dev2.json")) if t]
     runs = [(f, _j(f)) for f in ["roofline_dev2.json"]
             + sorted(p.name for p in RES.glob("roofline_dev2_rerun*.json"))]
@@ -174,6 +175,21 @@ def roofline():
                      f"{p['dense_matmul_roof_gflops']:.1f} | "
                      f"{100 * p['fraction_of_dense_matmul']:.1f}% | "
                      f"{'-' if pair is None else f'{100 * pair:.1f}%'} | {p['load'][-1][0]} |")
+        out.append("\n".join(t))
+    pinned = [(f.name, _j(f.name)) for f in sorted(RES.glob("roofline_pin*.json"))]
+    rows = [(f, r, p) for f, r in pinned if r for p in r["points"]]
+    if rows:
+        t = ["| run (one network, everything on one CPU) | CPU | N | step | agent-steps/s | "
+             "that core's dense matmul GFLOP/s, by repeat | fraction, paired by repeat "
+             "(median; range) | load |", "|---|---|---|---|---|---|---|---|"]
+        for f, r, p in rows:
+            fr = p["fraction_of_dense_matmul_paired"]
+            step = {"c": "compiled kernel", "jax": "JAX"}.get(p.get("kernel", "jax"))
+            t.append(f"| {f} | {r.get('pinned_cpu')} | {p['N']:,} | {step} | "
+                     f"{g(p['agent_steps_per_s'])} | "
+                     f"{', '.join(f'{x:.0f}' for x in p['dense_matmul_paired_gflops'])} | "
+                     f"{100 * p['fraction_of_dense_matmul_paired_median']:.1f}% "
+                     f"({100 * min(fr):.1f}% to {100 * max(fr):.1f}%) | {p['load'][-1][0]} |")
         out.append("\n".join(t))
     return "\n\n".join(out)
 
