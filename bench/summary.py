@@ -245,8 +245,8 @@ def throughput():
         pin = f" (pinned to CPU {aff[0]})" if aff and len(aff) == 1 else ""
         if r.get("kernel_threads") and int(r["kernel_threads"]) > 1:
             pin += f", kernel on {r['kernel_threads']} threads"
-        if p.stem.endswith("_rerun"):
-            pin += ", rerun"
+        if "_rerun" in p.stem:                   # _rerun, _rerun2, ...
+            pin += ", " + p.stem[p.stem.index("_rerun") + 1:]
         bk = r.get("by_kernel_mode", {})
         j = bk.get("jax", {}).get("agent_steps_per_s")
         kr = r["jax_agent_steps_per_s"] / j if j and r.get("kernel") == "c" else None
