@@ -30,7 +30,6 @@ bench/results/roofline.png.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -111,21 +110,38 @@ def _best(fn, repeats=5):
     return statistics.median(ts)
 
 
+class DenseRoof:
+    """The dense 1000^3 matmul rate (the better of NumPy's BLAS and jax.jit), timed on
+    demand, so main can time it between the kernel's repeats: this VM's speed moves in
+    phases, and a fraction of two rates measured minutes apart moves with them."""
+
+    def __init__(self, dtype: str):
+        rng = np.random.default_rng(0)
+        self.a = rng.standard_normal((1000, 1000)).astype(dtype)
+        self.b = rng.standard_normal((1000, 1000)).astype(dtype)
+        self.ja, self.jb = jnp.asarray(self.a), jnp.asarray(self.b)
+        self.f = jax.jit(lambda x, y: x @ y)
+        self.f(self.ja, self.jb).block_until_ready()
+
+    def rates(self, repeats: int = 3) -> tuple[float, float]:
+        """GFLOP/s of NumPy's and of jax.jit's product (medians of ``repeats``)."""
+        t_np = _best(lambda: self.a @ self.b, repeats)
+        t_jx = _best(lambda: self.f(self.ja, self.jb).block_until_ready(), repeats)
+        return 2e9 / t_np / 1e9, 2e9 / t_jx / 1e9
+
+    def gflops(self, repeats: int = 3) -> float:
+        return max(self.rates(repeats))
+
+
 def matmul_rates() -> list:
     out = []
     rng = np.random.default_rng(0)
     for dt in ("float64", "float32"):
-        a = rng.standard_normal((1000, 1000)).astype(dt)
-        b = rng.standard_normal((1000, 1000)).astype(dt)
-        t = _best(lambda: a @ b)
+        g_np, g_jx = DenseRoof(dt).rates(5)
         out.append({"what": "numpy dense 1000x1000 @ 1000x1000", "dtype": dt,
-                    "gflops": 2e9 / t / 1e9, "load": load()})
-        ja, jb = jnp.asarray(a), jnp.asarray(b)
-        f = jax.jit(lambda x, y: x @ y)
-        f(ja, jb).block_until_ready()
-        t = _best(lambda: f(ja, jb).block_until_ready())
+                    "gflops": g_np, "load": load()})
         out.append({"what": "jax dense 1000x1000 @ 1000x1000", "dtype": dt,
-                    "gflops": 2e9 / t / 1e9, "load": load()})
+                    "gflops": g_jx, "load": load()})
         for rows, k, c in ((20000, 8, 8), (20000, 3, 3), (20000, 8, 1)):
             x = jnp.asarray(rng.standard_normal((rows, k)).astype(dt))
             q = np.linalg.qr(rng.standard_normal((k, k)))[0][:, :c].astype(dt)
@@ -152,25 +168,6 @@ def matmul_rates() -> list:
                         "gflops": 2 * rows * k * c / t / 1e9,
                         "intensity_flop_per_byte": fl / by, "load": load()})
     return out
-
-
-class DenseRoof:
-    """The dense 1000^3 matmul rate (the better of NumPy's BLAS and jax.jit), timed on
-    demand, so main can time it between the kernel's repeats: this VM's speed moves in
-    phases, and a fraction of two rates measured minutes apart moves with them."""
-
-    def __init__(self, dtype: str):
-        rng = np.random.default_rng(0)
-        self.a = rng.standard_normal((1000, 1000)).astype(dtype)
-        self.b = rng.standard_normal((1000, 1000)).astype(dtype)
-        self.ja, self.jb = jnp.asarray(self.a), jnp.asarray(self.b)
-        self.f = jax.jit(lambda x, y: x @ y)
-        self.f(self.ja, self.jb).block_until_ready()
-
-    def gflops(self, repeats: int = 3) -> float:
-        t_np = _best(lambda: self.a @ self.b, repeats)
-        t_jx = _best(lambda: self.f(self.ja, self.jb).block_until_ready(), repeats)
-        return 2e9 / min(t_np, t_jx) / 1e9
 
 
 def bandwidth() -> list:
@@ -218,9 +215,7 @@ def main() -> None:
     args = ap.parse_args()
     D = len(jax.devices())
     rec = {"benchmark": "roofline", "machine": machine(), "points": [], "devices": D,
-           "pinned_cpu": args.pin,
-           "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-           else None}
+           "pinned_cpu": args.pin}              # the affinity: machine()["cpu_affinity"]
     rec["matmul"] = matmul_rates()
     rec["bandwidth"] = bandwidth()
     for N in args.sizes:
