@@ -8,6 +8,8 @@ import warnings
 import numpy as np
 import pytest
 
+import jaxsync
+
 from jaxsync.design.scenario_design import design
 from jaxsync.errors import ScenarioError
 from jaxsync.sim import kernel
@@ -80,6 +82,65 @@ def test_kernel_equals_jax_step_nonzero_protocol_states(case2):
     a = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="jax")
     b = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="c")
     scale = np.nanmax(np.abs(a.y))
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+
+
+
+# Targets of relative degree 1 (two outputs, two inputs) and 2: their compensated agents
+# have C B != 0 or C A B != 0, the input terms b_j w of the kernel's stages 1 to 3
+# (kernel._type_stage) that the paper's agents (relative degree 3) do not have.
+_OTHER_TARGETS = {
+    "rd1": """[target]
+A = [[0, 1], [-1, 0]]
+B = [[1, 0], [0, 1]]
+C = [[1, 0], [0, 1]]
+[agents.t]
+A = [[0, 1], [-1, 0]]
+B = [[1, 0], [0, 1]]
+C = [[1, 0], [0, 1]]
+[agents.b]
+A = [[0, 1, 0], [-1, 0, 1], [0, 0, -2]]
+B = [[1, 0], [0, 1], [0, 0]]
+C = [[1, 0, 0], [0, 1, 0]]
+""",
+    "rd2": """[target]
+A = [[0, 1], [0, 0]]
+B = [[0], [1]]
+C = [[1, 0]]
+[agents.t]
+A = [[0, 1], [0, 0]]
+B = [[0], [1]]
+C = [[1, 0]]
+[agents.c]
+A = [[0, 1, 0], [0, 0, 1], [-1, -2, -3]]
+B = [[0], [0], [1]]
+C = [[1, 1, 0]]
+"""}
+
+
+@pytest.mark.parametrize("name,markov", [("rd1", 0), ("rd2", 1)])
+def test_kernel_equals_jax_step_other_relative_degrees(name, markov, tmp_path):
+    """Compensated agents of relative degree 1 (p = q = 2) and 2: the kernel's outputs
+    equal the JAX step's to 1e-12 of their scale, for every kind of delay."""
+    f = tmp_path / f"{name}.toml"
+    other = "b" if name == "rd1" else "c"
+    f.write_text(f'name = "{name}"\ntime = "continuous"\ntau_bar = 0.6\n'
+                 + _OTHER_TARGETS[name] + f'[network]\nagents = ["t", "{other}"]\n'
+                 'edges = [[0, 1, 1.0]]\ndelays = [0.1, 0.2]\n[simulation]\nT = 4.0\n')
+    s = jaxsync.load_scenario(f)
+    d = design(s)
+    ms = _random_models(s, d, [9, 20], seed=7)
+    pk = pack(ms, 0.01, tau_max=0.6)
+    for Ak, Bk, Ck in zip(pk.params["Ak"], pk.params["Bk"], pk.params["Ck"]):
+        # the first non-zero Markov parameter C A^j B is j = markov (the terms tested)
+        Ck, Ak, Bk = (np.asarray(v) for v in (Ck, Ak, Bk))
+        mk = [Ck @ np.linalg.matrix_power(Ak, j) @ Bk for j in range(3)]
+        assert all(np.abs(m).max() < 1e-12 for m in mk[:markov])
+        assert np.abs(mk[markov]).max() > 0.1
+    a = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="jax")
+    b = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="c")
+    scale = np.nanmax(np.abs(a.y))
+    assert scale > 0.1
     assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
 
 

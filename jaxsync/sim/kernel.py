@@ -183,6 +183,97 @@ def _next_y(Ck: np.ndarray, py: int, xv: str) -> list[str]:
             + [f"    zi[{j}] = yy{j};" for j in range(py)])
 
 
+def _type_stage(k: int, A: np.ndarray, B: np.ndarray, C: np.ndarray, q: int,
+                py: int) -> list[str]:
+    """The stage function ``stage_k<T, ST>`` of agent type k (x' = A x + B w, y = C x).
+
+    Only y couples an agent to the others, so stages 1 to 3 write just the next stage's y,
+    from x_n and the stage inputs w_1 .. w_s so far, by the RK4 stages written out
+    (X_2 = x + h/2 k_1, X_3 = x + h/2 k_2, X_4 = x + h k_3, k_s = A X_s + B w_s) with
+    r_j = C A^j x and b_j = C A^j B:
+
+        y(X_2) = r_0 + h/2 (r_1 + b_0 w_1)
+        y(X_3) = r_0 + h/2 (r_1 + b_0 w_2) + h^2/4 (r_2 + b_1 w_1)
+        y(X_4) = r_0 + h (r_1 + b_0 w_3) + h^2/2 (r_2 + b_1 w_2) + h^3/4 (r_3 + b_2 w_1)
+
+    (stage 1 writes y(X_2) and the w_1 parts of the other two into the scratch S, stages 2
+    and 3 add theirs; S also keeps w_1 .. w_3). Stage 4 runs the step's four RK4 stages on
+    x_n and w_1 .. w_4 in registers: x_{n+1} = x + h/6 (k_1 + 2 k_2 + 2 k_3 + k_4), summed
+    in that order, and writes y = C x_{n+1}. The same numbers as the stage-by-stage RK4 of
+    integrate.rk4_step, without storing a stage state per agent and stage.
+    """
+    o = A.shape[0]
+    CA = [C]
+    for _ in range(3):
+        CA.append(CA[-1] @ A)
+    b = [CA[j] @ B for j in range(3)]
+    Y3, Y4, WS = 0, py, 2 * py                 # scratch rows: y3 part, y4 part, w_1..w_3
+
+    def ld_w(name: str, s: int) -> list[str]:       # w_s from the scratch
+        return [f"      const T {name}{j} = c.S[{WS + (s - 1) * q + j} * N + i];"
+                for j in range(q)]
+
+    def st_w(s: int) -> list[str]:
+        return [f"      c.S[{WS + (s - 1) * q + j} * N + i] = w{j};" for j in range(q)]
+
+    def aff(lhs, terms):
+        return ["  " + t for t in _affine(lhs, terms)]
+
+    L = [f"template <typename T, int ST> static void stage_{k}(const Ctx<T>& c, "
+         f"const Ptr<T>& p, int64_t off, int64_t M, int64_t r0, int64_t r1) {{",
+         "  const int64_t N = c.N;",
+         "  const T h = c.h, h2 = c.h / 2, h3 = c.h / 3, h6 = c.h / 6;",
+         "  const T hh2 = c.h * c.h / 2, hh4 = c.h * c.h / 4, hhh4 = c.h * c.h * c.h / 4;",
+         "#pragma GCC ivdep\n  for (int64_t r = r0; r < r1; ++r) {",
+         "    const int64_t i = off + r;",
+         "    T* zi = c.Z + i * NZP;"]
+    L += [f"    const T w{j} = c.W[{j} * N + i];" for j in range(q)]
+    def bw(j: int, l: int) -> str:                  # " + b_j w" for output l, or nothing
+        return f" + bw{j}_{l}" if np.any(b[j][l] != 0) else ""
+
+    def aff_b(js: range) -> list[str]:              # the b_j w rows that are not zero
+        return [t for j in js for l, t in enumerate(aff(f"bw{j}_", [(b[j], "w")]))
+                if bw(j, l)]
+
+    L.append("    if constexpr (ST == 0) {")
+    L += [f"      const T x{j} = p.x0[{j} * M + r];" for j in range(o)]
+    for j in range(4):
+        L += aff(f"ra{j}_", [(CA[j], "x")])
+    L += aff_b(range(3))
+    L += [f"      zi[{l}] = ra0_{l} + h2 * (ra1_{l}{bw(0, l)});" for l in range(py)]
+    L += [f"      c.S[{Y3 + l} * N + i] = ra0_{l} + h2 * ra1_{l} + hh4 * (ra2_{l}{bw(1, l)});"
+          for l in range(py)]
+    L += [f"      c.S[{Y4 + l} * N + i] = ra0_{l} + h * ra1_{l} + hh2 * ra2_{l}"
+          f" + hhh4 * (ra3_{l}{bw(2, l)});" for l in range(py)]
+    L += st_w(1)
+    L.append("    } else if constexpr (ST == 1) {")
+    L += aff_b(range(2))
+    L += [f"      zi[{l}] = c.S[{Y3 + l} * N + i]"
+          + (f" + h2 * bw0_{l};" if bw(0, l) else ";") for l in range(py)]
+    L += [f"      c.S[{Y4 + l} * N + i] += hh2 * bw1_{l};" for l in range(py) if bw(1, l)]
+    L += st_w(2)
+    L.append("    } else if constexpr (ST == 2) {")
+    L += aff_b(range(1))
+    L += [f"      zi[{l}] = c.S[{Y4 + l} * N + i]"
+          + (f" + h * bw0_{l};" if bw(0, l) else ";") for l in range(py)]
+    L += st_w(3)
+    L.append("    } else {          // the step: x_{n+1}, and y(x_{n+1}) for stage 1 of the next")
+    L += [f"      const T x{j} = p.x0[{j} * M + r];" for j in range(o)]
+    L += ld_w("wa", 1) + ld_w("wb", 2) + ld_w("wc", 3)
+    L += aff("k1_", [(A, "x"), (B, "wa")])
+    L += [f"      const T s2_{j} = x{j} + h2 * k1_{j};" for j in range(o)]
+    L += aff("k2_", [(A, "s2_"), (B, "wb")])
+    L += [f"      const T s3_{j} = x{j} + h2 * k2_{j};" for j in range(o)]
+    L += aff("k3_", [(A, "s3_"), (B, "wc")])
+    L += [f"      const T s4_{j} = x{j} + h * k3_{j};" for j in range(o)]
+    L += aff("k4_", [(A, "s4_"), (B, "w")])
+    L += [f"      const T ax{j} = ((x{j} + h6 * k1_{j}) + h3 * k2_{j}) + h3 * k3_{j}"
+          f" + h6 * k4_{j}; p.xa[{j} * M + r] = ax{j};" for j in range(o)]
+    L += ["  " + t for t in _next_y(C, py, "ax")]
+    L.append("    }\n  }\n}")
+    return L
+
+
 def _next_protocol(n: int, q: int, py: int, cv: str) -> list[str]:
     """Code for the next stage's chi graph columns of agent i (declaring its row zi of Z)
     and its own input v = -K chi (into W, for the delay pass), from next-stage values
@@ -205,7 +296,8 @@ def generate(params: dict) -> str:
 
     Per RK4 stage and block of agents, two loops (structure of arrays, so the compiler
     vectorises them over agents) do everything local: per agent type k, the agent
-    x' = A_k x + B_k w, its RK4 sum, next stage state and next graph column y = C_k x;
+    x' = A_k x + B_k w: the next stage's graph column y = C_k x from x_n and the stage
+    inputs so far, and at stage 4 the step (``_type_stage``: no stage state is stored);
     for all types alike (``proto``), the protocol (`pscp-con`: xhat' = A xhat + B zh2 +
     F (zeta - C xhat), chi' = A chi + B w + xhat - zh1), its RK4 sum and next stage state,
     the history write of t_n (stage 1), the next stage's own input v = -K chi and chi
@@ -265,30 +357,9 @@ def generate(params: dict) -> str:
     for k in range(nt):
         o = orders[k]
         Akk, Bkk, Ckk = (np.asarray(params[m][k], float) for m in ("Ak", "Bk", "Ck"))
-        # the stage function of agent type k: its x, and the next stage's y columns
-        L.append(f"template <typename T, int ST> static void stage_{k}(const Ctx<T>& c, "
-                 f"const Ptr<T>& p, int64_t off, int64_t M, int64_t r0, int64_t r1) {{")
-        # not __restrict: at stages 2-4 they are the stage-state arrays the loop writes
-        # (each element read before it is written; ivdep keeps the loop vectorised)
-        L.append("  const T* X = ST == 0 ? p.x0 : p.xs;")
-        L.append("  const T cst = ST == 0 ? c.h / 2 : (ST == 1 ? c.h / 2 : c.h);")
-        L.append("  const T wt = (ST == 0 || ST == 3) ? c.h / 6 : c.h / 3;")
-        L.append("  const int64_t N = c.N;")
-        L.append("#pragma GCC ivdep\n  for (int64_t r = r0; r < r1; ++r) {")
-        L.append("    const int64_t i = off + r;")
-        L += [f"    const T x{j} = X[{j} * M + r];" for j in range(o)]
-        L += [f"    const T w{j} = c.W[{j} * N + i];" for j in range(q)]
-        L += _affine("dx", [(Akk, "x"), (Bkk, "w")])
-        L += [f"    const T ax{j} = (ST == 0 ? x{j} : p.xa[{j} * M + r]) + wt * dx{j}; "
-              f"p.xa[{j} * M + r] = ax{j};" for j in range(o)]
-        L.append("    T* zi = c.Z + i * NZP;")
-        L.append("    if (ST < 3) {")
-        L += [f"      const T sx{j} = (ST == 0 ? x{j} : p.x0[{j} * M + r]) + cst * dx{j}; "
-              f"p.xs[{j} * M + r] = sx{j};" for j in range(o)]
-        L += ["  " + t for t in _next_y(Ckk, py, "sx")]
-        L.append("    } else {          // the step's end: stage 1 inputs of the next step")
-        L += ["  " + t for t in _next_y(Ckk, py, "ax")]
-        L.append("    }\n  }\n}")
+        # the stage function of agent type k: the next stage's y columns, and at stage 4
+        # the step's x (see _type_stage)
+        L += _type_stage(k, Akk, Bkk, Ckk, q, py)
         # the inputs of stage 1 from the state (the first step of a call)
         L.append(f"template <typename T> static void prologue_{k}(const Ctx<T>& c, "
                  f"const Ptr<T>& p, int64_t off, int64_t M, int64_t r0, int64_t r1) {{")
@@ -396,7 +467,7 @@ def generate(params: dict) -> str:
 
 _HEAD = r"""
 // Per sample: the tables and scratch every stage loop reads (Ctx), and per agent type the
-// state at t_n (x0), the stage state (xs) and the RK4 sum (xa), structure of arrays
+// state at t_n (x0) and the next one (xa), structure of arrays
 // ([component][agent]); the protocol's xhat (h*) and chi (c*) likewise over all agents.
 template <typename T> struct Ctx {
   int64_t N, L, n, nm;               // agents, buffer slots, step n and its slot n mod L
@@ -405,6 +476,7 @@ template <typename T> struct Ctx {
   const int32_t* base; const T* hw; const int32_t* flag;
   const T* u; const int32_t* arrive; const T* aw;
   T* buf; T* W; T* Z; const T* G;   // Z: the graph columns this stage writes
+  T* S;                              // the agents' stage scratch (see _type_stage)
   const T* Zr;                       // those the previous stage wrote (its delayed inputs)
   const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
   const int32_t* bq; const T* uq;  // base, u at c = 1/2, 1 (see Team)
@@ -412,7 +484,7 @@ template <typename T> struct Ctx {
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
 
 template <typename T> struct Ptr {
-  T* x0; T* xs; T* xa; T* h0; T* hs; T* ha; T* c0; T* cs; T* ca;
+  T* x0; T* xa; T* h0; T* hs; T* ha; T* c0; T* cs; T* ca;
 };
 
 // Delayed input of agent i at stage abscissa CI (0: c = 0, 1: c = 1/2, 2: c = 1) from the
@@ -640,18 +712,20 @@ struct Barrier {
 };
 
 // What the threads of one team share while they run one sample: the scratch arrays
-// (state, stage state and RK4 sum per type and for xhat, chi; delayed inputs W; two
+// (state and next state per type; state, stage state and RK4 sum for xhat, chi; the
+// agents' stage scratch S (see _type_stage); delayed inputs W; two
 // sets of graph columns Z, written by one stage and read by the next one's graph sum;
 // outputs Y; the receiver-sorted edges' row starts; the per-agent look-up tables) and the
 // flag. The graph sums are per thread and block (run_sample's gblk).
 template <typename T> struct Team {
-  std::vector<T> X, P, W, Z, Y;
+  std::vector<T> X, P, W, S, Z, Y;
   std::vector<int64_t> rp;
   std::vector<int32_t> from, bq;      // bq, uq: base, u at CI = 1, 2 as [CI - 1][agent]
   std::vector<T> uq;
   Barrier bar;
   std::atomic<int> dead{0};
-  Team(int64_t nx, int64_t N, int n) : X(3 * nx), P(6 * N * NP), W(N * NQ),
+  Team(int64_t nx, int64_t N, int n) : X(2 * nx), P(6 * N * NP), W(N * NQ),
+      S(N * (2 * NY + 3 * NQ)),
       Z(2 * N * NZP, T(0)), Y(N * NY), rp(N + 1), from(N), bq(2 * N),
       uq(2 * N), bar(n) {}
 };
@@ -672,8 +746,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   int64_t xo = 0;
   for (int k = 0; k < NT; ++k) {
     const int64_t M = a.slots[k], o = ORD[k];
-    p[k].x0 = tm.X.data() + xo; p[k].xs = tm.X.data() + nx + xo;
-    p[k].xa = tm.X.data() + 2 * nx + xo;
+    p[k].x0 = tm.X.data() + xo; p[k].xa = tm.X.data() + nx + xo;
     T* P = tm.P.data();
     p[k].h0 = P; p[k].hs = P + N * NP; p[k].ha = P + 2 * N * NP;
     p[k].c0 = P + 3 * N * NP; p[k].cs = P + 4 * N * NP; p[k].ca = P + 5 * N * NP;
@@ -714,6 +787,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
   Ctx<T> c{};                                // Zr is set per stage (sweep)
   c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
   c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = tm.W.data();
+  c.S = tm.S.data();
   alignas(64) T gblk[BLK * NZP];            // the graph sums of one block (stage)
   c.G = gblk;
   c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
@@ -742,7 +816,7 @@ static void run_sample(Arrays<T>& a, int64_t s, int64_t n0, int64_t steps, T h, 
       c.n = n1 + step; c.nm = wrap(c.n, L);
       sweep(std::integral_constant<int, 0>()); sweep(std::integral_constant<int, 1>());
       sweep(std::integral_constant<int, 2>()); sweep(std::integral_constant<int, 3>());
-      for (int k = 0; k < NT; ++k) {            // the RK4 sum is the new state
+      for (int k = 0; k < NT; ++k) {            // the new state (types), RK4 sum (protocol)
         std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
       }
     }
