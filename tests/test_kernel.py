@@ -138,10 +138,13 @@ def test_kernel_equals_jax_step_other_relative_degrees(name, markov, tmp_path):
         assert all(np.abs(m).max() < 1e-12 for m in mk[:markov])
         assert np.abs(mk[markov]).max() > 0.1
     a = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="jax")
+    calls = kernel.CALLS["traced"]
     b = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="c")
+    assert kernel.CALLS["traced"] > calls          # the kernel was really used
     scale = np.nanmax(np.abs(a.y))
     assert scale > 0.1
     assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
 
 
 @pytest.mark.parametrize("points", [101, 34])

@@ -199,8 +199,9 @@ def _type_stage(k: int, A: np.ndarray, B: np.ndarray, C: np.ndarray, q: int,
     (stage 1 writes y(X_2) and the w_1 parts of the other two into the scratch S, stages 2
     and 3 add theirs; S also keeps w_1 .. w_3). Stage 4 runs the step's four RK4 stages on
     x_n and w_1 .. w_4 in registers: x_{n+1} = x + h/6 (k_1 + 2 k_2 + 2 k_3 + k_4), summed
-    in that order, and writes y = C x_{n+1}. The same numbers as the stage-by-stage RK4 of
-    integrate.rk4_step, without storing a stage state per agent and stage.
+    in that order, and writes y = C x_{n+1}. So x_{n+1} is summed as the stage-by-stage RK4
+    of integrate.rk4_step sums it, and the stage outputs y agree with it to rounding (they
+    are summed by powers of h), without storing a stage state per agent and stage.
     """
     o = A.shape[0]
     CA = [C]
@@ -381,8 +382,9 @@ def generate(params: dict) -> str:
         L.append("  }\n}")
     # the dispatchers. prologue: every type's loop over this thread's agents
     # r0[k] <= r < r1[k] of that type, then their delayed inputs. stage: the same in blocks
-    # of BLK agents (graph sum, the type's x, the protocol, the delayed inputs of the
-    # block), so the arrays one pass writes and the next reads (G, W, Z) stay in L1
+    # of BLK agents (graph sum, the type's next y or step, the protocol, the delayed
+    # inputs of the block), so the arrays one pass writes and the next reads (G, W, Z)
+    # stay in L1
     args = ("const Ctx<T>& c, Ptr<T>* p, const int64_t* off, const int64_t* M, "
             "const int64_t* r0, const int64_t* r1")
     L.append(f"template <typename T> static void prologue({args}) {{")
