@@ -45,6 +45,19 @@ def _random_models(s, d, sizes, seed=0):
     return out
 
 
+def _assert_kernel_equals_jax(pk, T, points):
+    """Run the packed batch with the JAX step and with the kernel: the kernel was used,
+    and its outputs equal the JAX step's to 1e-12 of their scale (and the sync errors)."""
+    a = run_batch(pk, T, 0.01, points=points, kernel_mode="jax")
+    calls = kernel.CALLS["traced"]
+    b = run_batch(pk, T, 0.01, points=points, kernel_mode="c")
+    assert kernel.CALLS["traced"] > calls          # the kernel was really used
+    scale = np.nanmax(np.abs(a.y))
+    assert scale > 0.1
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
+    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+
+
 def test_kernel_builds_here():
     """The test machine has a C++ compiler: the kernel must build (else the other tests
     would compare the JAX step with itself)."""
@@ -60,14 +73,7 @@ def test_kernel_equals_jax_step(case2):
     s, d = case2
     ms = _random_models(s, d, [7, 23, 40])
     pk = pack(ms, 0.01, tau_max=0.6)
-    a = run_batch(pk, 6.0, 0.01, points=61, kernel_mode="jax")
-    calls = kernel.CALLS["traced"]
-    b = run_batch(pk, 6.0, 0.01, points=61, kernel_mode="c")
-    assert kernel.CALLS["traced"] > calls          # the kernel was really used
-    scale = np.nanmax(np.abs(a.y))
-    assert scale > 0.1
-    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
-    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+    _assert_kernel_equals_jax(pk, 6.0, 61)
 
 
 def test_kernel_equals_jax_step_nonzero_protocol_states(case2):
@@ -137,14 +143,7 @@ def test_kernel_equals_jax_step_other_relative_degrees(name, markov, tmp_path):
         mk = [Ck @ np.linalg.matrix_power(Ak, j) @ Bk for j in range(3)]
         assert all(np.abs(m).max() < 1e-12 for m in mk[:markov])
         assert np.abs(mk[markov]).max() > 0.1
-    a = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="jax")
-    calls = kernel.CALLS["traced"]
-    b = run_batch(pk, 4.0, 0.01, points=41, kernel_mode="c")
-    assert kernel.CALLS["traced"] > calls          # the kernel was really used
-    scale = np.nanmax(np.abs(a.y))
-    assert scale > 0.1
-    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
-    np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
+    _assert_kernel_equals_jax(pk, 4.0, 41)
 
 
 @pytest.mark.parametrize("points", [101, 34])
