@@ -119,3 +119,78 @@ def test_ab08nd_rank_failures_are_caught():
         assert rank == p and found == ag.orders and kl == ()
         assert len(kr) == mc and sum(kr) == nc
         assert max_root_mismatch(zeros, ag.zeros) < 1e-7
+
+
+def _chain_agent(rng, orders, n_zeros):
+    """Chains of integrators of lengths ``orders`` (y_k the first state, u_k entering the
+    last) with entries in halves, plus ``n_zeros`` stable zero-dynamics states driven by the
+    outputs: infinite-zero orders ``orders``, zeros the diagonal of the zero block, square."""
+    p, nd = len(orders), sum(orders)
+    n = n_zeros + nd
+    A, B, C = np.zeros((n, n)), np.zeros((n, p)), np.zeros((p, n))
+    starts = n_zeros + np.concatenate([[0], np.cumsum(orders)[:-1]]).astype(int)
+    zeros = -rng.integers(1, 5, n_zeros) / 2.0
+    A[:n_zeros, :n_zeros] = np.diag(zeros)
+    A[:n_zeros, starts] = np.round(2 * rng.standard_normal((n_zeros, p))) / 2
+    for k in range(p):
+        for j in range(orders[k] - 1):
+            A[starts[k] + j, starts[k] + j + 1] = 1.0
+        A[starts[k] + orders[k] - 1, :] += np.round(2 * rng.standard_normal(n)) / 2
+        B[starts[k] + orders[k] - 1, k] = 1.0
+        C[k, starts[k]] = 1.0
+    return A, B, C, np.sort(zeros)
+
+
+@pytest.mark.parametrize("time", ["continuous", "discrete"])
+def test_structure_survives_similarities_of_exact_chains(time):
+    """Chains of integrators with simple entries, rotated by random orthogonal or general
+    similarities, keep their structure: none is refused as not right-invertible (AB08ND
+    alone called about one in five of the rotated ones rank deficient, the issue's
+    'relative degrees [2, 1]' agent among them), and their infinite-zero orders and zeros
+    are the prescribed ones. The rank-deficient variants (two proportional outputs, or two
+    equal input columns) still are refused."""
+    rng = np.random.default_rng(19 if time == "continuous" else 20)
+    structures = [(1, 2), (2, 1), (1, 1, 2), (2, 2), (1, 3), (3,)]
+    refused = wrong = deficient_accepted = 0
+    count = 0
+    for orders in structures:
+        for i in range(80):
+            A, B, C, z = _chain_agent(rng, orders, i % 3)
+            n = A.shape[0]
+            T = (np.linalg.qr(rng.standard_normal((n, n)))[0] if i % 2
+                 else rng.standard_normal((n, n)))
+            Ti = np.linalg.inv(T)
+            st = analyse(make_system(Ti @ A @ T, Ti @ B, C @ T), time)
+            count += 1
+            refused += not st.right_invertible
+            wrong += (st.infinite_zero_orders != tuple(sorted(orders))
+                      or max_root_mismatch(st.invariant_zeros, z) > 1e-6)
+            if len(orders) > 1:
+                Cd = C.copy()
+                Cd[1] = 2.0 * Cd[0]
+                Bd = B.copy()
+                Bd[:, 1] = Bd[:, 0]
+                for Bx, Cx in ((B, Cd), (Bd, C)):
+                    sd = analyse(make_system(Ti @ A @ T, Ti @ Bx, Cx @ T), time)
+                    deficient_accepted += sd.right_invertible
+    assert count == 480
+    assert (refused, wrong, deficient_accepted) == (0, 0, 0)
+
+
+def test_issue_agent_with_relative_degrees_2_1_is_right_invertible():
+    """The agent of the report: decoupling matrix [[C_1 A B], [C_2 B]] invertible, so normal
+    rank 2, infinite-zero orders (1, 2) and, with n = 3 = 1 + 2, no finite zeros."""
+    A = np.array([[0.8877677987244496, 0.8422941065344657, -0.6929838332352126],
+                  [0.6153753831596819, 0.9498214081358731, 0.39136596313836797],
+                  [1.5042185262506056, -0.260065023334859, -0.03758920686032262]])
+    B = np.array([[0.7515365706329485, 0.4190785204553577],
+                  [-0.32403617847821536, 0.8258455791531554],
+                  [0.19106811828001516, -0.24781208415755404]])
+    C = np.array([[-0.08120516167059519, 0.27907075249114477, 0.7926893834790306],
+                  [0.45598674614784757, 0.8985777606770626, -0.26963688281694415]])
+    D = np.vstack([C[0] @ A @ B, C[1] @ B])
+    assert abs(np.linalg.det(D)) > 0.1
+    st = analyse(make_system(A, B, C))
+    assert st.right_invertible and st.normal_rank == 2
+    assert st.infinite_zero_orders == (1, 2)
+    assert st.invariant_zeros.size == 0

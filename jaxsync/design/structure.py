@@ -3,7 +3,8 @@
 For an agent ``s x = A x + B u, y = C x`` (paper eq. `hete_sys`) the structure is read off
 the system pencil ``[[A - lambda I, B], [C, 0]]``: invariant zeros (finite generalized
 eigenvalues), infinite-zero orders, right and left Kronecker indices and the normal rank
-of the transfer matrix, all computed by ``slycot.ab08nd``.
+of the transfer matrix, computed by ``slycot.ab08nd`` and accepted only where its normal rank
+agrees with an independent one (the transfer matrix at generic points, :func:`normal_rank`).
 
 Conditions checked (paper Assumption 1, plus MATH.md section 4):
 
@@ -37,6 +38,8 @@ _STAB_TOL = 1e-9
 # n * machine eps) misjudges ranks of random fat systems: prescribed zeros were seen
 # absorbed into a spurious right Kronecker index. 1e-10 recovers them (tests/test_structure).
 _AB08ND_TOL = 1e-10
+# orthogonally transformed realizations tried when AB08ND disagrees with the normal rank
+_ORTHO_TRIES = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,41 +103,89 @@ def pbh_detectable(C: np.ndarray, A: np.ndarray, time: str) -> bool:
     return pbh_stabilizable(A.T, C.T, time)
 
 
-def transfer_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
-    """Normal rank of C (sI - A)^{-1} B: the largest rank at three fixed generic points."""
-    n = A.shape[0]
+def normal_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
+    """Normal rank of G(s) = C (sI - A)^{-1} B, from G at generic points.
+
+    rank G(s) equals the normal rank for all but finitely many s. G is evaluated at six
+    fixed pseudo-random points of modulus 0.5 to 2 times max(1, spectral radius of A) (a
+    similarity invariant, unlike ||A||), its rows and then its columns are scaled to unit
+    norm (which changes no rank, and evens out outputs of different relative degrees), and
+    a singular value counts when it exceeds ``_RANK_TOL`` times the largest. The result is
+    the largest rank over the points: a point near a pole or a zero can only lower the rank
+    found there.
+    """
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    if not (np.any(B) and np.any(C)):
+        return 0
+    scale = max(1.0, float(np.max(np.abs(np.linalg.eigvals(A))))) if n else 1.0
+    rng = np.random.default_rng(20190101)
+    radii = rng.uniform(0.5, 2.0, 6)
+    angles = rng.uniform(0.15, np.pi - 0.15, 6) * rng.choice([-1.0, 1.0], 6)
     best = 0
-    for s in (1.7 + 0.9j, -0.45 + 2.3j, 0.31 - 1.1j):
+    for r, phi in zip(radii, angles):
+        s = scale * r * np.exp(1j * phi)
         try:
             G = C @ np.linalg.solve(s * np.eye(n) - A, B)
         except np.linalg.LinAlgError:
             continue
+        for axis in (1, 0):
+            nrm = np.linalg.norm(G, axis=axis, keepdims=True)
+            G = G / np.where(nrm > 0, nrm, 1.0)
         sv = np.linalg.svd(G, compute_uv=False)
-        best = max(best, int(np.sum(sv > _RANK_TOL * max(1.0, sv[0]) * 1e2)) if sv.size else 0)
+        if sv.size and sv[0] > 0:
+            best = max(best, int(np.sum(sv > _RANK_TOL * sv[0])))
     return best
 
 
-def ab08nd(A: np.ndarray, B: np.ndarray, C: np.ndarray):
-    """SLICOT AB08ND on ``(A, B, C, 0)``: (zeros, normal rank, infinite-zero orders, right
-    Kronecker indices, left Kronecker indices).
+def _consistent(res, n: int, rank: int) -> bool:
+    """AB08ND's result agrees with the independent normal rank and with the degree identity
+    of the system pencil: n = #finite zeros + sum of infinite-zero orders + sum of right and
+    left Kronecker indices, with as many infinite zeros as the normal rank (D = 0)."""
+    zeros, r, orders, kr, kl = res
+    return (r == rank and len(orders) == rank
+            and zeros.size + sum(orders) + sum(kr) + sum(kl) == n)
 
-    AB08ND occasionally underestimates the normal rank of square systems without zeros
-    (seen on about 2 in 1000 random agents, on the system or on its dual, never on both,
-    with well-conditioned C A^k B). Its rank is therefore checked against the transfer
-    matrix at generic points; on a mismatch the dual system (same zeros and infinite
-    structure, Kronecker indices swapped) and then an orthogonally similar realization are
-    tried.
+
+def ab08nd(A: np.ndarray, B: np.ndarray, C: np.ndarray):
+    """Structure of ``(A, B, C, 0)``: (zeros, normal rank, infinite-zero orders, right
+    Kronecker indices, left Kronecker indices), by SLICOT AB08ND, checked.
+
+    AB08ND misjudges the normal rank of some systems whose Markov parameters have exact
+    zero patterns (chains of integrators with simple entries, rotated by an orthogonal
+    state change: about one in five of them), for every tolerance and equilibration. The
+    normal rank is therefore computed independently (:func:`normal_rank`) and AB08ND's
+    answer is used only where it agrees with it and with the pencil's degree identity
+    (:func:`_consistent`). Otherwise the dual system (same zeros and infinite structure,
+    Kronecker indices swapped) and then realizations changed by orthogonal state, input and
+    output transformations (which leave zeros, infinite-zero orders and Kronecker indices
+    unchanged but break the zero patterns) are tried. If none agrees a
+    :class:`StructureError` says so: the structure is not guessed.
     """
-    want = transfer_rank(A, B, C)
-    n = A.shape[0]
-    Q = np.linalg.qr(np.random.default_rng(0).standard_normal((n, n)))[0] if n else np.eye(0)
-    attempts = [(A, B, C, False), (A.T, C.T, B.T, True), (Q.T @ A @ Q, Q.T @ B, C @ Q, False)]
-    for A_, B_, C_, dual in attempts:
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    rank = normal_rank(A, B, C)
+
+    def attempts():
+        yield A, B, C, False
+        yield A.T, C.T, B.T, True
+        rng = np.random.default_rng(0)
+        for _ in range(_ORTHO_TRIES):
+            Q = np.linalg.qr(rng.standard_normal((n, n)))[0] if n else np.eye(0)
+            Ti = np.linalg.qr(rng.standard_normal((m, m)))[0]
+            To = np.linalg.qr(rng.standard_normal((p, p)))[0]
+            yield Q.T @ A @ Q, Q.T @ B @ Ti, To @ C @ Q, False
+
+    for A_, B_, C_, dual in attempts():
         res = _ab08nd_raw(A_, B_, C_)
-        if res[1] == want:
-            zeros, rank, orders, kr, kl = res
-            return (zeros, rank, orders, kl, kr) if dual else res
-    return _ab08nd_raw(A, B, C)
+        if dual:
+            zeros, r, orders, kr, kl = res
+            res = (zeros, r, orders, kl, kr)
+        if _consistent(res, n, rank):
+            return res
+    raise StructureError(
+        f"the system structure could not be computed reliably: SLICOT AB08ND's normal rank "
+        f"disagrees with the rank {rank} of the system matrix at generic points on "
+        f"{2 + _ORTHO_TRIES} equivalent realizations; rescale the model (states of similar "
+        f"size) or report the model")
 
 
 def _ab08nd_raw(A: np.ndarray, B: np.ndarray, C: np.ndarray):
