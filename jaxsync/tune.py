@@ -75,7 +75,7 @@ from pathlib import Path
 import numpy as np
 
 from .design.certificate import (certify, delay_margin_continuous, delay_margin_discrete,
-                                 omega_max)
+                                 margin_clears, omega_max)
 from .design.protocol import design_protocol, feedback_gain, low_gain_riccati
 from .design.scenario_design import Design, design as design_scenario
 from .errors import DesignError, ScenarioError
@@ -133,9 +133,11 @@ def margin(A, B, rho: float, eps: float, time: str, tau_limit: int | None = None
 
 
 def certified(A, B, rho: float, eps: float, time: str, tau_bar) -> bool:
-    """margin > tau_bar (continuous) resp. all integer delays 0..tau_bar stable."""
+    """margin clears tau_bar by the certificate's resolution (continuous,
+    :func:`~jaxsync.design.certificate.margin_clears`) resp. all integer delays 0..tau_bar
+    stable (discrete)."""
     if time == "continuous":
-        return margin(A, B, rho, eps, time) > float(tau_bar)
+        return margin_clears(margin(A, B, rho, eps, time), tau_bar)
     return margin(A, B, rho, eps, time, tau_limit=int(tau_bar)) >= int(tau_bar)
 
 

@@ -503,3 +503,46 @@ def test_certify_discrete():
     assert any("delay margin" in r for r in bad.reasons)
     low = certify(np.eye(1), np.array([[1e-3]]), 2, "discrete")
     assert low.certified and low.margin_is_lower_bound and low.delay_margin == 14
+
+
+@pytest.mark.parametrize("k", [0.7, 1.0, 3.0])
+def test_certificate_refuses_tau_bar_at_the_margin_to_rounding(k):
+    """x' = -k x(t - tau) has the exact margin pi / (2 k). A tau_bar 4.5e-16 or one ulp
+    below it is not certified (the worst-case rate there is zero to rounding, and the
+    network would oscillate for ever), with the certificate's resolution named; 1e-4 below
+    it is, and the rate is the Lambert-W root s = W(-k tau) / tau at tau_bar, below
+    -tolerance."""
+    A, K = np.zeros((1, 1)), np.array([[k]])
+    m = math.pi / (2 * k)
+    for tb in (m - 4.5e-16, np.nextafter(m, 0.0), m * (1 - 1e-9)):
+        c = certify(A, K, tb, "continuous")
+        assert not c.certified, tb
+        assert any("resolution" in r for r in c.reasons)
+    tb = m * (1 - 1e-4)
+    c = certify(A, K, tb, "continuous")
+    assert c.certified
+    expect = (lambertw(-k * tb, 0) / tb).real
+    assert c.decay_rate == pytest.approx(expect, rel=1e-6)
+    assert c.decay_rate < -c.rate_tolerance < 0
+
+
+def test_discrete_certificate_refuses_a_root_on_the_circle():
+    """x(t+1) = x(t) - k x(t - 3) with k on the stability boundary of delay 3 has a root on
+    the unit circle: spectral radius 1 to rounding, not certified; k 1e-4 inside is."""
+    kb = k_boundary(3)
+    assert max(abs(np.roots([1.0, -1.0, 0, 0, kb]))) == pytest.approx(1.0, abs=1e-12)
+    c = certify(np.eye(1), np.array([[kb]]), 3, "discrete")
+    assert not c.certified
+    inside = certify(np.eye(1), np.array([[kb * (1 - 1e-4)]]), 3, "discrete")
+    assert inside.certified and inside.decay_rate < 1 - inside.rate_tolerance
+
+
+def test_distinct_prints_enough_digits():
+    """Two different numbers are printed differently; equal ones with 6 digits."""
+    from jaxsync.design.certificate import distinct
+    a = 0.4351823456789
+    assert distinct(a, a) == ("0.435182", "0.435182")
+    sa, sb = distinct(a + 1e-12, a)
+    assert sa != sb and float(sa) > float(sb)
+    sa, sb = distinct(a, np.nextafter(a, 1.0))
+    assert sa != sb

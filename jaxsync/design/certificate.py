@@ -33,19 +33,59 @@ import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
 __all__ = [
+    "MARGIN_RESOLUTION",
+    "RATE_RESOLUTION",
     "Certificate",
     "certify",
     "decay_rate_continuous",
     "decay_rate_discrete",
     "delay_margin_continuous",
     "delay_margin_discrete",
+    "distinct",
     "lifted_matrix",
+    "margin_clears",
     "omega_max",
+    "rate_tolerance",
     "rightmost_root_continuous",
     "spectral_radius_discrete",
 ]
 
 _TWO_PI = 2.0 * math.pi
+
+#: Resolution of the certificate, relative to the loop's scale 1 + ||A||_2 + ||K||_2: a
+#: worst-case rate counts as negative (continuous: rightmost real part) or below one
+#: (discrete: spectral radius) only when it is so by more than this. The computed roots are
+#: accurate to about 1e-14 of that scale (Newton-refined crossings and roots), so a rate
+#: inside the band is decided by rounding, not by the loop.
+RATE_RESOLUTION = 1e-9
+#: A continuous-time margin clears tau_bar only when margin > tau_bar (1 + MARGIN_RESOLUTION):
+#: the exact margin is computed to about 1e-14, and near the margin the worst-case rate is
+#: about -(margin - tau_bar) times the roots' speed, so a margin within this band of tau_bar
+#: leaves a rate that rounding decides.
+MARGIN_RESOLUTION = 1e-6
+
+
+def margin_clears(margin: float, tau_bar: float) -> bool:
+    """Whether a continuous-time delay margin clears tau_bar by the certificate's resolution:
+    margin > tau_bar (1 + MARGIN_RESOLUTION) (every delay in [0, tau_bar] stable, by a
+    margin the numerics resolve)."""
+    return bool(margin > float(tau_bar) * (1.0 + MARGIN_RESOLUTION))
+
+
+def rate_tolerance(A, K) -> float:
+    """The certificate's rate tolerance RATE_RESOLUTION (1 + ||A||_2 + ||K||_2): certified
+    needs rate < -tolerance (continuous) or spectral radius < 1 - tolerance (discrete)."""
+    return RATE_RESOLUTION * (1.0 + float(np.linalg.norm(A, 2)) + float(np.linalg.norm(K, 2)))
+
+
+def distinct(a: float, b: float, digits: int = 6) -> tuple[str, str]:
+    """a and b printed with at least ``digits`` significant digits and as many more (up
+    to 17) as it takes to show that they differ."""
+    for d in range(digits, 18):
+        sa, sb = f"{a:.{d}g}", f"{b:.{d}g}"
+        if sa != sb or a == b:
+            return sa, sb
+    return repr(float(a)), repr(float(b))
 
 
 def _as_square(M, name: str) -> np.ndarray:
@@ -516,7 +556,8 @@ class Certificate:
     decay_rate: worst case over [0, tau_bar]: continuous: rightmost real part (< 0 is
         stable); discrete: spectral radius (< 1 is stable).
     tau_bar, omega_max: the requested delay bound (int in discrete time) and ``omega-max``.
-    certified: the loop is stable for every admissible delay.
+    certified: the loop is stable for every admissible delay, with its worst-case rate
+        negative (below 1) by more than ``rate_tolerance`` (:func:`rate_tolerance`).
     reasons: why not (empty when certified).
     """
 
@@ -527,15 +568,19 @@ class Certificate:
     certified: bool
     reasons: tuple[str, ...] = ()
     margin_is_lower_bound: bool = False
+    rate_tolerance: float = 0.0
 
 
 def certify(A, K, tau_bar, time: str, tau_limit: int | None = None) -> Certificate:
     """Certify x' = A x - K x(t - tau) (resp. x(t+1) = A x(t) - K x(t - tau)) on [0, tau_bar].
 
-    continuous: certified iff A - K is Hurwitz, delay_margin_continuous > tau_bar and
-        decay_rate_continuous(A, K, tau_bar) < 0;
+    continuous: certified iff A - K is Hurwitz, delay_margin_continuous > tau_bar (1 +
+        MARGIN_RESOLUTION) (:func:`margin_clears`) and decay_rate_continuous(A, K, tau_bar)
+        < -tol;
     discrete (integer tau_bar): certified iff delay_margin_discrete >= tau_bar (every
-        integer delay 0..tau_bar stable) and decay_rate_discrete(A, K, tau_bar) < 1.  The
+        integer delay 0..tau_bar stable) and decay_rate_discrete(A, K, tau_bar) < 1 - tol.
+    tol = :func:`rate_tolerance` (A, K): a rate within tol of the stability boundary is
+    decided by rounding, so it does not certify.  The
         margin is searched up to ``tau_limit`` (default 2 tau_bar + 10); if the loop is
         stable up to there the reported margin is a lower bound.
     """
@@ -543,6 +588,7 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None) -> Certifica
     K = _as_square(K, "K")
     _check_time(time)
     om = omega_max(A, time)
+    tol = rate_tolerance(A, K)
     reasons: list[str] = []
     if time == "continuous":
         tau_bar = float(tau_bar)
@@ -553,12 +599,16 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None) -> Certifica
         rate = decay_rate_continuous(A, K, tau_bar)
         if not hurwitz:
             reasons.append("the loop A - K is not Hurwitz: unstable already without delay")
-        elif not margin > tau_bar:
-            reasons.append(f"delay margin {margin:.6g} does not exceed tau_bar = {tau_bar:.6g}")
-        if not rate < 0.0:
+        elif not margin_clears(margin, tau_bar):
+            sm, st = distinct(margin, tau_bar)
+            reasons.append(f"delay margin {sm} does not exceed tau_bar = {st} by the "
+                           f"certificate's resolution (relative {MARGIN_RESOLUTION:.0e})")
+        if not rate < -tol:
             reasons.append(f"worst-case rightmost root real part {rate:.6g} over "
-                           f"[0, {tau_bar:.6g}] is not negative")
-        return Certificate(float(margin), float(rate), tau_bar, om, not reasons, tuple(reasons))
+                           f"[0, {tau_bar:.6g}] is not below -{tol:.1e} (the certificate's "
+                           f"resolution)")
+        return Certificate(float(margin), float(rate), tau_bar, om, not reasons, tuple(reasons),
+                           rate_tolerance=tol)
 
     if float(tau_bar) != int(tau_bar) or int(tau_bar) < 0:
         raise ValueError(f"discrete tau_bar must be a non-negative integer, got {tau_bar}")
@@ -582,8 +632,8 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None) -> Certifica
     elif margin < tau_bar:
         reasons.append(f"delay margin {margin} steps is below tau_bar = {tau_bar} "
                        f"(delay {margin + 1} is unstable)")
-    if not rate < 1.0:
-        reasons.append(f"worst-case spectral radius {rate:.6g} over delays 0..{tau_bar} "
-                       "is not below 1")
+    if not rate < 1.0 - tol:
+        reasons.append(f"worst-case spectral radius {rate:.10g} over delays 0..{tau_bar} "
+                       f"is not below 1 - {tol:.1e} (the certificate's resolution)")
     return Certificate(int(margin), rate, tau_bar, om, not reasons, tuple(reasons),
-                       margin_is_lower_bound=(margin == limit))
+                       margin_is_lower_bound=(margin == limit), rate_tolerance=tol)

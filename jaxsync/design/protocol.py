@@ -37,6 +37,7 @@ from .certificate import (
     certify,
     decay_rate_discrete,
     delay_margin_continuous,
+    margin_clears,
     omega_max,
 )
 
@@ -252,6 +253,7 @@ class ProtocolDesign:
     reasons: tuple[str, ...]
     auto: bool
     margin_is_lower_bound: bool = False
+    rate_tolerance: float = 0.0
     certificate: Certificate | None = field(default=None, repr=False, compare=False)
 
     def to_json(self) -> dict:
@@ -273,6 +275,7 @@ class ProtocolDesign:
             "tau_bar": self.tau_bar if isinstance(self.tau_bar, int) else float(self.tau_bar),
             "omega_max": float(self.omega_max),
             "certified": bool(self.certified),
+            "rate_tolerance": float(self.rate_tolerance),
             "reasons": list(self.reasons),
             "auto": bool(self.auto),
         }
@@ -311,7 +314,7 @@ def _search_objective(A, B, time, tau_bar):
         Kl = B @ Kv
         if time == "continuous":
             margin = delay_margin_continuous(A, Kl)
-            if margin > tau_bar:
+            if margin_clears(margin, tau_bar):
                 val, _ = _worst_case_continuous(A, Kl, tau_bar, n_grid=9, refine=False)
             else:  # infeasible: >= 1, larger the further the margin is from tau_bar
                 val = 1.0 + (tau_bar - margin)
@@ -442,4 +445,5 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None) -> 
         time=time, rho=rho_c, eps=eps_c, F=F, P=P, K=Kv,
         delay_margin=cert.delay_margin, decay_rate=cert.decay_rate, tau_bar=cert.tau_bar,
         omega_max=om, certified=cert.certified, reasons=cert.reasons, auto=auto,
-        margin_is_lower_bound=cert.margin_is_lower_bound, certificate=cert)
+        margin_is_lower_bound=cert.margin_is_lower_bound, rate_tolerance=cert.rate_tolerance,
+        certificate=cert)

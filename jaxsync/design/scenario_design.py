@@ -108,7 +108,9 @@ def _protocol_lines(p: Any) -> list[str]:
         f"  omega_max = {p.omega_max:.6g}",
         f"  delay margin = {margin} against tau_bar = {p.tau_bar}",
         f"  worst-case decay rate over [0, tau_bar] ({rate}) = {p.decay_rate:.6g}",
-        f"  certified: {'yes' if p.certified else 'NO'}",
+        f"  certified: {'yes' if p.certified else 'NO'} (needs the worst-case rate "
+        f"{'below 1 - ' if p.time == 'discrete' else 'below -'}{p.rate_tolerance:.1e}, "
+        f"the certificate's resolution)",
     ]
     for r in getattr(p, "reasons", ()):
         lines.append(f"    - {r}")
