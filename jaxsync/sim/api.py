@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..design.certificate import distinct
 from ..design.scenario_design import Design, design as design_scenario
 from ..errors import ScenarioError
 from ..models import Scenario
@@ -33,7 +34,7 @@ class SimulationResult:
     model: NetworkModel
     design: Design
     t: np.ndarray              # (K,)
-    y: np.ndarray              # (K, N, p)
+    y: np.ndarray              # (K, N, p); NaN from the first output after a divergence
     sync_error: np.ndarray     # (K,)
     t_sync: float              # NaN when never
     diverged: bool
@@ -41,6 +42,7 @@ class SimulationResult:
     dt: float
     tol: float
     wall: float
+    t_diverged: float = math.nan   # first output time after the divergence (NaN: none)
 
     @property
     def converged(self) -> bool:
@@ -52,6 +54,8 @@ class SimulationResult:
                 "sync_error_final": e1 if math.isfinite(e1) else None,
                 "t_sync": float(self.t_sync) if self.converged else None,
                 "converged": self.converged, "diverged": bool(self.diverged),
+                "t_diverged": (float(self.t_diverged) if math.isfinite(self.t_diverged)
+                               else None),
                 "N": self.model.N, "T": self.T, "dt": self.dt, "tol": self.tol,
                 "certified": bool(self.design.protocol.certified),
                 "delay_margin": self.design.protocol.to_json()["delay_margin"],
@@ -79,13 +83,13 @@ def certificate_warnings(d: Design, delays: np.ndarray) -> list[str]:
     if not pr.certified:
         msgs.append("the design is not certified: " + "; ".join(pr.reasons))
     if np.max(delays) > d.tau_bar:
-        msgs.append(f"delays up to {np.max(delays):g} exceed tau_bar = {d.tau_bar:g}: "
-                    f"outside the certificate")
+        big, bound = distinct(float(np.max(delays)), float(d.tau_bar))
+        msgs.append(f"delays up to {big} exceed tau_bar = {bound}: outside the certificate")
     elif pr.certified and pr.delay_margin is not None and (
             np.max(delays) > pr.delay_margin if d.time == "discrete"     # integer margin:
             else np.max(delays) >= pr.delay_margin):                    # 0..margin stable
-        msgs.append(f"delays up to {np.max(delays):g} reach the delay margin "
-                    f"{pr.delay_margin:g}")
+        big, margin = distinct(float(np.max(delays)), float(pr.delay_margin))
+        msgs.append(f"delays up to {big} reach the delay margin {margin}")
     return msgs
 
 
@@ -145,4 +149,4 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     return SimulationResult(model=model, design=d, t=res.t, y=res.y[0],
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
                             diverged=bool(res.diverged[0]), T=float(sim.T), dt=float(dt),
-                            tol=sim.tol, wall=res.wall)
+                            tol=sim.tol, wall=res.wall, t_diverged=float(res.t_diverged[0]))
