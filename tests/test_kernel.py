@@ -340,7 +340,7 @@ def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
     """An uncertified design (rho = 1, eps = 3: delay margin 0.397) with delays up to 0.5
     diverges; the kernel does the per-output divergence test, freeze and sync error
     itself. Against the JAX step's path: the same diverged flags, the same output at which
-    the diverged sample is frozen (NaN sync error from there, y = 0), t_sync, and the
+    the diverged sample is frozen (NaN sync error and y from there), t_sync, and the
     trajectories to rounding, also with short chunks (a sample that enters a kernel call
     already diverged) and without recorded y."""
     import dataclasses
@@ -361,7 +361,7 @@ def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
         assert b.diverged.tolist() == [True, False]
         np.testing.assert_array_equal(np.isnan(b.sync_error), np.isnan(a.sync_error))
         np.testing.assert_array_equal(b.t_sync, a.t_sync)
-        assert np.all(b.y[0, k_bad:] == 0)
+        assert np.all(np.isnan(b.y[0, k_bad:])) and b.t_diverged[0] == a.t_diverged[0]
         assert np.max(np.abs(b.y[1] - a.y[1])) <= 1e-12 * scale
         # before its freeze the diverging sample tracks the JAX step to rounding, relative
         # to its size at each output (it grows by 1e8)
@@ -375,7 +375,7 @@ def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
     t = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", kernel_threads=4, shard=False)
     np.testing.assert_array_equal(np.isnan(t.sync_error), np.isnan(a.sync_error))
     np.testing.assert_array_equal(t.t_sync, a.t_sync)
-    assert np.all(t.y[0, k_bad:] == 0) and np.max(np.abs(t.y[1] - a.y[1])) <= 1e-12 * scale
+    assert np.all(np.isnan(t.y[0, k_bad:])) and np.max(np.abs(t.y[1] - a.y[1])) <= 1e-12 * scale
     c = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", record_y=False)
     assert c.y is None
     np.testing.assert_allclose(c.sync_error, b.sync_error, rtol=1e-12, atol=0)

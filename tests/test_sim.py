@@ -248,6 +248,12 @@ def test_uncertified_design_diverges_without_spoiling_the_batch(case2, tmp_path)
     assert r.diverged.tolist() == [True, False]
     assert np.isnan(r.t_sync[0]) and np.isfinite(r.t_sync[1])
     assert np.all(np.isfinite(r.y[1])) and np.all(np.isfinite(r.sync_error[1]))
+    # from the first output after the divergence, y is NaN like the sync error (a frozen
+    # y = 0 would look perfectly synchronised); before it, y is finite and growing
+    k = int(np.argmax(np.isnan(r.sync_error[0])))
+    assert 0 < k < 100 and r.t_diverged[0] == r.t[k] and np.isnan(r.t_diverged[1])
+    assert np.all(np.isnan(r.y[0, k:])) and np.all(np.isfinite(r.y[0, :k]))
+    assert np.max(np.abs(r.y[0, k - 1])) > 1e3 * np.max(np.abs(r.y[0, 0]))
     r1 = run_batch(pack([m_ok], 0.01), 100.0, 0.01, points=101)
     np.testing.assert_allclose(r.y[1], r1.y[0], rtol=0, atol=1e-12)
     # the command line reports it in result.json, with a warning
@@ -262,6 +268,10 @@ def test_uncertified_design_diverges_without_spoiling_the_batch(case2, tmp_path)
     assert "warning:" in out.stderr and "not certified" in out.stderr.lower()
     rj = json.loads((tmp_path / "o" / "result.json").read_text())
     assert rj["diverged"] is True and rj["converged"] is False and rj["t_sync"] is None
+    tr = np.load(tmp_path / "o" / "trajectories.npz")
+    kk = int(np.argmax(np.isnan(tr["sync_error"])))
+    assert kk > 0 and rj["t_diverged"] == pytest.approx(float(tr["t"][kk]))
+    assert np.all(np.isnan(tr["y"][kk:])) and np.all(np.isfinite(tr["y"][:kk]))
 
 
 def discrete_scenario():

@@ -42,6 +42,7 @@ class BatchResult:
     y: np.ndarray | None          # (S, K, N_max, p) in each sample's agent order (padded)
     t_sync: np.ndarray            # (S,) NaN where never
     diverged: np.ndarray          # (S,) bool
+    t_diverged: np.ndarray        # (S,) first output time with NaN sync error (NaN: never)
     sync_error_initial: np.ndarray
     sync_error_final: np.ndarray
     n_agents: list
@@ -327,6 +328,12 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     t_sync = np.where(last_bad < K, (last_bad + 1) * stride * h, np.nan)
     t_sync = np.where(e0 == 0, 0.0, t_sync)
     t_sync = np.where(div, np.nan, t_sync)
+    t = np.arange(K + 1) * stride * h
+    # a diverged sample's state is frozen at zero inside the run (so it stays finite); from
+    # the first output at which that shows (its sync error is NaN) its y is NaN too, so
+    # that nothing recomputed from y can look synchronised
+    dead = np.isnan(e)
+    t_div = np.where(dead.any(axis=1), t[np.argmax(dead, axis=1)], np.nan)
     y = None
     if record_y:
         yall = np.concatenate(ys, axis=1)[:S]
@@ -334,7 +341,7 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
         y = np.full((S, K + 1, Nmax, p), np.nan, yall.dtype)
         for k in range(S):
             y[k, :, :packed.n_agents[k]] = yall[k][:, packed.order[k]]
-    t = np.arange(K + 1) * stride * h
-    return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div,
+        y[dead] = np.nan
+    return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div, t_diverged=t_div,
                        sync_error_initial=e[:, 0], sync_error_final=e[:, -1],
                        n_agents=list(packed.n_agents), wall=wall, steps=n_steps)
