@@ -374,3 +374,14 @@ def test_float32_option_tracks_float64(case2):
     assert r32.y.dtype == np.float32 and r64.y.dtype == np.float64
     err = rel_err(r32.y[0].astype(np.float64), r64.y[0])
     assert 1e-9 < err < 1e-4   # not float64 in disguise, and still accurate
+
+
+def test_certificate_warning_shows_the_difference(case2):
+    """Delays 1e-9 above tau_bar = 0.6 are outside the certificate; the warning prints the
+    two numbers with the digits that show they differ (it printed 0.6 against 0.6)."""
+    from jaxsync.sim.api import certificate_warnings
+    s, d = case2
+    (msg,) = certificate_warnings(d, np.array([0.1, d.tau_bar + 1e-9]))
+    big, bound = msg.split("delays up to ")[1].split(" exceed tau_bar = ")
+    bound = bound.split(":")[0]
+    assert big != bound and float(big) > float(bound) == d.tau_bar
