@@ -74,8 +74,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .design.certificate import (certify, delay_margin_continuous, delay_margin_discrete,
-                                 margin_clears, omega_max)
+from .design.certificate import (certifies_discrete, certify, delay_margin_continuous,
+                                 delay_margin_discrete, margin_clears, omega_max)
 from .design.protocol import design_protocol, feedback_gain, low_gain_riccati
 from .design.scenario_design import Design, design as design_scenario
 from .errors import DesignError, ScenarioError
@@ -135,10 +135,15 @@ def margin(A, B, rho: float, eps: float, time: str, tau_limit: int | None = None
 def certified(A, B, rho: float, eps: float, time: str, tau_bar) -> bool:
     """margin clears tau_bar by the certificate's resolution (continuous,
     :func:`~jaxsync.design.certificate.margin_clears`) resp. all integer delays 0..tau_bar
-    stable (discrete)."""
+    stable with the worst spectral radius below 1 by the certificate's resolution
+    (discrete, :func:`~jaxsync.design.certificate.certifies_discrete`)."""
     if time == "continuous":
         return margin_clears(margin(A, B, rho, eps, time), tau_bar)
-    return margin(A, B, rho, eps, time, tau_limit=int(tau_bar)) >= int(tau_bar)
+    try:
+        K = _gain(A, B, rho, eps, time)
+    except DesignError:
+        return False
+    return certifies_discrete(A, B @ K, int(tau_bar))
 
 
 def eps_max(A, B, rho: float, time: str, tau_bar, upper: float, lower: float = 1e-8,

@@ -36,6 +36,7 @@ __all__ = [
     "MARGIN_RESOLUTION",
     "RATE_RESOLUTION",
     "Certificate",
+    "certifies_discrete",
     "certify",
     "decay_rate_continuous",
     "decay_rate_discrete",
@@ -369,6 +370,13 @@ def delay_margin_discrete(A, K, tau_limit: int) -> int:
         if np.max(np.abs(np.linalg.eigvals(_reduced_lifted(A, U, V, tau)))) >= 1.0:
             return tau - 1
     return tau_limit
+
+
+def certifies_discrete(A, K, tau_bar: int) -> bool:
+    """Whether every integer delay 0..tau_bar is stable by the certificate's resolution:
+    decay_rate_discrete(A, K, tau_bar) < 1 - :func:`rate_tolerance` (A, K)."""
+    A, K = _as_square(A, "A"), _as_square(K, "K")
+    return bool(decay_rate_discrete(A, K, tau_bar) < 1.0 - rate_tolerance(A, K))
 
 
 def decay_rate_discrete(A, K, tau_bar: int) -> float:
