@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -22,9 +23,11 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from .models import load_scenario
 
     scenario = load_scenario(args.file)
+    status = _StatusLine()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        d = design(scenario)
+        d = design(scenario, progress=status)
+    status.close()
     print(format_report(d))
     _print_warnings(caught)
     if args.json:
@@ -35,6 +38,26 @@ def _cmd_design(args: argparse.Namespace) -> int:
         out.write_text(json.dumps(d.to_json(), indent=2, allow_nan=False) + "\n")
         print(f"wrote {out}")
     return 0
+
+
+class _StatusLine:
+    """A status line on stderr for long work: silent for its first second, then the latest
+    message, rewritten in place at most every 0.2 s."""
+
+    def __init__(self):
+        self.t0 = time.monotonic()
+        self.last = 0.0
+        self.shown = False
+
+    def __call__(self, msg: str) -> None:
+        now = time.monotonic()
+        if now - self.t0 > 1.0 and now - self.last > 0.2:
+            print(f"\r{msg} ({now - self.t0:.0f} s)\033[K", end="", file=sys.stderr, flush=True)
+            self.last, self.shown = now, True
+
+    def close(self) -> None:
+        if self.shown:
+            print(file=sys.stderr)
 
 
 def _print_warnings(caught) -> None:

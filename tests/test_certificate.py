@@ -546,3 +546,74 @@ def test_distinct_prints_enough_digits():
     assert sa != sb and float(sa) > float(sb)
     sa, sb = distinct(a, np.nextafter(a, 1.0))
     assert sa != sb
+
+
+# ---------------------------------------------------------------------------------------
+# discrete certificate for long delays (argument principle) against closed forms and the
+# lifted matrices
+# ---------------------------------------------------------------------------------------
+
+
+def _random_discrete_loop(rng, n):
+    """A Schur-stable-at-zero-delay loop x(t+1) = A x(t) - K x(t - tau) with A on or near
+    the unit circle (a rotation plus damping) and a small gain."""
+    Q = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    A = Q * rng.uniform(0.97, 1.0)
+    K = 0.02 * rng.standard_normal((n, n))
+    return A, K
+
+
+def test_discrete_margin_closed_form_at_long_delay():
+    """x(t+1) = x(t) - k x(t - tau) is stable iff k < 2 sin(pi / (2 (2 tau + 1))): with k
+    between the bounds of delays 300 and 301 the margin is exactly 300 (a limit below
+    it returns the limit)."""
+    k = math.sqrt(k_boundary(300) * k_boundary(301))
+    assert delay_margin_discrete(np.eye(1), np.array([[k]]), 400) == 300
+    assert delay_margin_discrete(np.eye(1), np.array([[k]]), 250) == 250
+
+
+def test_roots_outside_counts_the_lifted_eigenvalues():
+    """The argument-principle count of roots beyond a circle equals the count of lifted
+    eigenvalues beyond it, on random 2 x 2 and 3 x 3 loops at delays 30 to 150 and radii
+    around the spectral radius; it is undecided (None) only for a circle within 1e-3 of a
+    root, and the stability test (which then solves the lifted matrix) always agrees."""
+    from jaxsync.design.certificate import _bivariate_det, _DiscreteLoop, _roots_outside
+    rng = np.random.default_rng(3)
+    checked = undecided = 0
+    for n in (2, 3):
+        for _ in range(3):
+            A, K = _random_discrete_loop(rng, n)
+            G = _bivariate_det(A, K)
+            loop = _DiscreteLoop(A, K)
+            for tau in (30, 80, 150):
+                lam = np.abs(np.linalg.eigvals(lifted_matrix(A, K, tau)))
+                rho = lam.max()
+                for r in (0.9, 1.0, 1.05, rho * (1 - 1e-3), rho * (1 + 1e-3)):
+                    got = _roots_outside(G, n, tau, r)
+                    if got is None:
+                        undecided += 1
+                        assert np.min(np.abs(lam - r)) < 1e-3 * r
+                    else:
+                        assert got == int(np.sum(lam > r)), (n, tau, r)
+                    assert loop.inside(tau, r) == (rho < r)
+                    checked += 1
+    assert checked == 90 and undecided <= 5
+
+
+def test_long_delay_radius_and_worst_case_bound_the_lifted_ones():
+    """Beyond the eigenvalue sizes the spectral radius (delay 200) and the worst case over
+    delays 0..tau_bar are upper bounds within a relative 2e-6 of the lifted matrices'
+    values; the margin agrees with testing every lifted matrix."""
+    rng = np.random.default_rng(4)
+    for n, tau_bar in ((1, 150), (2, 80)):
+        A, K = _random_discrete_loop(rng, n)
+        exact = np.max(np.abs(np.linalg.eigvals(lifted_matrix(A, K, 200))))
+        got = spectral_radius_discrete(A, K, 200)
+        assert exact * (1 - 1e-12) <= got <= exact * (1 + 2e-6)
+        radii = [np.max(np.abs(np.linalg.eigvals(lifted_matrix(A, K, t))))
+                 for t in range(tau_bar + 1)]
+        worst = decay_rate_discrete(A, K, tau_bar)
+        assert max(radii) * (1 - 1e-12) <= worst <= max(radii) * (1 + 2e-6)
+        stable = [r < 1 for r in radii]
+        expect = (stable.index(False) - 1) if False in stable else tau_bar
+        assert delay_margin_discrete(A, K, tau_bar) == expect

@@ -411,3 +411,35 @@ def test_to_json_contract():
     back = json.loads(json.dumps(d.to_json(), allow_nan=False))
     assert back["delay_margin"] is None and back["delay_margin_infinite"] is True
     assert back["certified"] is True
+
+
+def test_auto_design_near_the_admissible_bound_is_on_a_resolved_edge():
+    """A target with omega_max = sqrt(3) admits tau_bar < pi / (2 sqrt 3) = 0.906900. At
+    tau_bar = 0.9068 the certified gains are tiny: the automatic design finds them (rho,
+    eps both searched down to the smallest eps the Riccati solve resolves), its exact
+    margin clears tau_bar, the Riccati solve at its eps is resolved (no warning), and the
+    design says that the optimum lies on the search box's edge. The paper's Case 2 design
+    is interior: no note."""
+    from jaxsync.design.protocol import eps_floor
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -3.0, 0.0]])
+    assert math.pi / (2 * omega_max(A, "continuous")) == pytest.approx(0.906900, abs=1e-6)
+    d = design_protocol(A, B_PAPER, C_PAPER, "continuous", 0.9068)
+    assert d.certified and d.delay_margin > 0.9068
+    assert delay_margin_continuous(A, B_PAPER @ d.K) == pytest.approx(d.delay_margin, rel=1e-9)
+    assert d.eps >= eps_floor(A, B_PAPER, "continuous") * (1 - 1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        low_gain_riccati(A, B_PAPER, d.eps, "continuous")
+    assert "edge" in d.search_note and "eps" in d.search_note
+    assert d.to_json()["search_note"] == d.search_note
+    paper = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.6)
+    assert paper.search_note == "" and paper.to_json()["search_note"] is None
+
+
+def test_discrete_design_too_long_to_certify_is_refused_up_front():
+    """A discrete tau_bar whose certificate (every delay up to 2 tau_bar + 10) would take
+    far too long is refused at once with the largest tau_bar that would not be."""
+    with pytest.raises(DesignError, match=r"too long to certify.*use tau_bar <= (\d+)") as e:
+        design_protocol(np.eye(1), np.eye(1), np.eye(1), "discrete", 100_000)
+    t_max = int(e.value.args[0].split("use tau_bar <= ")[1].split()[0])
+    assert 1000 <= t_max < 100_000

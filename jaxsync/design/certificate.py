@@ -332,63 +332,268 @@ def _reduced_lifted(A, U, V, tau: int) -> np.ndarray:
     return M
 
 
-def _radii(A, K, taus):
-    U, V = _low_rank(K)
-    return [float(np.max(np.abs(np.linalg.eigvals(_reduced_lifted(A, U, V, int(t))))))
-            for t in taus]
+#: Delays whose rank-reduced lifting (size n + rank(K) tau) is at most _EIG_TEST are tested
+#: by its eigenvalues, larger ones by the argument principle on the circle
+#: (:func:`_roots_outside`, whose cost grows like the delay instead of its cube, with the
+#: eigenvalues as the fallback up to size _EIG_FALLBACK where it cannot decide); spectral
+#: radii up to size _EIG_RADIUS come from the eigenvalues, beyond it from a bisection of
+#: the circle's radius, which resolves them to the relative DISCRETE_RESOLUTION and
+#: reports the upper end (never below the radius).
+_EIG_TEST = 24
+_EIG_RADIUS = 60
+_EIG_FALLBACK = 200
+#: samples of a fine stability test (:meth:`_DiscreteLoop.inside`)
+_FINE_SAMPLES = 2 ** 23
+DISCRETE_RESOLUTION = 1e-6
+
+
+def _bivariate_det(A, K) -> np.ndarray:
+    """Coefficients G[a, b] of g(z, w) = det(z I - A + w K) = sum_ab G[a, b] z^a w^b.
+
+    g has degree n in z and at most n in w, so its values at the (n+1)-th roots of unity
+    in both variables determine it: G = fft2(values) / (n+1)^2, exact up to rounding.
+    """
+    n = A.shape[0]
+    u = np.exp(_TWO_PI * 1j * np.arange(n + 1) / (n + 1))
+    D = np.linalg.det(u[:, None, None, None] * np.eye(n) - A + u[None, :, None, None] * K)
+    return (np.fft.fft2(D) / (n + 1) ** 2).real
+
+
+def _roots_outside(G, r_K: int, tau: int, r: float, max_samples: int = 0) -> int | None:
+    """Number of roots of det(z^{tau+1} I - z^tau A + K) with |z| > r (None: undecided).
+
+    Argument principle: q(z) = z^{n tau} f(z) with f(z) = det(z I - A + z^{-tau} K) =
+    g(z, z^{-tau}) (``G`` from :func:`_bivariate_det`), so the roots inside |z| < r number
+    n tau + W, W the winding number of f(r e^{j theta}) over theta in [0, 2 pi), and n - W
+    lie outside. f is a trigonometric polynomial in theta of degrees -r_K tau .. n
+    (r_K = rank K); it is sampled at M = 8 (n + r_K tau) + 64 points and M is doubled
+    (three times at most, or up to ``max_samples``) until every phase step is below
+    pi / 2, so the unwrapped phase cannot skip a turn: a root at distance d from the circle
+    needs M of about 2 pi r / d. f is scaled by the positive constant min(1, r^tau)^n, which leaves W
+    unchanged and keeps r^{-tau} from overflowing. A sample with |f| below 1e-12 of the
+    largest means a root on the circle to rounding: undecided.
+    """
+    n = G.shape[0] - 1
+    # c^n g(z, r^-tau e^{-j tau theta}) with c = min(1, r^tau): the w^b term gets the
+    # factor c^n r^(-tau b) = r^(tau (n - b)) (r < 1) or r^(-tau b) (r >= 1), both <= 1
+    b = np.arange(n + 1)
+    wscale = r ** (tau * (n - b)) if r < 1.0 else r ** (-tau * b.astype(float))
+    M = 8 * (n + r_K * tau) + 64
+    M_max = max(8 * M, max_samples)
+    while True:
+        th = (_TWO_PI / M) * np.arange(M)
+        zp = np.ones((M, n + 1), complex)                 # z^a, a = 0..n
+        wp = np.ones((M, n + 1), complex)                 # w^b, w = e^{-j tau theta}
+        z, w = r * np.exp(1j * th), np.exp(-1j * (tau * th % _TWO_PI))
+        for k in range(1, n + 1):
+            zp[:, k] = zp[:, k - 1] * z
+            wp[:, k] = wp[:, k - 1] * w
+        F = np.einsum("ma,ab,mb->m", zp, G * wscale[None, :], wp)
+        mag = np.abs(F)
+        if not np.all(np.isfinite(mag)) or mag.min() <= 1e-12 * mag.max():
+            return None
+        step = np.angle(np.roll(F, -1) / F)
+        if np.max(np.abs(step)) < 0.5 * math.pi:
+            return n - int(round(step.sum() / _TWO_PI))
+        if 2 * M > M_max:
+            return None
+        M *= 2
+
+
+def _newton_discrete(G, tau: int, z: complex, iters: int = 60) -> complex | None:
+    """Newton on f(z) = g(z, z^{-tau}) = sum_ab G[a, b] z^{a - tau b} (a root of the loop's
+    characteristic equation, z != 0); None if it does not converge."""
+    n = G.shape[0] - 1
+    e = (np.arange(n + 1)[:, None] - tau * np.arange(n + 1)[None, :]).astype(float)
+    for _ in range(iters):
+        if z == 0 or not np.isfinite(z):
+            return None
+        p = np.exp(e * np.log(z))                     # z^(a - tau b)
+        f, df = np.sum(G * p), np.sum(G * e * p) / z
+        if df == 0:
+            return None
+        step = f / df
+        z = z - step
+        if abs(step) <= 1e-15 * abs(z):
+            return complex(z)
+    return None
+
+
+class _DiscreteLoop:
+    """Roots of the discrete single-delay loop x(t+1) = A x(t) - K x(t - tau) for integer
+    delays: eigenvalues of the rank-reduced lifted matrix where it is small, the argument
+    principle on circles (about 8 (n + rank K tau) evaluations of det(z I - A + w K), a
+    polynomial, per test) beyond."""
+
+    def __init__(self, A, K):
+        self.A, self.K = A, K
+        self.G = _bivariate_det(A, K)
+        self.U, self.V = _low_rank(K)
+        self.r = self.U.shape[1]
+        self.bound = max(1.0, float(np.linalg.norm(A, 2)) + float(np.linalg.norm(K, 2)))
+
+    def _size(self, tau: int) -> int:
+        return self.A.shape[0] + self.r * tau
+
+    def _eig_radius(self, tau: int) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(
+            _reduced_lifted(self.A, self.U, self.V, tau)))))
+
+    def radius(self, tau: int, above: float = 0.0,
+               rtol: float = DISCRETE_RESOLUTION) -> float:
+        """Spectral radius of ``lifted_matrix(A, K, tau)``: the eigenvalues of the reduced
+        lifting up to size _EIG_RADIUS; beyond, the smallest circle radius found to hold
+        every root (:func:`_roots_outside`), located from ``above`` (a radius known to
+        have roots outside, 0 if none) by steps growing fourfold and then bisection to a
+        relative ``rtol``: an upper bound within rtol of the radius."""
+        if self.r == 0 or self._size(tau) <= _EIG_RADIUS:
+            return self._eig_radius(tau)
+        if above > 0.0:
+            lo, step = float(above), rtol
+            hi = lo * (1.0 + step)
+            while not self.inside(tau, min(hi, self.bound)):
+                lo, step = hi, 4.0 * step
+                hi = float(above) * (1.0 + step)
+                if hi > self.bound:
+                    hi = self.bound * (1.0 + 1e-9)
+                    break
+        else:
+            lo, hi = 0.0, self.bound * (1.0 + 1e-9)
+        while hi - lo > rtol * hi:
+            # a circle within the sampling's resolution of a root is undecided: another
+            # point of the bracket is tried; in a narrow bracket the root is solved for
+            out = None
+            for frac in ((0.5, 0.3, 0.7, 0.1, 0.9) if hi - lo > 1e-3 * hi else (0.5,)):
+                mid = lo + frac * (hi - lo)
+                out = _roots_outside(self.G, self.r, tau, mid)
+                if out is not None:
+                    break
+            if out is None:
+                if self._size(tau) <= _EIG_FALLBACK:
+                    return self._eig_radius(tau)
+                return self._polish(tau, lo, hi, rtol)
+            if out == 0:
+                hi = mid
+            else:
+                lo = mid
+        return hi
+
+    def _polish(self, tau: int, lo: float, hi: float, rtol: float) -> float:
+        """The radius when every root lies inside |z| < hi, some beyond lo, and the
+        circles between are too close to a root for the sampling: Newton
+        (:func:`_newton_discrete`) from the eight samples of smallest |f| on the middle
+        circle, the largest modulus found in [lo (1 - 1e-3), hi], and a fine test that
+        every root lies inside that modulus times 1 + rtol, which is returned; hi if that
+        test fails."""
+        n = self.G.shape[0] - 1
+        M = 64 * (n + self.r * tau) + 512
+        th = (_TWO_PI / M) * np.arange(M)
+        z = 0.5 * (lo + hi) * np.exp(1j * th)
+        e = (np.arange(n + 1)[:, None] - tau * np.arange(n + 1)[None, :]).astype(float)
+        F = np.einsum("ab,mab->m", self.G, np.exp(e[None] * np.log(z)[:, None, None]))
+        best = 0.0
+        for k in np.argsort(np.abs(F))[:8]:
+            root = _newton_discrete(self.G, tau, complex(z[k]))
+            if root is not None and lo * (1 - 1e-3) <= abs(root) <= hi:
+                best = max(best, abs(root))
+        if best > 0.0 and self.inside(tau, best * (1.0 + rtol), fine=True):
+            return best * (1.0 + rtol)
+        return hi
+
+    def inside(self, tau: int, r: float, fine: bool = False) -> bool:
+        """Every root of the loop with delay tau lies in the open disc |z| < r (a root on
+        the circle to rounding counts as outside). ``fine``: sample finely enough to decide
+        roots down to about 1e-7 r from the circle (the stability tests of the margin and
+        the certified set), else to about 1e-4 (the running maximum of :meth:`worst`);
+        undecided beyond, which counts as outside."""
+        if self.r == 0 or self._size(tau) <= _EIG_TEST:
+            return self._eig_radius(tau) < r
+        out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES if fine else 0)
+        if out is None and self._size(tau) <= _EIG_FALLBACK:
+            return self._eig_radius(tau) < r
+        return out == 0
+
+    def worst(self, taus, rtol: float = DISCRETE_RESOLUTION) -> float:
+        """max over ``taus`` of the spectral radius, an upper bound resolved to a relative
+        ``rtol`` where delays beyond size _EIG_RADIUS take part: the small ones by their
+        eigenvalues; then the large ones from the largest down, each tested once against
+        the running maximum (times 1 + rtol) and its radius located only when it has a
+        root beyond it."""
+        taus = sorted({int(t) for t in taus})
+        small = [t for t in taus if self.r == 0 or self._size(t) <= _EIG_RADIUS]
+        large = [t for t in taus if t not in set(small)]
+        best = max((self._eig_radius(t) for t in small), default=0.0)
+        for tau in reversed(large):
+            if best > 0.0 and self.inside(tau, best * (1.0 + rtol)):
+                continue
+            best = max(best, self.radius(tau, above=best, rtol=rtol))
+        return best * (1.0 + rtol) if large else best
 
 
 def spectral_radius_discrete(A, K, tau: int) -> float:
     """Spectral radius of ``lifted_matrix(A, K, tau)``: the loop is stable iff it is < 1.
 
-    Computed on the equivalent rank-reduced lifting (``_reduced_lifted``, size
-    n + rank(K) tau instead of n (tau + 1)), which has the same nonzero eigenvalues.
+    Liftings up to size 60: eigenvalues of the equivalent rank-reduced lifting
+    (``_reduced_lifted``, size n + rank(K) tau, the same nonzero eigenvalues); larger
+    ones: bisection of the radius of the circle on which the argument principle counts
+    the roots outside (:func:`_roots_outside`), an upper bound within the relative
+    DISCRETE_RESOLUTION (1e-6).
     """
     A = _as_square(A, "A")
     K = _as_square(K, "K")
     if int(tau) < 0:
         raise ValueError(f"tau must be a non-negative integer, got {tau}")
-    return _radii(A, K, [tau])[0]
+    return _DiscreteLoop(A, K).radius(int(tau))
 
 
 def delay_margin_discrete(A, K, tau_limit: int) -> int:
     """Discrete delay margin of x(t+1) = A x(t) - K x(t - tau) (MATH.md section 6).
 
-    For tau = 0, 1, ..., tau_limit the lifted companion matrix (``lifted_matrix``) is tested
-    for Schur stability (spectral radius < 1).  Returns the largest tau_max such that all
-    of 0..tau_max are stable; -1 if the loop is unstable already at tau = 0.  If every
-    tau up to tau_limit is stable the result is tau_limit, which is then only a *lower
-    bound* on the margin.
+    For tau = 0, 1, ..., tau_limit the loop is tested for Schur stability (every root of
+    det(z^{tau+1} I - z^tau A + K) in the open unit disc: eigenvalues of the lifted matrix
+    for small tau, the argument principle on the unit circle beyond, see
+    :class:`_DiscreteLoop`). Returns the largest tau_max such that all of 0..tau_max are
+    stable; -1 if the loop is unstable already at tau = 0. If every tau up to tau_limit is
+    stable the result is tau_limit, which is then only a *lower bound* on the margin.
     """
     A = _as_square(A, "A")
     K = _as_square(K, "K")
     tau_limit = int(tau_limit)
     if tau_limit < 0:
         raise ValueError(f"tau_limit must be >= 0, got {tau_limit}")
-    U, V = _low_rank(K)
+    loop = _DiscreteLoop(A, K)
     for tau in range(tau_limit + 1):
-        if np.max(np.abs(np.linalg.eigvals(_reduced_lifted(A, U, V, tau)))) >= 1.0:
+        if not loop.inside(tau, 1.0, fine=True):
             return tau - 1
     return tau_limit
 
 
 def certifies_discrete(A, K, tau_bar: int) -> bool:
     """Whether every integer delay 0..tau_bar is stable by the certificate's resolution:
-    decay_rate_discrete(A, K, tau_bar) < 1 - :func:`rate_tolerance` (A, K)."""
+    every root inside the circle of radius 1 - :func:`rate_tolerance` (A, K)."""
     A, K = _as_square(A, "A"), _as_square(K, "K")
-    return bool(decay_rate_discrete(A, K, tau_bar) < 1.0 - rate_tolerance(A, K))
+    loop = _DiscreteLoop(A, K)
+    r = 1.0 - rate_tolerance(A, K)
+    return all(loop.inside(t, r, fine=True) for t in range(int(tau_bar), -1, -1))
 
 
-def decay_rate_discrete(A, K, tau_bar: int) -> float:
+def decay_rate_discrete(A, K, tau_bar: int, taus=None,
+                        rtol: float = DISCRETE_RESOLUTION) -> float:
     """Worst-case spectral radius max_{tau = 0..tau_bar} rho(lifted_matrix(A, K, tau)).
 
     All delays 0..tau_bar are stable iff the result is < 1; every solution then decays at
-    least like r^t for any r above it.
+    least like r^t for any r above it. ``taus`` restricts the maximum to those delays
+    (the automatic search's coarse objective). Exact to rounding where every lifting has
+    size at most 60 (n + rank(K) tau); with larger ones an upper bound within the
+    relative ``rtol`` (see :meth:`_DiscreteLoop.worst`). Cost: one argument-principle test
+    (about 8 (n + rank K tau) evaluations of a polynomial) per large delay, plus a
+    bisection for each that raises the maximum.
     """
     tau_bar = int(tau_bar)
     if tau_bar < 0:
         raise ValueError(f"tau_bar must be >= 0, got {tau_bar}")
-    return float(max(_radii(_as_square(A, "A"), _as_square(K, "K"), range(tau_bar + 1))))
+    loop = _DiscreteLoop(_as_square(A, "A"), _as_square(K, "K"))
+    return float(loop.worst(range(tau_bar + 1) if taus is None else taus, rtol=rtol))
 
 
 # ---------------------------------------------------------------------------------------
@@ -579,7 +784,8 @@ class Certificate:
     rate_tolerance: float = 0.0
 
 
-def certify(A, K, tau_bar, time: str, tau_limit: int | None = None) -> Certificate:
+def certify(A, K, tau_bar, time: str, tau_limit: int | None = None,
+            progress=None) -> Certificate:
     """Certify x' = A x - K x(t - tau) (resp. x(t+1) = A x(t) - K x(t - tau)) on [0, tau_bar].
 
     continuous: certified iff A - K is Hurwitz, delay_margin_continuous > tau_bar (1 +
@@ -622,19 +828,15 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None) -> Certifica
         raise ValueError(f"discrete tau_bar must be a non-negative integer, got {tau_bar}")
     tau_bar = int(tau_bar)
     limit = 2 * tau_bar + 10 if tau_limit is None else max(int(tau_limit), tau_bar)
-    radii = []
+    loop = _DiscreteLoop(A, K)
     margin = limit
-    U, V = _low_rank(K)
     for tau in range(limit + 1):
-        r = float(np.max(np.abs(np.linalg.eigvals(_reduced_lifted(A, U, V, tau)))))
-        if tau <= tau_bar:
-            radii.append(r)
-        if r >= 1.0:
+        if progress is not None and tau % 50 == 0:
+            progress(f"certificate: delay {tau} of up to {limit}")
+        if not loop.inside(tau, 1.0, fine=True):
             margin = tau - 1
             break
-    if len(radii) < tau_bar + 1:  # unstable before tau_bar: finish the worst case
-        radii += _radii(A, K, range(len(radii), tau_bar + 1))
-    rate = float(max(radii))
+    rate = float(loop.worst(range(tau_bar + 1)))
     if margin < 0:
         reasons.append("the loop A - K is not Schur: unstable already without delay")
     elif margin < tau_bar:

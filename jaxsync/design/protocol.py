@@ -55,9 +55,10 @@ _RESIDUAL_FAIL = 1e-8      # relative residual above which the solve counts as f
 _EPS_RESOLUTION = 1e-4     # ||residual|| / eps above which eps is not resolved: warn
 _COND_WARN = 1e12          # cond(P) above which we warn
 
-# Automatic search ranges (log-uniform).
-_RHO_RANGE = (1e-2, 1e2)
-_EPS_RANGE = (1e-8, 1e2)
+# Automatic search ranges (log-uniform). The lower end of eps is the smallest eps the
+# Riccati solve still resolves (:func:`eps_floor`), at least _EPS_RANGE[0].
+_RHO_RANGE = (1e-3, 1e3)
+_EPS_RANGE = (1e-16, 1e2)
 _RHO_GRID = np.geomspace(0.05, 50.0, 9)
 _EPS_GRID = np.geomspace(1e-7, 10.0, 10)
 
@@ -254,6 +255,7 @@ class ProtocolDesign:
     auto: bool
     margin_is_lower_bound: bool = False
     rate_tolerance: float = 0.0
+    search_note: str = ""
     certificate: Certificate | None = field(default=None, repr=False, compare=False)
 
     def to_json(self) -> dict:
@@ -276,6 +278,7 @@ class ProtocolDesign:
             "omega_max": float(self.omega_max),
             "certified": bool(self.certified),
             "rate_tolerance": float(self.rate_tolerance),
+            "search_note": self.search_note or None,
             "reasons": list(self.reasons),
             "auto": bool(self.auto),
         }
@@ -287,20 +290,28 @@ def _gains(A, B, rho, eps, time):
     return P, Kv
 
 
-def _search_objective(A, B, time, tau_bar):
+def _search_objective(A, B, time, tau_bar, progress=None):
     """phi(log rho, log eps): coarse worst-case rate (smaller is better), penalised when the
     exact margin does not clear tau_bar, and inf when the Riccati solve fails or warns.
 
     continuous: exact margin (Chen-Gu-Nett) first; if it clears tau_bar, the worst
     rightmost real part on 9 delays in [0, tau_bar]; else 1 + (tau_bar - margin) >= 1.
-    discrete: max spectral radius over delays 0..tau_bar (< 1 iff all are stable).
+    discrete: max spectral radius over the delays 0..16 and 17 evenly spaced ones up to
+    tau_bar (all of 0..tau_bar when tau_bar <= 32), to a relative 1e-4.
     """
     cache: dict = {}
+    search_taus = None
+    if time == "discrete":
+        T = int(tau_bar)
+        search_taus = sorted(set(range(min(T, 16) + 1))
+                             | {int(round(v)) for v in np.linspace(0, T, 17)})
 
     def phi(lr, le):
         key = (round(float(lr), 12), round(float(le), 12))
         if key in cache:
             return cache[key]
+        if progress is not None and len(cache) % 10 == 0:
+            progress(f"design: (rho, eps) search, {len(cache)} candidates evaluated")
         rho, eps = math.exp(lr), math.exp(le)
         try:
             with warnings.catch_warnings(record=True) as caught:
@@ -319,24 +330,48 @@ def _search_objective(A, B, time, tau_bar):
             else:  # infeasible: >= 1, larger the further the margin is from tau_bar
                 val = 1.0 + (tau_bar - margin)
         else:
-            val = decay_rate_discrete(A, Kl, int(tau_bar))  # < 1 iff 0..tau_bar all stable
+            # < 1 iff those delays are stable; the exact certificate checks all of them
+            val = decay_rate_discrete(A, Kl, int(tau_bar), taus=search_taus, rtol=1e-4)
         cache[key] = float(val)
         return float(val)
 
     return phi
 
 
-def _choose(A, B, time, tau_bar, rho, eps):
+def eps_floor(A, B, time: str) -> float:
+    """The smallest eps, in steps of a third of a decade from 1e-8 down to 1e-16, at which
+    :func:`low_gain_riccati` still resolves eps (no failure and no ill-conditioning
+    warning); 1e-8 if it already fails there. Below it the gain no longer corresponds to
+    its eps, so the automatic search does not go there."""
+    floor = 1e-8
+    for k in range(1, 25):
+        e = 10.0 ** (-8.0 - k / 3.0)
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                low_gain_riccati(A, B, e, time)
+        except DesignError:
+            break
+        if caught:
+            break
+        floor = e
+    return max(floor, _EPS_RANGE[0])
+
+
+def _choose(A, B, time, tau_bar, rho, eps, progress=None):
     """Fastest worst-case decay: coarse log grid over the free parameter(s), then local
-    refinement (Nelder-Mead in (log rho, log eps), or bounded Brent in one variable)."""
-    phi = _search_objective(A, B, time, tau_bar)
+    refinement (Nelder-Mead in (log rho, log eps), or bounded Brent in one variable), in the
+    box rho in _RHO_RANGE, eps in [eps_floor, _EPS_RANGE[1]]. Returns (rho, eps, note): the
+    note says when the optimum lies on the box's edge (empty when it is interior)."""
+    phi = _search_objective(A, B, time, tau_bar, progress)
     lr_grid = [math.log(rho)] if rho is not None else list(np.log(_RHO_GRID))
     le_grid = [math.log(eps)] if eps is not None else list(np.log(_EPS_GRID))
     vals = np.array([[phi(a, b) for b in le_grid] for a in lr_grid])
     i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
     lr0, le0 = lr_grid[i], le_grid[j]
+    e_lo = eps_floor(A, B, time) if eps is None else _EPS_RANGE[0]
     lr_b = (math.log(_RHO_RANGE[0]), math.log(_RHO_RANGE[1]))
-    le_b = (math.log(_EPS_RANGE[0]), math.log(_EPS_RANGE[1]))
+    le_b = (math.log(e_lo), math.log(_EPS_RANGE[1]))
 
     def neighbours(grid, k, bounds):
         lo = grid[k - 1] if k > 0 else bounds[0]
@@ -365,10 +400,42 @@ def _choose(A, B, time, tau_bar, rho, eps):
                               options={"xatol": 1e-3})
         if res.fun < vals[i, j]:
             le0 = float(res.x)
-    return (rho if rho is not None else math.exp(lr0)), (eps if eps is not None else math.exp(le0))
+    notes = []
+    edge = 0.05      # within 5 % (in log) of an end of the box
+    if eps is None and le0 <= le_b[0] + edge:
+        notes.append(f"eps is at the smallest value the Riccati solve resolves ({e_lo:.3g}): "
+                     "smaller eps would not be resolved")
+    if eps is None and le0 >= le_b[1] - edge:
+        notes.append(f"eps is at the search's upper end {_EPS_RANGE[1]:g}")
+    if rho is None and (lr0 <= lr_b[0] + edge or lr0 >= lr_b[1] - edge):
+        notes.append(f"rho is at an end of the search range [{_RHO_RANGE[0]:g}, "
+                     f"{_RHO_RANGE[1]:g}]")
+    note = ("the optimum lies on the search box's edge: " + "; ".join(notes)) if notes else ""
+    return ((rho if rho is not None else math.exp(lr0)),
+            (eps if eps is not None else math.exp(le0)), note)
 
 
-def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None) -> ProtocolDesign:
+#: The discrete certificate tests every delay up to 2 tau_bar + 10 by the argument principle
+#: at about 8 (n + p tau) samples of an (n+1) x (n+1)-term polynomial each (p = rank B K):
+#: work about 4 p (n + 1)^2 (2 tau_bar + 10)^2. Above this many sample terms (several
+#: minutes on one core) the request is refused up front.
+_DISCRETE_WORK_LIMIT = 3e8
+
+
+def _check_discrete_cost(A, B, tau_bar: int) -> None:
+    n, p = A.shape[0], B.shape[1]
+    work = lambda t: 4.0 * p * (n + 1) ** 2 * (2 * t + 10) ** 2  # noqa: E731
+    if work(tau_bar) > _DISCRETE_WORK_LIMIT:
+        t_max = int((math.sqrt(_DISCRETE_WORK_LIMIT / (4.0 * p * (n + 1) ** 2)) - 10) / 2)
+        raise DesignError(
+            f"discrete tau_bar = {tau_bar} steps is too long to certify here: the certificate "
+            f"tests every delay up to {2 * tau_bar + 10}, work that grows like tau_bar^2 "
+            f"(about {work(tau_bar) / _DISCRETE_WORK_LIMIT:.1f} times the limit of a few "
+            f"minutes); use tau_bar <= {t_max} for this target, or a coarser time step")
+
+
+def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None,
+                    progress=None) -> ProtocolDesign:
     """Design and certify the collaborative protocol for the target (C, A, B).
 
     1. Refuse (DesignError) tau_bar < 0, a non-integer discrete tau_bar, a target with
@@ -380,12 +447,15 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None) -> 
        part; discrete: spectral radius of the lifted matrix) subject to the exact delay
        margin clearing tau_bar.  Search: 9 x 10 log grid rho in [0.05, 50], eps in
        [1e-7, 10], then Nelder-Mead in (log rho, log eps) (Brent when one is fixed), all
-       within rho in [1e-2, 1e2], eps in [1e-8, 1e2].  (For large tau_bar the optimum
-       drifts to rho -> inf, eps -> 0 along rho sqrt(eps) ~ const with an almost constant
-       rate; the box keeps the gains moderate.)
+       within rho in [1e-3, 1e3], eps from the smallest value the Riccati solve resolves
+       (:func:`eps_floor`) to 1e2.  (For large tau_bar the optimum drifts to eps -> 0,
+       rho -> inf along rho sqrt(eps) ~ const with an almost constant rate: it then lies
+       on the box's edge, which ``search_note`` says.)
     4. Certify with :func:`jaxsync.design.certificate.certify` at full resolution.  An
        automatic choice that cannot be certified raises DesignError; user-given values that
        fail the certificate give certified=False, the reasons, and a UserWarning.
+    ``progress``, if given, is called with a one-line status now and then (long discrete
+    designs take seconds to minutes).
     """
     _check_time(time)
     A, B, C = _mat(A, "A"), _mat(B, "B"), _mat(C, "C")
@@ -420,6 +490,8 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None) -> 
                    f"tau_bar <= {math.ceil(bound) - 1}")
         raise DesignError(f"tau_bar = {tb:g} is too large for this target: tau_bar * omega_max "
                           f"= {tb * om:.6g} >= pi/2 with omega_max = {om:.6g}; {adm}")
+    if time == "discrete":
+        _check_discrete_cost(A, B, tb)
     for name, val in (("rho", rho), ("eps", eps)):
         if val is not None and not (float(val) > 0 and math.isfinite(float(val))):
             raise DesignError(f"{name} must be a positive finite number, got {name} = {val!r}")
@@ -427,12 +499,12 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None) -> 
     F = observer_gain(A, C, time, F)
     auto = rho is None or eps is None
     if auto:
-        rho_c, eps_c = _choose(A, B, time, tb, None if rho is None else float(rho),
-                               None if eps is None else float(eps))
+        rho_c, eps_c, note = _choose(A, B, time, tb, None if rho is None else float(rho),
+                                     None if eps is None else float(eps), progress)
     else:
-        rho_c, eps_c = float(rho), float(eps)
+        rho_c, eps_c, note = float(rho), float(eps), ""
     P, Kv = _gains(A, B, rho_c, eps_c, time)
-    cert = certify(A, B @ Kv, tb, time)
+    cert = certify(A, B @ Kv, tb, time, progress=progress)
     if not cert.certified:
         why = "; ".join(cert.reasons)
         if auto:
@@ -446,4 +518,4 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None) -> 
         delay_margin=cert.delay_margin, decay_rate=cert.decay_rate, tau_bar=cert.tau_bar,
         omega_max=om, certified=cert.certified, reasons=cert.reasons, auto=auto,
         margin_is_lower_bound=cert.margin_is_lower_bound, rate_tolerance=cert.rate_tolerance,
-        certificate=cert)
+        search_note=note, certificate=cert)

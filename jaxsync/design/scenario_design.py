@@ -62,9 +62,10 @@ def design_agents(agents: Mapping[str, LinearSystem], target: Target, time: str,
             for name, sys_ in agents.items()}
 
 
-def design(scenario: Scenario, *, protocol: bool = True) -> Design:
+def design(scenario: Scenario, *, protocol: bool = True, progress=None) -> Design:
     """Design a scenario: precompensators for all agent types, then (by default) the
-    protocol gains and the exact delay certificate for ``scenario.tau_bar``."""
+    protocol gains and the exact delay certificate for ``scenario.tau_bar``. ``progress``
+    (a callable taking a one-line status) is passed to the protocol design."""
     ts = check_target(scenario.target, scenario.time)
     agents = design_agents(scenario.agents, scenario.target, scenario.time, ts)
     proto = None
@@ -72,7 +73,7 @@ def design(scenario: Scenario, *, protocol: bool = True) -> Design:
         from .protocol import design_protocol
         t, o = scenario.target, scenario.design
         proto = design_protocol(t.A, t.B, t.C, scenario.time, scenario.tau_bar,
-                                rho=o.rho, eps=o.eps, F=o.F)
+                                rho=o.rho, eps=o.eps, F=o.F, progress=progress)
     return Design(time=scenario.time, tau_bar=scenario.tau_bar, target=scenario.target,
                   target_structure=ts, agents=agents, protocol=proto)
 
@@ -101,6 +102,8 @@ def _protocol_lines(p: Any) -> list[str]:
     rate = "spectral radius" if p.time == "discrete" else "rightmost real part"
     margin = "infinite" if p.delay_margin is None or not np.isfinite(p.delay_margin) \
         else f"{p.delay_margin:.6g} {unit}".strip()
+    if getattr(p, "margin_is_lower_bound", False):
+        margin = f"at least {margin} (stable at every delay tested, up to there)"
     lines = [
         "protocol:",
         f"  rho = {p.rho:.6g}, eps = {p.eps:.6g} ({'automatic' if p.auto else 'given'})",
@@ -114,6 +117,8 @@ def _protocol_lines(p: Any) -> list[str]:
     ]
     for r in getattr(p, "reasons", ()):
         lines.append(f"    - {r}")
+    if getattr(p, "search_note", ""):
+        lines.append(f"  note: {p.search_note}")
     return lines
 
 
