@@ -41,22 +41,29 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 class _StatusLine:
-    """A status line on stderr for long work: silent for its first second, then the latest
-    message, rewritten in place at most every 0.2 s."""
+    """Progress of long work on stderr: silent for its first 2 s; then, on a terminal, the
+    latest message rewritten in place at most every 0.2 s, elsewhere (a log file) one line
+    at most every 10 s."""
 
     def __init__(self):
         self.t0 = time.monotonic()
         self.last = 0.0
         self.shown = False
+        self.tty = sys.stderr.isatty()
 
     def __call__(self, msg: str) -> None:
         now = time.monotonic()
-        if now - self.t0 > 1.0 and now - self.last > 0.2:
-            print(f"\r{msg} ({now - self.t0:.0f} s)\033[K", end="", file=sys.stderr, flush=True)
-            self.last, self.shown = now, True
+        if now - self.t0 < 2.0 or now - self.last < (0.2 if self.tty else 10.0):
+            return
+        line = f"{msg} ({now - self.t0:.0f} s)"
+        if self.tty:
+            print(f"\r{line}\033[K", end="", file=sys.stderr, flush=True)
+        else:
+            print(line, file=sys.stderr, flush=True)
+        self.last, self.shown = now, True
 
     def close(self) -> None:
-        if self.shown:
+        if self.shown and self.tty:
             print(file=sys.stderr)
 
 
