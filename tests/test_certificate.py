@@ -602,18 +602,18 @@ def test_roots_outside_counts_the_lifted_eigenvalues():
 
 def test_long_delay_radius_and_worst_case_bound_the_lifted_ones():
     """Beyond the eigenvalue sizes the spectral radius (delay 200) and the worst case over
-    delays 0..tau_bar are upper bounds within a relative 2e-6 of the lifted matrices'
+    delays 0..tau_bar are upper bounds within a relative 2e-5 of the lifted matrices'
     values; the margin agrees with testing every lifted matrix."""
     rng = np.random.default_rng(4)
     for n, tau_bar in ((1, 150), (2, 80)):
         A, K = _random_discrete_loop(rng, n)
         exact = np.max(np.abs(np.linalg.eigvals(lifted_matrix(A, K, 200))))
         got = spectral_radius_discrete(A, K, 200)
-        assert exact * (1 - 1e-12) <= got <= exact * (1 + 2e-6)
+        assert exact * (1 - 1e-12) <= got <= exact * (1 + 2e-5)
         radii = [np.max(np.abs(np.linalg.eigvals(lifted_matrix(A, K, t))))
                  for t in range(tau_bar + 1)]
         worst = decay_rate_discrete(A, K, tau_bar)
-        assert max(radii) * (1 - 1e-12) <= worst <= max(radii) * (1 + 2e-6)
+        assert max(radii) * (1 - 1e-12) <= worst <= max(radii) * (1 + 2e-5)
         stable = [r < 1 for r in radii]
         expect = (stable.index(False) - 1) if False in stable else tau_bar
         assert delay_margin_discrete(A, K, tau_bar) == expect

@@ -437,7 +437,7 @@ def test_auto_design_near_the_admissible_bound_is_on_a_resolved_edge():
 
 
 def test_discrete_design_too_long_to_certify_is_refused_up_front():
-    """A discrete tau_bar whose certificate (every delay up to 2 tau_bar + 10) would take
+    """A discrete tau_bar whose certificate (every delay up to tau_bar + 200) would take
     far too long is refused at once with the largest tau_bar that would not be."""
     with pytest.raises(DesignError, match=r"too long to certify.*use tau_bar <= (\d+)") as e:
         design_protocol(np.eye(1), np.eye(1), np.eye(1), "discrete", 100_000)

@@ -343,8 +343,8 @@ _EIG_TEST = 24
 _EIG_RADIUS = 60
 _EIG_FALLBACK = 200
 #: samples of a fine stability test (:meth:`_DiscreteLoop.inside`)
-_FINE_SAMPLES = 2 ** 23
-DISCRETE_RESOLUTION = 1e-6
+_FINE_SAMPLES = 2 ** 20
+DISCRETE_RESOLUTION = 1e-5
 
 
 def _bivariate_det(A, K) -> np.ndarray:
@@ -500,17 +500,54 @@ class _DiscreteLoop:
             return best * (1.0 + rtol)
         return hi
 
+    def _near_circle(self, tau: int, r: float) -> bool | None:
+        """Whether every root lies inside |z| < r when some lie too near the circle for the
+        sampling: the roots between the circles of radius r (1 -+ 1e-4) are counted
+        (:func:`_roots_outside` on both), all of them are found by Newton from the local
+        minima of |f| on the circle of radius r, and their moduli decide. None if the
+        counts or the roots cannot be had."""
+        d = 1e-4
+        out_hi = _roots_outside(self.G, self.r, tau, r * (1 + d), _FINE_SAMPLES)
+        if out_hi is None:
+            return None
+        if out_hi > 0:
+            return False
+        m = _roots_outside(self.G, self.r, tau, r * (1 - d), _FINE_SAMPLES)
+        if m is None:
+            return None
+        if m == 0:
+            return True
+        n = self.G.shape[0] - 1
+        M = 64 * (n + self.r * tau) + 512
+        th = (_TWO_PI / M) * np.arange(M)
+        z = r * np.exp(1j * th)
+        e = (np.arange(n + 1)[:, None] - tau * np.arange(n + 1)[None, :]).astype(float)
+        F = np.abs(np.einsum("ab,mab->m", self.G, np.exp(e[None] * np.log(z)[:, None, None])))
+        minima = np.flatnonzero((F <= np.roll(F, 1)) & (F <= np.roll(F, -1)))
+        roots: list[complex] = []
+        for k in minima[np.argsort(F[minima])][:4 * m + 4]:
+            root = _newton_discrete(self.G, tau, complex(z[k]))
+            if (root is not None and r * (1 - d) < abs(root) < r * (1 + d)
+                    and all(abs(root - q) > 1e-9 * r for q in roots)):
+                roots.append(root)
+        if len(roots) != m:
+            return None
+        return all(abs(q) < r for q in roots)
+
     def inside(self, tau: int, r: float, fine: bool = False) -> bool:
         """Every root of the loop with delay tau lies in the open disc |z| < r (a root on
         the circle to rounding counts as outside). ``fine``: sample finely enough to decide
-        roots down to about 1e-7 r from the circle (the stability tests of the margin and
-        the certified set), else to about 1e-4 (the running maximum of :meth:`worst`);
-        undecided beyond, which counts as outside."""
+        roots down to about 1e-5 r from the circle and solve for the roots nearer than that
+        (:meth:`_near_circle`; the stability tests of the margin and the certified set),
+        else to about 1e-4 (the running maximum of :meth:`worst`); undecided beyond, which
+        counts as outside."""
         if self.r == 0 or self._size(tau) <= _EIG_TEST:
             return self._eig_radius(tau) < r
         out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES if fine else 0)
         if out is None and self._size(tau) <= _EIG_FALLBACK:
             return self._eig_radius(tau) < r
+        if out is None and fine:
+            return self._near_circle(tau, r) is True
         return out == 0
 
     def worst(self, taus, rtol: float = DISCRETE_RESOLUTION) -> float:
@@ -537,7 +574,7 @@ def spectral_radius_discrete(A, K, tau: int) -> float:
     (``_reduced_lifted``, size n + rank(K) tau, the same nonzero eigenvalues); larger
     ones: bisection of the radius of the circle on which the argument principle counts
     the roots outside (:func:`_roots_outside`), an upper bound within the relative
-    DISCRETE_RESOLUTION (1e-6).
+    DISCRETE_RESOLUTION (1e-5).
     """
     A = _as_square(A, "A")
     K = _as_square(K, "K")
@@ -793,10 +830,11 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None,
         < -tol;
     discrete (integer tau_bar): certified iff delay_margin_discrete >= tau_bar (every
         integer delay 0..tau_bar stable) and decay_rate_discrete(A, K, tau_bar) < 1 - tol.
+        The margin is searched up to ``tau_limit`` (default min(2 tau_bar + 10,
+        tau_bar + 200)); if the loop is stable up to there the reported margin is a lower
+        bound (``margin_is_lower_bound``).
     tol = :func:`rate_tolerance` (A, K): a rate within tol of the stability boundary is
-    decided by rounding, so it does not certify.  The
-        margin is searched up to ``tau_limit`` (default 2 tau_bar + 10); if the loop is
-        stable up to there the reported margin is a lower bound.
+    decided by rounding, so it does not certify.
     """
     A = _as_square(A, "A")
     K = _as_square(K, "K")
@@ -827,16 +865,20 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None,
     if float(tau_bar) != int(tau_bar) or int(tau_bar) < 0:
         raise ValueError(f"discrete tau_bar must be a non-negative integer, got {tau_bar}")
     tau_bar = int(tau_bar)
-    limit = 2 * tau_bar + 10 if tau_limit is None else max(int(tau_limit), tau_bar)
+    limit = (min(2 * tau_bar + 10, tau_bar + 200) if tau_limit is None
+             else max(int(tau_limit), tau_bar))
     loop = _DiscreteLoop(A, K)
-    margin = limit
-    for tau in range(limit + 1):
+    if progress is not None:
+        progress(f"certificate: worst case over delays 0..{tau_bar}")
+    rate = float(loop.worst(range(tau_bar + 1)))
+    # an upper bound below 1 already shows every delay up to tau_bar stable
+    margin, start = limit, (tau_bar + 1 if rate < 1.0 else 0)
+    for tau in range(start, limit + 1):
         if progress is not None and tau % 50 == 0:
             progress(f"certificate: delay {tau} of up to {limit}")
         if not loop.inside(tau, 1.0, fine=True):
             margin = tau - 1
             break
-    rate = float(loop.worst(range(tau_bar + 1)))
     if margin < 0:
         reasons.append("the loop A - K is not Schur: unstable already without delay")
     elif margin < tau_bar:

@@ -415,21 +415,22 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
             (eps if eps is not None else math.exp(le0)), note)
 
 
-#: The discrete certificate tests every delay up to 2 tau_bar + 10 by the argument principle
+#: The discrete certificate tests every delay up to tau_bar + 200 by the argument principle
 #: at about 8 (n + p tau) samples of an (n+1) x (n+1)-term polynomial each (p = rank B K):
-#: work about 4 p (n + 1)^2 (2 tau_bar + 10)^2. Above this many sample terms (several
-#: minutes on one core) the request is refused up front.
+#: work about 4 p (n + 1)^2 (tau_bar + 200)^2, more where roots lie near the unit circle.
+#: Above this many sample terms (several minutes on one core) the request is refused up
+#: front.
 _DISCRETE_WORK_LIMIT = 3e8
 
 
 def _check_discrete_cost(A, B, tau_bar: int) -> None:
     n, p = A.shape[0], B.shape[1]
-    work = lambda t: 4.0 * p * (n + 1) ** 2 * (2 * t + 10) ** 2  # noqa: E731
+    work = lambda t: 4.0 * p * (n + 1) ** 2 * (t + 200) ** 2  # noqa: E731
     if work(tau_bar) > _DISCRETE_WORK_LIMIT:
-        t_max = int((math.sqrt(_DISCRETE_WORK_LIMIT / (4.0 * p * (n + 1) ** 2)) - 10) / 2)
+        t_max = int(math.sqrt(_DISCRETE_WORK_LIMIT / (4.0 * p * (n + 1) ** 2)) - 200)
         raise DesignError(
             f"discrete tau_bar = {tau_bar} steps is too long to certify here: the certificate "
-            f"tests every delay up to {2 * tau_bar + 10}, work that grows like tau_bar^2 "
+            f"tests every delay up to {tau_bar + 200}, work that grows like tau_bar^2 "
             f"(about {work(tau_bar) / _DISCRETE_WORK_LIMIT:.1f} times the limit of a few "
             f"minutes); use tau_bar <= {t_max} for this target, or a coarser time step")
 
