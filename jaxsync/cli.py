@@ -125,14 +125,16 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .study import export_csv, run_study
+    from .shards import parse_shard
 
+    shard = parse_shard(args.shard) if args.shard is not None else None
     scenario = load_scenario(args.file)
+    from .study import export_csv, run_study
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             summary = run_study(scenario, args.out, batch_size=args.batch_size,
-                                progress=not args.quiet)
+                                progress=not args.quiet, shard=shard)
         except KeyboardInterrupt:
             print(f"error: interrupted; finished batches are saved in {args.out}/"
                   f"results.sqlite: rerun the same command to resume", file=sys.stderr)
@@ -142,8 +144,27 @@ def _cmd_study(args: argparse.Namespace) -> int:
     ok = sum(g["samples"] * g["success_rate"] for g in summary["groups"])
     print(f"{scenario.name}: {n} samples, {ok:.0f} synchronised; certified delay scale "
           f"{summary['certified_delay_scale']}, empirical {summary['empirical_delay_scale']}")
-    if args.export == "csv":
-        print(f"wrote {export_csv(args.out)}")
+    _export(args.export, args.out)
+    print(f"wrote {args.out}/results.sqlite, {args.out}/summary.json and plots")
+    return 0
+
+
+def _export(kind: str | None, out: str) -> None:
+    if kind == "csv":
+        from .study import export_csv
+        print(f"wrote {export_csv(out)}")
+    elif kind == "parquet":
+        from .export import export_parquet
+        print(f"wrote {export_parquet(out)}")
+
+
+def _cmd_merge(args: argparse.Namespace) -> int:
+    from .shards import merge_studies
+
+    summary = merge_studies(args.out, args.dirs)
+    n = sum(g["samples"] for g in summary["groups"])
+    print(f"merged {len(args.dirs)} shards: {n} samples")
+    _export(args.export, args.out)
     print(f"wrote {args.out}/results.sqlite, {args.out}/summary.json and plots")
     return 0
 
@@ -167,10 +188,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")
     p.add_argument("file", help="study TOML file with a [study] table")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for results (resumable)")
-    p.add_argument("--export", choices=["csv"], help="also write samples.csv")
+    p.add_argument("--export", choices=["csv", "parquet"],
+                   help="also write samples.csv or samples.parquet")
     p.add_argument("--batch-size", type=int, default=None, help="samples per compiled batch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--shard", metavar="i/n", default=None,
+                   help="run only shard i of n of the samples (job arrays; join with merge)")
     p.set_defaults(func=_cmd_study)
+    p = sub.add_parser("merge", help="join the shards of one study (jaxsync study --shard)")
+    p.add_argument("out", metavar="OUT", help="folder for the merged results")
+    p.add_argument("dirs", metavar="DIR", nargs="+", help="the shards' --out folders")
+    p.add_argument("--export", choices=["csv", "parquet"],
+                   help="also write samples.csv or samples.parquet")
+    p.set_defaults(func=_cmd_merge)
     p = sub.add_parser("tune", help="tune eps and rho by gradient descent, staying certified")
     p.add_argument("file", help="TOML file with a [study] table (the sample distribution)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for tuning.json and plots")

@@ -158,6 +158,8 @@ class Scenario:
     simulation: Simulation | None = None
     study: StudySpec | None = None
     source: str = "<scenario>"
+    #: the parsed file it was validated from (what a study store records for a merge)
+    data: Mapping[str, Any] | None = field(default=None, repr=False, compare=False)
 
     @property
     def discrete(self) -> bool:
@@ -382,7 +384,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -
         raise _fail(src, "top level", f"name = {name!r} is not a string", "quote the name")
     return Scenario(name=name, time=time, tau_bar=tau_bar, target=target, agents=agents,
                     design=design, network=network, simulation=simulation, study=study,
-                    source=src)
+                    source=src, data=data)
 
 
 def _design(src: str, tbl: Any, target: Target) -> DesignOverrides:

@@ -26,6 +26,7 @@ from .design.scenario_design import Design, design as design_scenario
 from .errors import ScenarioError
 from .graphs import FAMILIES, generate
 from .models import Scenario, StudySpec
+from .shards import shard_keys, study_meta
 from .sim.batch import run_batch
 from .sim.network import assemble, pack
 
@@ -139,8 +140,11 @@ def done_keys(con: sqlite3.Connection) -> set:
 
 
 def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = None,
-              progress: bool = True, design: Design | None = None) -> dict:
-    """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary."""
+              progress: bool = True, design: Design | None = None,
+              shard: tuple[int, int] | None = None) -> dict:
+    """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary.
+    ``shard = (i, n)`` runs only shard i of n of the sample keys (:mod:`jaxsync.shards`);
+    its summary covers that shard, and ``jaxsync merge`` joins the shards."""
     st = scenario.study
     if st is None:
         raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync study' needs "
@@ -153,7 +157,12 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     out.mkdir(parents=True, exist_ok=True)
     d = design or design_scenario(scenario)
     con = open_store(out / "results.sqlite", study_fingerprint(scenario))
-    keys = all_keys(st)
+    if scenario.data is not None:
+        from . import __version__
+        with con:
+            con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                            study_meta(scenario, __version__).items())
+    keys = shard_keys(all_keys(st), shard)
     have = done_keys(con)
     todo = [k for k in keys if (k.family, k.N, k.delay_scale, k.sample) not in have]
     bar = Progress(len(keys), len(keys) - len(todo), progress)
@@ -199,11 +208,20 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
                 bar.update(len(chunk))
     finally:
         bar.close()
+    summary = write_summary(con, scenario, out, design=d)
+    con.close()
+    return summary
+
+
+def write_summary(con: sqlite3.Connection, scenario: Scenario, out: Path, *,
+                  design: Design | None = None, plots: bool = True) -> dict:
+    """``summary.json`` (and the plots) of the rows in ``con``, written into ``out``."""
+    d = design or design_scenario(scenario)
     summary = summarise(con, scenario, d)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    from .plots import plot_study
-    plot_study(con, summary, out)
-    con.close()
+    if plots:
+        from .plots import plot_study
+        plot_study(con, summary, out)
     return summary
 
 

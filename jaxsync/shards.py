@@ -1,0 +1,139 @@
+"""Studies split over machines without a service: shards of the sample keys for job arrays
+(``jaxsync study FILE --out DIR --shard i/n``) and their merge (``jaxsync merge OUT DIR...``).
+
+Every sample is a pure function of its key (study seed, family, N, delay scale, index), so
+shard i of n is simply the keys of positions i, i + n, i + 2n, ... of the study's fixed key
+order (:func:`jaxsync.study.all_keys`): round robin, which spreads every N over all shards.
+A shard's store records the parsed study file, its fingerprint and the jaxsync version; the
+merge checks that these agree, takes every row once (refusing two shards that hold the same
+sample with different values), and writes ``summary.json`` and the plots exactly as the
+unsharded study does, so the merge of n shards equals that study row for row.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+from .errors import JaxsyncError
+
+__all__ = ["META_VERSION", "merge_studies", "parse_shard", "shard_keys", "study_meta"]
+
+#: meta keys of a study store that a merge compares
+META_VERSION = "version"
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """'i/n' -> (i, n) with 0 <= i < n, or a one-line error."""
+    try:
+        i_s, n_s = str(text).split("/")
+        i, n = int(i_s), int(n_s)
+    except ValueError:
+        raise JaxsyncError(f"--shard {text!r} is not of the form i/n (two integers, e.g. 0/4 "
+                           f"for the first of four shards)") from None
+    if n < 1 or not 0 <= i < n:
+        raise JaxsyncError(f"--shard {text}: need 0 <= i < n (shards are numbered 0 to "
+                           f"n - 1), e.g. --shard 0/{max(n, 1)}")
+    return i, n
+
+
+def shard_keys(keys: list, shard: tuple[int, int] | None) -> list:
+    """The keys of shard (i, n): positions i, i + n, ... of ``keys`` (all when None)."""
+    if shard is None:
+        return list(keys)
+    i, n = shard
+    return list(keys[i::n])
+
+
+def _read_meta(path: Path) -> dict:
+    db = path / "results.sqlite"
+    if not path.is_dir() or not db.is_file():
+        raise JaxsyncError(f"{path} is not a study folder (no results.sqlite in it); give the "
+                           f"--out folders of 'jaxsync study'")
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        meta = dict(con.execute("SELECT key, value FROM meta").fetchall())
+        con.close()
+    except sqlite3.DatabaseError as exc:
+        raise JaxsyncError(f"{db} cannot be read as a study store ({exc}); give the --out "
+                           f"folders of 'jaxsync study'") from None
+    for key in ("fingerprint", "scenario", META_VERSION):
+        if key not in meta:
+            raise JaxsyncError(f"{db} lacks the study's {key} (written by an older jaxsync?); "
+                               f"rerun that shard with this version")
+    return meta
+
+
+def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True) -> dict:
+    """Merge the stores of shards of one study into ``out`` and summarise them.
+
+    Refused (one line): a folder that is not a study, shards of different study files or
+    jaxsync versions, the same sample in two shards with different values, ``out`` among
+    the inputs. Returns the summary (as :func:`jaxsync.study.run_study` does).
+    """
+    from .models import scenario_from_dict
+    from .study import SCHEMA, summarise, write_summary
+
+    out = Path(out)
+    dirs = [Path(d) for d in dirs]
+    if not dirs:
+        raise JaxsyncError("jaxsync merge needs at least one study folder to merge")
+    if any(d.resolve() == out.resolve() for d in dirs):
+        raise JaxsyncError(f"merge: the output {out} is one of the inputs; give a new folder")
+    metas = [_read_meta(d) for d in dirs]
+    ref = metas[0]
+    for d, m in zip(dirs, metas):
+        if m["fingerprint"] != ref["fingerprint"]:
+            raise JaxsyncError(f"merge: {d} holds a different study than {dirs[0]} "
+                               f"(fingerprints {m['fingerprint']} and {ref['fingerprint']}); "
+                               f"merge only shards of one study file")
+        if m[META_VERSION] != ref[META_VERSION]:
+            raise JaxsyncError(f"merge: {d} was written by jaxsync {m[META_VERSION]} and "
+                               f"{dirs[0]} by {ref[META_VERSION]}; rerun the shards with one "
+                               f"version")
+    scenario = scenario_from_dict(json.loads(ref["scenario"]), source="merged study")
+    rows: dict = {}
+    traces: dict = {}
+    t_grid = None
+    for d in dirs:
+        con = sqlite3.connect(f"file:{d / 'results.sqlite'}?mode=ro", uri=True)
+        for row in con.execute("SELECT * FROM samples"):
+            key = (row[0], row[1], row[4], row[2])     # family, N, delay_scale, sample
+            if key in rows and rows[key] != row:
+                raise JaxsyncError(f"merge: sample {key} differs between shards ({d} and an "
+                                   f"earlier one); the shards are not of one run")
+            rows[key] = row
+        for row in con.execute("SELECT * FROM traces"):
+            traces[(row[0], row[1], row[3], row[2])] = row
+        g = con.execute("SELECT value FROM meta WHERE key = 't_grid'").fetchone()
+        t_grid = g[0] if g else t_grid
+        con.close()
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "results.sqlite"
+    tmp = out / "results.sqlite.partial"
+    tmp.unlink(missing_ok=True)
+    con = sqlite3.connect(tmp)
+    con.executescript(SCHEMA)
+    with con:
+        for key in ("fingerprint", "scenario", META_VERSION):
+            con.execute("INSERT INTO meta VALUES (?, ?)", (key, ref[key]))
+        if t_grid is not None:
+            con.execute("INSERT INTO meta VALUES ('t_grid', ?)", (t_grid,))
+        con.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                        [rows[k] for k in sorted(rows)])
+        con.executemany("INSERT INTO traces VALUES (?,?,?,?,?)",
+                        [traces[k] for k in sorted(traces)])
+    con.close()
+    tmp.replace(db)
+    con = sqlite3.connect(db)
+    try:
+        return write_summary(con, scenario, out, plots=plots)
+    finally:
+        con.close()
+
+
+def study_meta(scenario, version: str) -> dict:
+    """The meta entries a study store records for a later merge: the parsed study file
+    (JSON) and the jaxsync version (the fingerprint is written by the store itself)."""
+    return {"scenario": json.dumps(scenario.data, sort_keys=True), META_VERSION: version}

@@ -1,0 +1,144 @@
+"""Studies in shards (job arrays) and their merge, and the study's results as a pandas
+DataFrame, a Parquet file and an xarray Dataset."""
+
+import json
+import sqlite3
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxsync
+from jaxsync.cli import main
+from jaxsync.errors import JaxsyncError
+from jaxsync.export import export_parquet, samples_frame, traces_dataset
+from jaxsync.shards import merge_studies, parse_shard, shard_keys
+from jaxsync.study import all_keys, run_study
+
+TINY = """
+[study]
+families = ["ring", "erdos_renyi"]
+sizes = [4, 6]
+samples = 3
+delay_scale = [1.0]
+agent_types = ["a1", "a2", "a3"]
+weights = [0.5, 1.5]
+seed = {seed}
+T = 20.0
+dt = 0.05
+tol = 1e-2
+points = 11
+batch_size = 4
+"""
+
+
+def tiny_study(tmp_path: Path, seed: int = 3, name: str = "tiny.toml") -> Path:
+    text = resources.files("jaxsync").joinpath("scenarios/paper_study.toml").read_text()
+    f = tmp_path / name
+    f.write_text(text[:text.index("[study]")] + TINY.format(seed=seed))
+    return f
+
+
+def rows(out: Path):
+    con = sqlite3.connect(out / "results.sqlite")
+    s = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample").fetchall()
+    t = con.execute("SELECT * FROM traces ORDER BY family, N, delay_scale, sample").fetchall()
+    con.close()
+    return s, t
+
+
+@pytest.fixture(scope="module")
+def studies(tmp_path_factory):
+    """The tiny study whole, and as three shards."""
+    tmp = tmp_path_factory.mktemp("shards")
+    sc = jaxsync.load_scenario(tiny_study(tmp))
+    run_study(sc, tmp / "whole", progress=False)
+    for i in range(3):
+        run_study(sc, tmp / f"s{i}", progress=False, shard=(i, 3))
+    return tmp, sc
+
+
+def test_shards_partition_the_keys():
+    keys = list(range(23))
+    parts = [shard_keys(keys, (i, 4)) for i in range(4)]
+    assert sorted(sum(parts, [])) == keys
+    assert [len(p) for p in parts] == [6, 6, 6, 5]
+    assert shard_keys(keys, None) == keys
+
+
+def test_merged_shards_equal_the_whole_study(studies, tmp_path):
+    tmp, sc = studies
+    whole_s, whole_t = rows(tmp / "whole")
+    assert len(whole_s) == len(all_keys(sc.study)) == 12
+    shard_rows = [rows(tmp / f"s{i}")[0] for i in range(3)]
+    assert sorted(len(r) for r in shard_rows) == [4, 4, 4]
+    summary = merge_studies(tmp_path / "m", [tmp / f"s{i}" for i in range(3)])
+    merged_s, merged_t = rows(tmp_path / "m")
+    assert merged_s == whole_s and merged_t == whole_t
+    assert (json.loads((tmp_path / "m" / "summary.json").read_text())
+            == json.loads((tmp / "whole" / "summary.json").read_text()) == summary)
+    # merging the same shard twice is harmless (identical rows); the CLI does the same
+    assert main(["merge", str(tmp_path / "m2"), str(tmp / "s0"), str(tmp / "s1"),
+                 str(tmp / "s2"), str(tmp / "s1"), "--export", "parquet"]) == 0
+    assert rows(tmp_path / "m2")[0] == whole_s
+
+
+def test_merge_refuses_shards_of_different_studies(studies, tmp_path, capsys):
+    tmp, _ = studies
+    other = jaxsync.load_scenario(tiny_study(tmp_path, seed=4, name="other.toml"))
+    run_study(other, tmp_path / "o0", progress=False, shard=(0, 3))
+    with pytest.raises(JaxsyncError, match="different study"):
+        merge_studies(tmp_path / "m", [tmp / "s0", tmp_path / "o0"])
+    assert main(["merge", str(tmp_path / "m"), str(tmp / "s0"), str(tmp_path / "o0")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: merge:") and "different study" in err[0]
+    assert not (tmp_path / "m" / "results.sqlite").exists()
+
+
+def test_merge_refuses_a_folder_that_is_not_a_study(studies, tmp_path, capsys):
+    tmp, _ = studies
+    (tmp_path / "empty").mkdir()
+    assert main(["merge", str(tmp_path / "m"), str(tmp / "s0"), str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not a study folder" in err[0]
+
+
+@pytest.mark.parametrize("bad", ["3/3", "x", "1/0", "-1/2", "1/2/3"])
+def test_bad_shard_is_refused(bad, tmp_path, capsys):
+    with pytest.raises(JaxsyncError):
+        parse_shard(bad)
+    f = tiny_study(tmp_path)
+    assert main(["study", str(f), "--out", str(tmp_path / "o"), f"--shard={bad}",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --shard")
+    assert not (tmp_path / "o").exists()
+
+
+def test_dataframe_parquet_and_xarray(studies):
+    import pandas as pd
+    tmp, sc = studies
+    out = tmp / "whole"
+    df = samples_frame(out)
+    s, t = rows(out)
+    assert len(df) == len(s) == 12
+    assert list(df.columns) == ["family", "N", "sample", "seed", "delay_scale", "max_delay",
+                                "sync_error_initial", "sync_error_final", "t_sync",
+                                "converged", "diverged"]
+    assert df["converged"].dtype == bool
+    # the DataFrame holds the table's values
+    for row, rec in zip(s, df.itertuples(index=False)):
+        assert (rec.family, rec.N, rec.sample, rec.seed) == row[:4]
+        assert rec.sync_error_initial == row[6]
+        assert bool(rec.converged) == bool(row[9])
+    path = export_parquet(out)
+    back = pd.read_parquet(path)
+    pd.testing.assert_frame_equal(back, df)
+    ds = traces_dataset(out)
+    assert ds["sync_error"].dims == ("sample", "t")
+    assert ds["sync_error"].shape == (12, sc.study.points)
+    np.testing.assert_allclose(ds["t"].values, np.linspace(0.0, sc.study.T, sc.study.points))
+    first = np.frombuffer(t[0][4], np.float32)
+    np.testing.assert_array_equal(ds["sync_error"].values[0], first)
+    assert list(ds["family"].values[:1]) == [t[0][0]]
