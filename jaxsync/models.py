@@ -179,8 +179,38 @@ def _check_keys(src: str, where: str, table: Mapping[str, Any], allowed: set[str
             raise _fail(src, where, f"has unknown key '{key}'", hint)
 
 
+#: largest entry magnitude of a model: the design forms Markov parameters C A^k B and
+#: Riccati/Gramian products (squares of these), which overflow double precision (1.8e308)
+#: for entries much beyond the square root of it
+MAX_ENTRY = 1e150
+
+
+def _entries_numeric(value: Any) -> bool:
+    """True when ``value`` is a (nested) sequence or array of real numbers only: strings,
+    booleans, None and complex numbers are not matrix entries (NumPy would coerce them)."""
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind in "iuf"
+    if isinstance(value, (list, tuple)):
+        return all(_entries_numeric(v) for v in value)
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    return isinstance(value, (int, float, np.integer, np.floating))
+
+
 def _matrix(src: str, where: str, key: str, value: Any) -> np.ndarray:
-    """A finite 2-D float matrix; scalars and flat lists are refused (shapes matter)."""
+    """A finite 2-D float matrix of real numbers (no strings, booleans or complex
+    entries); scalars and flat lists are refused (shapes matter)."""
+    if isinstance(value, np.ndarray) and value.dtype.kind == "c":
+        if np.any(np.imag(value) != 0):
+            raise _fail(src, where, f"{key} has complex entries",
+                        "give a real matrix (jaxsync models are real)")
+        value = np.real(value)
+    if isinstance(value, np.ndarray) and value.dtype == object:
+        value = value.tolist()
+    if not _entries_numeric(value):
+        raise _fail(src, where, f"{key} is not a numeric matrix (it has entries that are "
+                    f"not real numbers: strings, booleans or complex)",
+                    "write it as a list of equally long rows of numbers")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -192,6 +222,12 @@ def _matrix(src: str, where: str, key: str, value: Any) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise _fail(src, where, f"{key} has non-finite entries (nan or inf)",
                     "replace them with finite numbers")
+    big = float(np.max(np.abs(arr)))
+    if big > MAX_ENTRY:
+        raise _fail(src, where, f"{key} has an entry of magnitude {big:.3g}, beyond the "
+                    f"{MAX_ENTRY:.0e} that the design's products of matrices can hold in "
+                    f"double precision", "rescale the model (units of time, states or "
+                    "outputs) so its entries are smaller")
     return arr
 
 
@@ -301,11 +337,20 @@ def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
     src = path.name
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise ScenarioError(f"{path}: file not found; check the path") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{path}: is a folder, not a file; give the scenario's "
+                            f".toml file") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot be read ({exc.strerror}); check permissions") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{src}: is not UTF-8 text (byte {exc.start} is 0x"
+                            f"{raw[exc.start]:02x}); give a TOML text file saved as "
+                            f"UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -476,11 +521,28 @@ def _simulation(src: str, tbl: Any, discrete: bool) -> Simulation:
         dt = _number(src, where, "dt", tbl.get("dt", 0.01), positive=True)
         if dt > T:
             raise _fail(src, where, f"dt = {dt} exceeds T = {T}", "choose dt < T")
+        _whole_steps(src, where, T, dt)
     seed = _int(src, where, "seed", tbl.get("seed", 0), minimum=0)
     tol = _number(src, where, "tol", tbl.get("tol", 1e-3), positive=True)
     points = _int(src, where, "points", tbl["points"], minimum=2) if "points" in tbl else None
     dtype = _dtype(src, where, tbl.get("dtype", "float64"))
     return Simulation(T=T, dt=dt, seed=seed, tol=tol, points=points, dtype=dtype)
+
+
+def whole_steps(T: float, dt: float) -> int | None:
+    """The number of steps ``T / dt`` when it is a whole number (to 1e-9 relative), else
+    None: the simulator runs whole steps, so any other horizon would be cut short."""
+    r = T / dt
+    n = round(r)
+    return int(n) if n >= 1 and abs(r - n) <= 1e-9 * max(1.0, r) else None
+
+
+def _whole_steps(src: str, where: str, T: float, dt: float) -> None:
+    if whole_steps(T, dt) is None:
+        n = max(1, math.floor(T / dt + 1e-9))
+        raise _fail(src, where, f"T = {T:g} is not a whole number of steps dt = {dt:g} "
+                    f"(T / dt = {T / dt:.6g})", f"give T = {n * dt:.10g} or "
+                    f"{(n + 1) * dt:.10g}, or a dt that divides T")
 
 
 def _dtype(src: str, where: str, value: Any) -> str:
@@ -526,11 +588,21 @@ def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: boo
     if discrete and "dt" in tbl:
         raise _fail(src, where, "dt is given but time is discrete", "remove dt")
     dt = 1.0 if discrete else _number(src, where, "dt", tbl.get("dt", 0.01), positive=True)
+    if not discrete:
+        if dt > T:
+            raise _fail(src, where, f"dt = {dt} exceeds T = {T}", "choose dt < T")
+        _whole_steps(src, where, T, dt)
     seed = _int(src, where, "seed", tbl.get("seed", 0), minimum=0)
     tol = _number(src, where, "tol", tbl.get("tol", 1e-3), positive=True)
     points = _int(src, where, "points", tbl["points"], minimum=2) if "points" in tbl else None
     batch = _int(src, where, "batch_size", tbl["batch_size"], minimum=1) \
         if "batch_size" in tbl else None
+    for key, values in (("families", families), ("sizes", sizes),
+                        ("delay_scale", delay_scale), ("agent_types", types)):
+        repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
+        if repeated:
+            raise _fail(src, where, f"{key} repeats {', '.join(map(repr, repeated))}",
+                        f"give each {key} entry once")
     return StudySpec(families=families, sizes=sizes, samples=samples, delay_scale=delay_scale,
                      agent_types=types, weights=(lo, hi), seed=seed, T=T, dt=dt, tol=tol,
                      points=points, dtype=_dtype(src, where, tbl.get("dtype", "float64")),
