@@ -150,17 +150,27 @@ def _n_sources(j: np.ndarray, i: np.ndarray, N: int) -> int:
     return int(ncomp - entered.sum())
 
 
-def has_spanning_tree(edges: Any, N: int) -> bool:
+def _graph(edges: Any, N: int | None) -> tuple[Any, int]:
+    """A graph object (networkx-like) or an edge list without N as ``(edges, N)`` by
+    :func:`as_edges`; an edge array with N as it is (range-checked by _ji)."""
+    if N is None or _is_graph_object(edges):
+        return as_edges(edges, N)
+    return edges, N
+
+
+def has_spanning_tree(edges: Any, N: int | None = None) -> bool:
     """True iff the digraph contains a directed spanning tree (some agent reaches all).
 
     Criterion: the condensation (strong components, scipy.sparse.csgraph) has exactly one
-    source component.  O(N + E).  ``edges``: rows ``[j, i(, a_ij)]``, edge ``j -> i``.
+    source component.  O(N + E).  ``edges``: rows ``[j, i(, a_ij)]``, edge ``j -> i``, or
+    anything :func:`as_edges` accepts (N then defaults as there).
     """
+    edges, N = _graph(edges, N)
     j, i = _ji(edges, N)
     return N == 1 or _n_sources(j, i, N) == 1
 
 
-def unreached(edges: Any, N: int) -> np.ndarray:
+def unreached(edges: Any, N: int | None = None) -> np.ndarray:
     """Sorted agents that the best root does not reach (empty iff a spanning tree exists).
 
     The best root is the agent of largest reach; it always lies in a source component of
@@ -169,15 +179,17 @@ def unreached(edges: Any, N: int) -> np.ndarray:
     is then a good candidate rather than provably the best).  Ties go to the smallest
     agent index.  O(N + E) (at most 32 breadth-first searches).
     """
+    edges, N = _graph(edges, N)
     j, i = _ji(edges, N)
     r = _Reach(j, i, N)
     return np.flatnonzero(~r.reached).astype(np.int64)
 
 
-def check_spanning_tree(edges: Any, N: int, name: str = "graph") -> None:
+def check_spanning_tree(edges: Any, N: int | None = None, name: str = "graph") -> None:
     """Raise ScenarioError (one line) naming the unreached agents if there is no spanning
     tree; the message also names edges that would repair it (one into each other source
-    component, from the best root)."""
+    component, from the best root). ``edges``: as for :func:`has_spanning_tree`."""
+    edges, N = _graph(edges, N)
     j, i = _ji(edges, N)
     r = _Reach(j, i, N)
     if r.ok:

@@ -291,13 +291,54 @@ def make_system(A: Any, B: Any, C: Any, Cm: Any = None, *, src: str = "<model>",
     return LinearSystem(A, B, C, Cm)
 
 
+def check_scenario(scenario: Any, who: str) -> "Scenario":
+    """``scenario`` if it is a loaded :class:`Scenario`, else a ScenarioError naming ``who``."""
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"{who}: got {type(scenario).__name__}, not a Scenario; load one "
+                            f"with load_scenario(path) or scenario_from_dict(dict)")
+    return scenario
+
+
+def check_time(time: Any) -> str:
+    """``time`` as one of :data:`TIMES`, else a ScenarioError (with the closest name)."""
+    if isinstance(time, str) and time in TIMES:
+        return time
+    close = difflib.get_close_matches(str(time), TIMES, n=1)
+    hint = f"did you mean '{close[0]}'?" if close else "use 'continuous' or 'discrete'"
+    raise ScenarioError(f"time = {time!r} is not known; {hint}")
+
+
+def _is_transfer_function(model: Any) -> bool:
+    return (hasattr(model, "num") and hasattr(model, "den") and not hasattr(model, "A")
+            and type(model).__module__.split(".")[0] == "control")
+
+
+def _from_transfer_function(model: Any, where: str) -> Any:
+    """A python-control ``TransferFunction`` as a minimal ``StateSpace`` (control.tf2ss:
+    a realization of the same transfer matrix), or a ScenarioError when it is improper."""
+    import control
+    try:
+        return control.tf2ss(model)
+    except Exception as exc:   # control raises ValueError / slycot errors for improper TFs
+        raise _fail("<model>", where, f"is a TransferFunction that has no state-space "
+                    f"realization ({type(exc).__name__}: {str(exc).splitlines()[0]})",
+                    "give a proper transfer function or a StateSpace") from None
+
+
 def as_system(model: Any, *, name: str = "agent", time: str | None = None) -> LinearSystem:
     """Accept an agent model as a :class:`LinearSystem`, a tuple ``(A, B, C[, Cm])``, a dict
-    with keys A, B, C[, Cm], or a python-control ``StateSpace`` (D must be zero).
+    with keys A, B, C[, Cm], a python-control ``StateSpace`` (D must be zero) or
+    ``TransferFunction`` (realised by ``control.tf2ss``; strictly proper).
     """
     where = f"agent '{name}'"
+    if time is not None:
+        time = check_time(time)
     if isinstance(model, LinearSystem):
         return model
+    if isinstance(model, Target):
+        return make_system(model.A, model.B, model.C, where=where)
+    if _is_transfer_function(model):
+        model = _from_transfer_function(model, where)
     if isinstance(model, Mapping):
         _check_keys("<model>", where, model, _SYSTEM_KEYS)
         for k in ("A", "B", "C"):
@@ -327,6 +368,18 @@ def make_target(A: Any, B: Any, C: Any, *, src: str = "<model>",
                 where: str = "[target]") -> Target:
     """Normalise and shape-check the target model."""
     s = make_system(A, B, C, None, src=src, where=where)
+    return Target(s.A, s.B, s.C)
+
+
+def as_target(model: Any, *, time: str | None = None) -> Target:
+    """The target model from a :class:`Target` or anything :func:`as_system` accepts
+    (a ``Cm`` other than the identity is refused: the target has no measurement)."""
+    if isinstance(model, Target):
+        return model
+    s = as_system(model, name="target", time=time)
+    if not s.full_state:
+        raise ScenarioError("target: has a measurement matrix Cm; the target model is "
+                            "(A, B, C) only, leave Cm out")
     return Target(s.A, s.B, s.C)
 
 

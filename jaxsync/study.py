@@ -25,7 +25,7 @@ import numpy as np
 from .design.scenario_design import Design, design as design_scenario
 from .errors import ScenarioError
 from .graphs import FAMILIES, generate
-from .models import Scenario, StudySpec
+from .models import Scenario, StudySpec, check_scenario
 from .sim.batch import run_batch
 from .sim.network import assemble, pack
 
@@ -141,6 +141,7 @@ def done_keys(con: sqlite3.Connection) -> set:
 def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = None,
               progress: bool = True, design: Design | None = None) -> dict:
     """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary."""
+    check_scenario(scenario, "run_study")
     st = scenario.study
     if st is None:
         raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync study' needs "

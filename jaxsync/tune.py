@@ -80,7 +80,7 @@ from .design.protocol import design_protocol, feedback_gain, low_gain_riccati
 from .design.scenario_design import Design, design as design_scenario
 from .errors import DesignError, ScenarioError
 from .graphs import FAMILIES
-from .models import Scenario
+from .models import Scenario, check_scenario
 from .study import SampleKey, draw_network, sample_seed
 
 __all__ = ["TuneOptions", "TuningProblem", "build_problem", "certified", "eps_max",
@@ -273,7 +273,8 @@ class TuningProblem:
 def _packed_with_K(packed, K):
     from .sim.network import Packed
     return Packed(layout=packed.layout, params={**packed.params, "K": np.asarray(K, float)},
-                  batch=packed.batch, order=packed.order, n_agents=packed.n_agents)
+                  batch=packed.batch, order=packed.order, n_agents=packed.n_agents,
+                  dt=packed.dt)
 
 
 def build_problem(scenario: Scenario, options: TuneOptions | None = None,
@@ -609,6 +610,7 @@ def run_tuning(scenario: Scenario, out, progress: bool = True,
     certified, projected); ``grid``; ``settings``; ``timing``.
     """
     t_start = _time.perf_counter()
+    check_scenario(scenario, "run_tuning")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     opts = options or TuneOptions()

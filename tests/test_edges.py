@@ -183,7 +183,7 @@ def test_fuzz_scenario_dicts_load_or_raise_scenario_error(d):
     # what loads was given as real numbers (not strings or booleans coerced by NumPy)
     for tbl in [d["target"], *d["agents"].values()]:
         for key in ("A", "B", "C", "Cm"):
-            if key in tbl:
+            if tbl.get(key) is not None:      # Cm = None is the default (identity)
                 flat = np.array(tbl[key], dtype=object).ravel()
                 assert all(isinstance(v, (int, float)) and not isinstance(v, bool)
                            for v in flat), tbl[key]

@@ -48,8 +48,8 @@ import numpy as np
 import scipy.linalg as sla
 import slycot
 
-from ..errors import StructureError
-from ..models import LinearSystem, Target
+from ..errors import ScenarioError, StructureError
+from ..models import LinearSystem, Target, as_system, as_target, check_time
 from .structure import Structure, TargetStructure, analyse, check_agent, check_target
 
 _RANK_TOL = 1e-9
@@ -289,7 +289,15 @@ def compensated_from_precompensator(agent: LinearSystem, pre: Precompensator):
 def design_precompensator(agent: LinearSystem, target: Target, time: str = "continuous",
                           name: str = "agent", target_structure: TargetStructure | None = None,
                           structure: Structure | None = None) -> CompensatedAgent:
-    """Check the agent (MATH.md section 4 conditions) and build its exact precompensator."""
+    """Check the agent (MATH.md section 4 conditions) and build its exact precompensator.
+
+    ``agent`` and ``target``: anything :func:`~jaxsync.models.as_system` accepts."""
+    time = check_time(time)
+    agent = as_system(agent, name=name, time=time)
+    target = as_target(target, time=time)
+    if agent.p != target.p:
+        raise ScenarioError(f"agent '{name}' has {agent.p} outputs but the target has "
+                            f"{target.p}; every agent needs as many outputs as the target")
     ts = target_structure or check_target(target, time)
     st = structure or analyse(agent, time)
     check_agent(name, st, ts.n_q, time)

@@ -10,7 +10,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..models import LinearSystem, Scenario, Target
+from ..models import LinearSystem, Scenario, Target, check_scenario
 from .precompensator import CompensatedAgent, design_precompensator
 from .structure import TargetStructure, analyse, check_target
 
@@ -26,6 +26,19 @@ class Design:
     agents: Mapping[str, CompensatedAgent]
     protocol: Any = None    # jaxsync.design.protocol.ProtocolDesign, or None if not asked
 
+    def to_control(self) -> "ControlSystems":
+        """The compensated agents and the protocol as python-control ``StateSpace`` systems
+        (``dt = 0`` in continuous time, ``True`` in discrete time)."""
+        import control
+        dt = True if self.time == "discrete" else 0
+        agents = {name: control.ss(ca.A, ca.B, ca.C, np.zeros((ca.C.shape[0], ca.B.shape[1])),
+                                   dt)
+                  for name, ca in self.agents.items()}
+        pr = None if self.protocol is None else protocol_statespace(
+            self.target, np.asarray(self.protocol.F, float), np.asarray(self.protocol.K, float),
+            self.time)
+        return ControlSystems(agents=agents, protocol=pr)
+
     def to_json(self) -> dict:
         """The contract keys of ``jaxsync design --json`` (ARCHITECTURE.md section 2)."""
         out: dict[str, Any] = {}
@@ -36,6 +49,36 @@ class Design:
         out["n_q"] = self.target_structure.n_q
         out["agents"] = {name: agent_json(ca) for name, ca in self.agents.items()}
         return out
+
+
+@dataclass(frozen=True)
+class ControlSystems:
+    """:meth:`Design.to_control`: ``agents[name]`` (input v, output y) and ``protocol``."""
+
+    agents: Mapping[str, Any]
+    protocol: Any
+
+
+def protocol_statespace(target: Target, F: np.ndarray, K: np.ndarray, time: str):
+    """Agent i's protocol (MATH.md section 5, `pscp-con` / `pscp3`) as a python-control
+    ``StateSpace`` with state (xhat_i, chi_i), inputs (zeta_i, zetahat_i1, zetahat_i2,
+    v_i(t - tau_i)) and outputs (v_i, chi_i)::
+
+        s xhat = (A - F C) xhat + F zeta + B zetahat2
+        s chi  = A chi + B v_delayed + xhat - zetahat1          (continuous)
+        chi+   = A chi + B v_delayed + A xhat - A zetahat1      (discrete)
+        v      = -K chi
+    """
+    import control
+    A, B, C = target.A, target.B, target.C
+    n, p, m = A.shape[0], C.shape[0], B.shape[1]
+    Z = np.zeros
+    E = A if time == "discrete" else np.eye(n)
+    Ap = np.block([[A - F @ C, Z((n, n))], [E, A]])
+    Bp = np.block([[F, Z((n, n)), B, Z((n, m))], [Z((n, p)), -E, Z((n, m)), B]])
+    Cp = np.block([[Z((m, n)), -K], [Z((n, n)), np.eye(n)]])
+    Dp = Z((m + n, p + n + 2 * m))
+    return control.ss(Ap, Bp, Cp, Dp, True if time == "discrete" else 0)
 
 
 def agent_json(ca: CompensatedAgent) -> dict:
@@ -65,6 +108,7 @@ def design_agents(agents: Mapping[str, LinearSystem], target: Target, time: str,
 def design(scenario: Scenario, *, protocol: bool = True) -> Design:
     """Design a scenario: precompensators for all agent types, then (by default) the
     protocol gains and the exact delay certificate for ``scenario.tau_bar``."""
+    check_scenario(scenario, "design")
     ts = check_target(scenario.target, scenario.time)
     agents = design_agents(scenario.agents, scenario.target, scenario.time, ts)
     proto = None

@@ -27,7 +27,7 @@ import scipy.linalg as sla
 import slycot
 
 from ..errors import StructureError
-from ..models import LinearSystem, Target
+from ..models import LinearSystem, Target, as_system, as_target, check_time
 
 # Relative tolerances. Stability margins are decided against `_STAB_TOL`: a zero at
 # -1e-12 is treated as being on the axis (it cannot be cancelled robustly either).
@@ -155,7 +155,11 @@ def _ab08nd_raw(A: np.ndarray, B: np.ndarray, C: np.ndarray):
 
 
 def analyse(system: LinearSystem, time: str = "continuous") -> Structure:
-    """Structure of an agent model (zeros, infinite zeros, Kronecker indices, PBH tests)."""
+    """Structure of an agent model (zeros, infinite zeros, Kronecker indices, PBH tests).
+
+    ``system``: anything :func:`~jaxsync.models.as_system` accepts."""
+    time = check_time(time)
+    system = as_system(system, time=time)
     A, B, C, Cm = system.A, system.B, system.C, system.Cm
     zeros, rank, orders, kr, kl = ab08nd(A, B, C)
     return Structure(
@@ -234,7 +238,11 @@ def uniform_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int | None:
 
 
 def check_target(target: Target, time: str) -> TargetStructure:
-    """Check the target conditions of MATH.md section 3; raise StructureError if one fails."""
+    """Check the target conditions of MATH.md section 3; raise StructureError if one fails.
+
+    ``target``: a Target or anything :func:`~jaxsync.models.as_system` accepts."""
+    time = check_time(time)
+    target = as_target(target, time=time)
     A, B, C = target.A, target.B, target.C
     n, p = target.n, target.p
     if np.linalg.matrix_rank(C) != p:

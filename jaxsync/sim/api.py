@@ -17,7 +17,7 @@ import numpy as np
 
 from ..design.scenario_design import Design, design as design_scenario
 from ..errors import ScenarioError
-from ..models import Scenario
+from ..models import Scenario, check_scenario
 from .batch import BatchResult, run_batch
 from .network import NetworkModel, assemble, pack
 
@@ -125,6 +125,7 @@ def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
              points: int | None = None, progress: bool = False) -> SimulationResult:
     """Design (unless given) and simulate ``scenario``'s [network] over [simulation]."""
+    check_scenario(scenario, "simulate")
     if scenario.network is None or scenario.simulation is None:
         raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; simulate "
                             f"needs a scenario file (a [study] file goes to 'jaxsync study')")

@@ -209,6 +209,9 @@ def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bo
     """Device arrays ``(params, batch, carry)`` for :func:`advance` (the batch padded to a
     multiple of the device count and sharded over the devices)."""
     layout = packed.layout
+    if dtype not in DTYPES:
+        from ..errors import ScenarioError
+        raise ScenarioError(f"dtype = {dtype!r} is not supported; use 'float64' or 'float32'")
     fdt = jnp.float64 if dtype == "float64" else jnp.float32
     S = len(packed.n_agents)
     n_dev = n_devices(S, shard)
@@ -267,7 +270,49 @@ def _kernel_target(packed: Packed, kernel_mode: str | None) -> str | None:
     return kernel.build(packed.params, required=(m == "c"))
 
 
-def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
+DTYPES = ("float64", "float32")
+
+
+def check_run(packed: Packed, T: float, dt: float | None, tol: float, points: int,
+              dtype: str, chunk_outputs: int) -> tuple[float, int]:
+    """Validate a :func:`run_batch` request before anything is compiled; return the step h
+    and the number of steps. The delay tables of ``packed`` are for its own step, so any
+    other ``dt`` is refused (it would silently simulate other delays); T must be a whole
+    number of steps (the scan runs whole steps)."""
+    from ..errors import ScenarioError
+    from ..models import whole_steps
+    from .network import _positive
+    if not isinstance(packed, Packed):
+        raise ScenarioError(f"run_batch: got {type(packed).__name__}; give pack([...], dt)")
+    discrete = packed.layout.time == "discrete"
+    T = _positive("run_batch: T", T)
+    if dt is not None:
+        dt = _positive("run_batch: dt", dt)
+    if discrete:
+        h = 1.0
+    else:
+        h = packed.dt if dt is None else dt
+        if h is None:
+            raise ScenarioError("run_batch: the batch does not record its step; give dt")
+        if packed.dt is not None and abs(h - packed.dt) > 1e-12 * packed.dt:
+            raise ScenarioError(f"run_batch: dt = {h:g} but the batch was packed for dt = "
+                                f"{packed.dt:g} (its delay tables are in those steps); "
+                                f"pack it again with pack(models, {h:g}) or leave dt out")
+    n_steps = whole_steps(T, h)
+    if n_steps is None:
+        raise ScenarioError(f"run_batch: T = {T:g} is not a whole number of steps "
+                            f"{h:g} (T / dt = {T / h:.6g}); give T a multiple of the step")
+    _positive("run_batch: tol", tol)
+    for name, v, lo in (("points", points, 2), ("chunk_outputs", chunk_outputs, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ScenarioError(f"run_batch: {name} = {v!r} is not an integer >= {lo}")
+    if dtype not in DTYPES:
+        raise ScenarioError(f"run_batch: dtype = {dtype!r} is not supported; use "
+                            f"'float64' or 'float32'")
+    return h, n_steps
+
+
+def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
               chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
               label: str = "simulate", kernel_mode: str | None = None,
@@ -279,14 +324,11 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     ``jax`` never, ``c`` always (an error where it cannot be built). ``kernel_threads``
     (default: ``$JAXSYNC_THREADS``, else the CPU cores over the devices the batch is
     sharded on): the threads each kernel call uses, over samples, or over one sample's
-    agents where there are fewer samples than threads (kernel.plan)."""
+    agents where there are fewer samples than threads (kernel.plan). ``dt`` defaults to
+    the step ``packed`` was packed for; another one is refused."""
+    h, n_steps = check_run(packed, T, dt, tol, points, dtype, chunk_outputs)
     layout = packed.layout
     S = len(packed.n_agents)
-    discrete = layout.time == "discrete"
-    h = 1.0 if discrete else float(dt)
-    n_steps = int(round(T / h))
-    if n_steps < 1:
-        raise ValueError("T must be at least one step")
     stride = divisor_stride(n_steps, points)
     K = n_steps // stride                       # outputs after t = 0
     per = max(d for d in range(1, min(K, max(1, chunk_outputs)) + 1) if K % d == 0)

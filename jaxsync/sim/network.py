@@ -102,11 +102,41 @@ def initial_states(type_orders: Sequence[int], seed: int) -> tuple[np.ndarray, .
 def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.ndarray,
              seed: int = 0, xhat0: np.ndarray | None = None,
              chi0: np.ndarray | None = None) -> NetworkModel:
-    """Closed loop of a network from a :class:`~jaxsync.design.scenario_design.Design`."""
+    """Closed loop of a network from a :class:`~jaxsync.design.scenario_design.Design`.
+
+    ``edges``: anything :func:`~jaxsync.graphs.as_edges` accepts (an edge array or a
+    networkx digraph on ``len(types)`` agents), with a directed spanning tree; ``delays``:
+    one per agent, finite and >= 0 (whole steps in discrete time)."""
+    from ..design.scenario_design import Design
+    from ..graphs import as_edges, check_spanning_tree
+    if not isinstance(design, Design):
+        raise ScenarioError(f"assemble: got {type(design).__name__} for the design; give "
+                            f"jaxsync.design(scenario)")
     pr = design.protocol
     if pr is None:
         raise ScenarioError("the design has no protocol; call design(scenario) with "
                             "protocol=True")
+    if isinstance(types, str) or not isinstance(types, Sequence):
+        raise ScenarioError("assemble: types must be a list of agent type names, one per "
+                            "agent")
+    types = list(types)
+    for k, t in enumerate(types):
+        if t not in design.agents:
+            raise ScenarioError(f"assemble: types[{k}] = {t!r} is not a designed agent type; "
+                                f"use one of {', '.join(design.agents)}")
+    N = len(types)
+    if N < 2:
+        raise ScenarioError(f"assemble: {N} agent; synchronisation needs at least 2 agents")
+    edges, _ = as_edges(edges, N)
+    check_spanning_tree(edges, N, name="assemble: the graph")
+    delays = _delays(delays, N, design.time)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ScenarioError(f"assemble: seed = {seed!r} is not an integer >= 0")
+    n = design.target.n
+    for label, v in (("xhat0", xhat0), ("chi0", chi0)):
+        if v is not None and (np.shape(v) != (N, n) or not np.all(np.isfinite(v))):
+            raise ScenarioError(f"assemble: {label} has shape {np.shape(v)}; give a finite "
+                                f"({N}, {n}) array (one target state per agent)")
     # every designed type (not only those present), so batches share one layout
     type_models = {name: (ca.A, ca.B, ca.C) for name, ca in design.agents.items()}
     x0 = initial_states([design.agents[t].order for t in types], seed)
@@ -118,6 +148,34 @@ def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.nd
         edges=np.asarray(edges, float).reshape(-1, 3), delays=np.asarray(delays, float),
         xhat0=np.zeros((N, n)) if xhat0 is None else np.asarray(xhat0, float),
         chi0=np.zeros((N, n)) if chi0 is None else np.asarray(chi0, float))
+
+
+def _delays(delays: Any, N: int, time: str) -> np.ndarray:
+    """One finite delay >= 0 per agent (whole steps in discrete time), else ScenarioError."""
+    try:
+        d = np.asarray(delays, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError("delays are not numbers; give one delay >= 0 per agent") from None
+    if d.shape != (N,):
+        raise ScenarioError(f"delays have shape {d.shape} for N = {N} agents; give one "
+                            f"delay per agent")
+    bad = np.flatnonzero(~np.isfinite(d) | (d < 0))
+    if len(bad):
+        k = int(bad[0])
+        raise ScenarioError(f"delays[{k}] = {d[k]:g} is not a finite delay >= 0; input delays "
+                            f"are non-negative")
+    if time == "discrete" and np.any(d != np.round(d)):
+        k = int(np.flatnonzero(d != np.round(d))[0])
+        raise ScenarioError(f"delays[{k}] = {d[k]:g} is not a whole number of steps "
+                            f"(discrete time); give integer delays")
+    return d
+
+
+def _positive(name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(v) or v <= 0:
+        raise ScenarioError(f"{name} = {v!r} is not a positive finite number; give one")
+    return float(v)
 
 
 # --------------------------------------------------------------------------- packing
@@ -152,6 +210,7 @@ class Packed:
     batch: dict
     order: list = field(default_factory=list)     # per sample: slot of agent i
     n_agents: list = field(default_factory=list)  # per sample: N
+    dt: float | None = None                       # the step the delay tables are for
 
 
 def _arrival_weights(beta: np.ndarray) -> np.ndarray:
@@ -237,10 +296,16 @@ def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None
     compiled program) independently of the batch's content; by default they are the
     smallest that fit.
     """
-    if not models:
-        raise ScenarioError("pack: empty batch; give at least one network")
+    if isinstance(models, NetworkModel) or not isinstance(models, Sequence) or not models:
+        raise ScenarioError("pack: give a non-empty list of NetworkModels (from assemble)")
+    for k, m in enumerate(models):
+        if not isinstance(m, NetworkModel):
+            raise ScenarioError(f"pack: models[{k}] is a {type(m).__name__}, not a "
+                                f"NetworkModel; build it with assemble(design, ...)")
+        _delays(m.delays, m.N, m.time)
     m0 = models[0]
     time = m0.time
+    dt = 1.0 if time == "discrete" else _positive("pack: dt", dt)
     names = tuple(dict.fromkeys(t for m in models for t in m.types)) if type_names is None \
         else tuple(type_names)
     tm = {}
@@ -316,4 +381,4 @@ def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None
     batch = {"x0": tuple(x0), "xhat0": xhat0, "chi0": chi0, "valid": valid, "src": src,
              "dst": dst, "w": wgt, "deg": deg, **table, "tau_steps": disc_tau}
     return Packed(layout=layout, params=params, batch=batch, order=order_all,
-                  n_agents=[m.N for m in models])
+                  n_agents=[m.N for m in models], dt=float(h))
