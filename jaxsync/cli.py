@@ -11,9 +11,9 @@ import json
 import os
 import sys
 import warnings
-from pathlib import Path
 
 from .errors import JaxsyncError
+from .outfiles import check_out_dir, check_out_file, write_text
 from .sim.kernel import cores    # no JAX import: the device count is set before JAX starts
 
 
@@ -21,18 +21,15 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from .design.scenario_design import design, format_report
     from .models import load_scenario
 
+    out = check_out_file(args.json, "--json") if args.json is not None else None
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         d = design(scenario)
     print(format_report(d))
     _print_warnings(caught)
-    if args.json:
-        out = Path(args.json)
-        if out.parent and not out.parent.exists():
-            raise JaxsyncError(f"--json {out}: folder {out.parent} does not exist; create it "
-                               f"first")
-        out.write_text(json.dumps(d.to_json(), indent=2, allow_nan=False) + "\n")
+    if out is not None:
+        write_text(out, json.dumps(d.to_json(), indent=2, allow_nan=False) + "\n")
         print(f"wrote {out}")
     return 0
 
@@ -44,8 +41,9 @@ def _print_warnings(caught) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .sim.api import simulate
+    from .sim.api import result_files, simulate
 
+    check_out_dir(args.out, files=result_files(not args.no_plot))
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -66,6 +64,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from .models import load_scenario
     from .tune import run_tuning
 
+    check_out_dir(args.out, files=("tuning.json",))
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -85,6 +84,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
+    check_out_dir(args.out, files=("report.md", "paper_cases.png"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         report = reproduce(args.out, progress=not args.quiet)
@@ -95,8 +95,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .study import export_csv, run_study
+    from .study import STUDY_FILES, export_csv, run_study
 
+    if args.batch_size is not None and args.batch_size < 1:
+        raise JaxsyncError(f"--batch-size {args.batch_size}: give a whole number >= 1 (the "
+                           f"samples per compiled batch), or leave it out for the default")
+    check_out_dir(args.out, files=STUDY_FILES)
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

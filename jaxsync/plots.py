@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .outfiles import save_figure  # noqa: E402
+
 
 def _outputs_axes(ax_y, ax_e, res, title: str):
     t, y = res.t, res.y
@@ -36,7 +38,7 @@ def plot_outputs(res, path: str | Path) -> Path:
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     _outputs_axes(a, b, res, f"N = {res.model.N}")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return Path(path)
 
@@ -49,7 +51,7 @@ def plot_cases(results: dict, path: str | Path) -> Path:
         _outputs_axes(ax, axes[-1], res, name)
     axes[-1].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return Path(path)
 
@@ -87,7 +89,7 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
         axes[0][0].set_ylabel("sync error / initial (median, IQR)")
         fig.tight_layout()
         files.append(out / "sync_error.png")
-        fig.savefig(files[-1], dpi=110)
+        save_figure(fig, files[-1], dpi=110)
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for fam in families:
@@ -108,7 +110,7 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(out / "t_sync_vs_N.png")
-    fig.savefig(files[-1], dpi=110)
+    save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for fam in families:
@@ -125,7 +127,7 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(out / "success_vs_delay.png")
-    fig.savefig(files[-1], dpi=110)
+    save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for fam in families:
@@ -138,6 +140,6 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(out / "t_sync_hist.png")
-    fig.savefig(files[-1], dpi=110)
+    save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     return files

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .design.scenario_design import design, format_report
 from .models import load_scenario
+from .outfiles import check_out_dir, write_text
 from .plots import plot_cases
 from .sim.api import simulate
 
@@ -18,8 +19,7 @@ CASES = {"Case 1 (N = 3, path a21 = a32 = 1)": "paper_case1.toml",
 
 def reproduce(out: str | Path, progress: bool = False) -> str:
     """Design once, simulate both cases, write DIR/paper_cases.png and DIR/report.md."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_out_dir(out, files=("report.md", "paper_cases.png"))
     results, lines = {}, ["# jaxsync: the paper's Case 1 and Case 2", ""]
     for k, (title, fname) in enumerate(CASES.items(), start=1):
         with resources.as_file(resources.files("jaxsync") / "scenarios" / fname) as f:
@@ -45,5 +45,5 @@ def reproduce(out: str | Path, progress: bool = False) -> str:
     lines += [f"Figure: `{fig.name}` (outputs of all agents, both cases; sync error, log "
               f"scale). Per-case files in `case1/`, `case2/`."]
     text = "\n".join(lines) + "\n"
-    (out / "report.md").write_text(text)
+    write_text(out / "report.md", text)
     return text

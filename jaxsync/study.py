@@ -11,6 +11,7 @@ computed twice (the primary key forbids duplicates).
 from __future__ import annotations
 
 import csv
+import fcntl
 import hashlib
 import json
 import math
@@ -26,6 +27,7 @@ from .design.scenario_design import Design, design as design_scenario
 from .errors import ScenarioError
 from .graphs import FAMILIES, generate
 from .models import Scenario, StudySpec, check_scenario
+from .outfiles import check_out_dir, new_folder, write_atomic, write_text
 from .sim.batch import run_batch
 from .sim.network import assemble, pack
 
@@ -119,14 +121,43 @@ class Progress:
             print(file=sys.stderr)
 
 
+#: the files a study writes into its folder besides the plots
+STUDY_FILES = ("results.sqlite", "summary.json")
+
+
+def lock_store(path: Path):
+    """An exclusive ``flock`` on the results file, held while this process writes it, so
+    two studies never compute and insert the same rows; refused (one line) when another
+    process holds it. Returns the open file that holds the lock (close it to release)."""
+    fh = open(path, "ab")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise ScenarioError(f"{path}: another jaxsync study process holds its lock (it is "
+                            f"writing this folder); wait for it to finish, or use another "
+                            f"--out") from None
+    return fh
+
+
 def open_store(path: Path, fingerprint: str) -> sqlite3.Connection:
+    """The results database (created if new), checked to be an intact store of this study."""
     con = sqlite3.connect(path)
-    con.executescript(SCHEMA)
-    row = con.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
-    if row is None:
-        con.execute("INSERT INTO meta VALUES ('fingerprint', ?)", (fingerprint,))
-        con.commit()
-    elif row[0] != fingerprint:
+    try:
+        ok = con.execute("PRAGMA quick_check").fetchone()
+        if ok is None or ok[0] != "ok":
+            raise sqlite3.DatabaseError(ok[0] if ok else "no answer to quick_check")
+        con.executescript(SCHEMA)
+        row = con.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
+        if row is None:
+            con.execute("INSERT INTO meta VALUES ('fingerprint', ?)", (fingerprint,))
+            con.commit()
+    except sqlite3.DatabaseError as exc:
+        con.close()
+        raise ScenarioError(f"{path} is not an intact jaxsync results database ({exc}); "
+                            f"move it away (its finished rows may be recoverable with "
+                            f"sqlite3 .recover) or use another --out folder") from None
+    if row is not None and row[0] != fingerprint:
         con.close()
         raise ScenarioError(f"{path} holds results of a different study (the study file "
                             f"changed); use another --out folder or delete it")
@@ -150,10 +181,29 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     if bad:
         raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; use "
                             f"some of {', '.join(FAMILIES)}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(
+            batch_size, (int, np.integer)) or batch_size < 1):
+        raise ScenarioError(f"batch size {batch_size!r} is not a whole number >= 1; give "
+                            f"the samples per compiled batch, or leave it out for the "
+                            f"default")
+    out = check_out_dir(out, files=STUDY_FILES)
     d = design or design_scenario(scenario)
-    con = open_store(out / "results.sqlite", study_fingerprint(scenario))
+    with new_folder(out):
+        lock = lock_store(out / "results.sqlite")
+        try:
+            con = open_store(out / "results.sqlite", study_fingerprint(scenario))
+        except BaseException:
+            lock.close()
+            raise
+    try:
+        return _run_study(scenario, st, out, con, d, batch_size, progress)
+    finally:
+        con.close()
+        lock.close()
+
+
+def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connection,
+               d: Design, batch_size: int | None, progress: bool) -> dict:
     keys = all_keys(st)
     have = done_keys(con)
     todo = [k for k in keys if (k.family, k.N, k.delay_scale, k.sample) not in have]
@@ -201,10 +251,9 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     finally:
         bar.close()
     summary = summarise(con, scenario, d)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     from .plots import plot_study
     plot_study(con, summary, out)
-    con.close()
     return summary
 
 
@@ -262,13 +311,16 @@ def export_csv(out: str | Path) -> Path:
         raise ScenarioError(f"{db} does not exist; run the study first")
     con = sqlite3.connect(db)
     cur = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample")
-    path = out / "samples.csv"
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow([c[0] for c in cur.description])
-        w.writerows(cur)
-    con.close()
-    return path
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow([c[0] for c in cur.description])
+            w.writerows(cur)
+
+    try:
+        return write_atomic(out / "samples.csv", write)
+    finally:
+        con.close()
 
 
 def load_traces(con: sqlite3.Connection):

@@ -81,6 +81,7 @@ from .design.scenario_design import Design, design as design_scenario
 from .errors import DesignError, ScenarioError
 from .graphs import FAMILIES
 from .models import Scenario, check_scenario
+from .outfiles import check_out_dir, save_figure, write_text
 from .study import SampleKey, draw_network, sample_seed
 
 __all__ = ["TuneOptions", "TuningProblem", "build_problem", "certified", "eps_max",
@@ -611,8 +612,7 @@ def run_tuning(scenario: Scenario, out, progress: bool = True,
     """
     t_start = _time.perf_counter()
     check_scenario(scenario, "run_tuning")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_out_dir(out, files=("tuning.json",))
     opts = options or TuneOptions()
     prob = build_problem(scenario, opts)
     t_build = _time.perf_counter() - t_start
@@ -641,7 +641,8 @@ def run_tuning(scenario: Scenario, out, progress: bool = True,
         "timing": {"build_s": t_build, "tune_s": prob.timing.get("tune_s"),
                    "grid_s": t_grid, "total_s": _time.perf_counter() - t_start},
     })
-    (out / "tuning.json").write_text(json.dumps(_clean(result), indent=2, allow_nan=False) + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "tuning.json", json.dumps(_clean(result), indent=2, allow_nan=False) + "\n")
     if opts.plots:
         rb, eb = boundary(prob)
         plot_tuning(result, evs, (rb, eb), out)
@@ -710,7 +711,7 @@ def plot_tuning(result: dict, evs: dict, bnd, out: Path) -> list[Path]:
     b.grid(alpha=0.3, which="both")
     fig.tight_layout()
     paths.append(out / "tune_loss.png")
-    fig.savefig(paths[-1], dpi=120)
+    save_figure(fig, paths[-1], dpi=120)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(8, 5))
@@ -732,7 +733,7 @@ def plot_tuning(result: dict, evs: dict, bnd, out: Path) -> list[Path]:
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     paths.append(out / "tune_sync_error.png")
-    fig.savefig(paths[-1], dpi=120)
+    save_figure(fig, paths[-1], dpi=120)
     plt.close(fig)
 
     g = result["grid"]
@@ -772,6 +773,6 @@ def plot_tuning(result: dict, evs: dict, bnd, out: Path) -> list[Path]:
     ax.legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     paths.append(out / "tune_grid.png")
-    fig.savefig(paths[-1], dpi=120)
+    save_figure(fig, paths[-1], dpi=120)
     plt.close(fig)
     return paths

@@ -18,6 +18,7 @@ import numpy as np
 from ..design.scenario_design import Design, design as design_scenario
 from ..errors import ScenarioError
 from ..models import Scenario, check_scenario
+from ..outfiles import check_out_dir, new_folder, staged
 from .batch import BatchResult, run_batch
 from .network import NetworkModel, assemble, pack
 
@@ -59,17 +60,27 @@ class SimulationResult:
                 "tau_bar": self.design.tau_bar}
 
     def save(self, out: str | Path, plot: bool = True) -> list[Path]:
-        """Write the four contract files into ``out`` (created if needed)."""
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        files = [out / "result.json", out / "trajectories.npz", out / "model.json"]
-        files[0].write_text(json.dumps(self.result_json(), indent=2, allow_nan=False) + "\n")
-        np.savez_compressed(files[1], t=self.t, y=self.y, sync_error=self.sync_error)
-        files[2].write_text(json.dumps(self.model.to_json()) + "\n")
-        if plot:
-            from ..plots import plot_outputs
-            files.append(plot_outputs(self, out / "outputs.png"))
+        """Write the four contract files into ``out`` (created if needed): all under
+        temporary names first, renamed into place once every one is written, so a failure
+        leaves the folder as it was (and no folder where there was none)."""
+        out = check_out_dir(out, files=result_files(plot))
+        files = [out / name for name in result_files(plot)]
+        with new_folder(out), staged(files) as tmp:
+            tmp[0].write_text(json.dumps(self.result_json(), indent=2, allow_nan=False) + "\n")
+            with open(tmp[1], "wb") as fh:
+                np.savez_compressed(fh, t=self.t, y=self.y, sync_error=self.sync_error)
+            with open(tmp[2], "w") as fh:
+                self.model.write_json(fh)
+            if plot:
+                from ..plots import plot_outputs
+                plot_outputs(self, tmp[3])
         return files
+
+
+def result_files(plot: bool = True) -> tuple[str, ...]:
+    """The files :meth:`SimulationResult.save` writes (ARCHITECTURE.md section 2)."""
+    return ("result.json", "trajectories.npz", "model.json") + (("outputs.png",) if plot
+                                                                 else ())
 
 
 def certificate_warnings(d: Design, delays: np.ndarray) -> list[str]:

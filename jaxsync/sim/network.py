@@ -15,6 +15,7 @@ and per-agent, per-RK-stage history look-up tables for the delays.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -70,6 +71,35 @@ class NetworkModel:
                 "edges": [[int(j), int(i), float(a)] for j, i, a in self.edges],
                 "delays": [float(d) for d in self.delays],
                 "protocol_x0": {"xhat": self.xhat0.tolist(), "chi": self.chi0.tolist()}}
+
+    def write_json(self, fh) -> None:
+        """Write :meth:`to_json` to the text file ``fh`` as ``json.dumps`` would, one agent,
+        edge and initial state at a time (a million agents never exist as one string)."""
+        def lst(items):
+            fh.write("[")
+            for k, item in enumerate(items):
+                fh.write((", " if k else "") + json.dumps(item))
+            fh.write("]")
+
+        def agents():
+            for name, x0 in zip(self.types, self.x0):
+                Ac, Bc, Cc = self.type_models[name]
+                yield {"type": name, "A": Ac.tolist(), "B": Bc.tolist(), "C": Cc.tolist(),
+                       "x0": x0.tolist()}
+
+        fh.write('{"time": ' + json.dumps(self.time) + ', "agents": ')
+        lst(agents())
+        fh.write(', "protocol": ' + json.dumps(
+            {"A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(),
+             "F": self.F.tolist(), "K": self.K.tolist()}) + ', "edges": ')
+        lst([int(j), int(i), float(a)] for j, i, a in self.edges)
+        fh.write(', "delays": ')
+        lst(float(d) for d in self.delays)
+        fh.write(', "protocol_x0": {"xhat": ')
+        lst(r.tolist() for r in self.xhat0)
+        fh.write(', "chi": ')
+        lst(r.tolist() for r in self.chi0)
+        fh.write("}}\n")
 
     @staticmethod
     def from_json(d: dict) -> "NetworkModel":

@@ -1,0 +1,180 @@
+"""Output paths are checked before any work (exit 2, one line, nothing left behind), files
+are written under temporary names and renamed into place, and the study store refuses a
+corrupt database or a second writer. The commands run in-process (``cli.main``)."""
+
+import os
+import sqlite3
+import warnings
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxsync
+from jaxsync import ScenarioError, load_scenario
+from jaxsync.cli import main
+from jaxsync.study import SCHEMA, lock_store, open_store, run_study
+
+SCEN = resources.files("jaxsync") / "scenarios"
+
+
+def listing(root: Path) -> set:
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+def refused(capsys, argv, *needles):
+    rc = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture
+def short_case1(tmp_path):
+    text = (SCEN / "paper_case1.toml").read_text().replace("T = 100.0", "T = 1.0\npoints = 11")
+    f = tmp_path / "short.toml"
+    f.write_text(text)
+    return f
+
+
+@pytest.mark.parametrize("command", ["simulate", "study", "tune", "reproduce"])
+def test_unwritable_out_refused_before_any_work(tmp_path, capsys, monkeypatch, command):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("keep")
+    scen = {"simulate": SCEN / "paper_case1.toml", "study": SCEN / "paper_study.toml",
+            "tune": SCEN / "paper_tune.toml", "reproduce": None}[command]
+    head = [command] + ([scen] if scen else [])
+    before = listing(tmp_path)
+    refused(capsys, head + ["--out", "afile"], "is an existing file")
+    refused(capsys, head + ["--out", "/proc/x"], "cannot write in /proc")
+    refused(capsys, head + ["--out", "/dev/null/x"], "/dev/null is a file")
+    refused(capsys, head + ["--out", ""], "--out is empty")
+    assert listing(tmp_path) == before and (tmp_path / "afile").read_text() == "keep"
+
+
+def test_result_file_that_is_a_folder_is_refused_before_simulating(tmp_path, capsys,
+                                                                  short_case1):
+    out = tmp_path / "out"
+    (out / "model.json").mkdir(parents=True)
+    refused(capsys, ["simulate", short_case1, "--out", out], "model.json is a folder")
+    assert listing(out) == {"model.json"}
+
+
+def test_design_json_checked_first(tmp_path, capsys):
+    refused(capsys, ["design", SCEN / "paper_case1.toml", "--json", tmp_path],
+            "is a folder; give a file name")
+    refused(capsys, ["design", SCEN / "paper_case1.toml", "--json", tmp_path / "no" / "d.json"],
+            "does not exist")
+    assert listing(tmp_path) == set()
+
+
+def test_failed_save_leaves_the_previous_files(tmp_path, capsys, short_case1, monkeypatch):
+    out = tmp_path / "out"
+    assert main(["simulate", str(short_case1), "--out", str(out), "--quiet"]) == 0
+    assert "t_sync" in capsys.readouterr().out
+    before = {p: (out / p).read_bytes() for p in listing(out)}
+    assert set(before) == {"result.json", "trajectories.npz", "model.json", "outputs.png"}
+    # the last file fails: none of the new ones replaces an old one, no temporary is left
+
+    def boom(res, path):
+        Path(path).write_bytes(b"half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(jaxsync.plots, "plot_outputs", boom)
+    s = load_scenario(short_case1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = jaxsync.simulate(s, points=5)
+    with pytest.raises(OSError):
+        res.save(out)
+    assert {p: (out / p).read_bytes() for p in listing(out)} == before
+    # a new folder that a failed save created is removed again
+    with pytest.raises(OSError):
+        res.save(tmp_path / "new" / "deeper")
+    assert not (tmp_path / "new").exists()
+
+
+def test_streamed_model_json_is_json_dumps(short_case1):
+    import io
+    import json
+    s = load_scenario(short_case1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = jaxsync.design(s)
+    from jaxsync.sim.network import assemble
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=2,
+                 xhat0=np.full((3, 3), 0.25))
+    fh = io.StringIO()
+    m.write_json(fh)
+    assert fh.getvalue() == json.dumps(m.to_json()) + "\n"
+
+
+# ----------------------------------------------------------------------------- study store
+
+SMALL = """
+[study]
+families = ["ring"]
+sizes = [4]
+samples = 2
+delay_scale = [1.0]
+agent_types = ["a2"]
+T = 2.0
+dt = 0.02
+points = 5
+"""
+
+
+@pytest.fixture
+def small_study(tmp_path):
+    text = (SCEN / "paper_study.toml").read_text()
+    f = tmp_path / "small.toml"
+    f.write_text(text[:text.index("[study]")] + SMALL)
+    return f
+
+
+def test_corrupt_or_truncated_store_is_refused(tmp_path, capsys, small_study):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.sqlite").write_bytes(b"this is not a database" * 100)
+    refused(capsys, ["study", small_study, "--out", out, "--quiet"],
+            "results.sqlite is not an intact jaxsync results database")
+    # a real database cut in half
+    db = tmp_path / "cut.sqlite"
+    con = sqlite3.connect(db)
+    con.executescript(SCHEMA)
+    con.executemany("INSERT INTO traces VALUES (?,?,?,?,?)",
+                    [("ring", 4, k, 1.0, os.urandom(2000)) for k in range(200)])
+    con.commit()
+    con.close()
+    raw = db.read_bytes()
+    db.write_bytes(raw[:len(raw) // 2])
+    with pytest.raises(ScenarioError, match="not an intact jaxsync results database"):
+        open_store(db, "f")
+
+
+def test_second_writer_is_refused_while_the_lock_is_held(tmp_path, small_study):
+    out = tmp_path / "out"
+    out.mkdir()
+    s = load_scenario(small_study)
+    held = lock_store(out / "results.sqlite")
+    try:
+        with pytest.raises(ScenarioError, match="another jaxsync study process holds its lock"):
+            run_study(s, out, progress=False)
+    finally:
+        held.close()
+    with pytest.raises(ScenarioError, match="batch size -3 is not a whole number >= 1"):
+        run_study(s, tmp_path / "other", batch_size=-3, progress=False)
+    assert not (tmp_path / "other").exists()
+
+
+def test_bad_batch_size_refused_by_the_command(tmp_path, capsys, small_study):
+    for bs in ("-3", "0"):
+        refused(capsys, ["study", small_study, "--out", tmp_path / "o", "--batch-size", bs],
+                f"--batch-size {bs}")
+    assert not (tmp_path / "o").exists()
