@@ -12,6 +12,7 @@ import os
 import sys
 import warnings
 
+from . import __version__
 from .errors import JaxsyncError
 from .outfiles import check_out_dir, check_out_file, write_text
 from .sim.kernel import cores    # no JAX import: the device count is set before JAX starts
@@ -51,11 +52,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     _print_warnings(caught)
     files = res.save(args.out, plot=not args.no_plot)
     r = res.result_json()
-    status = "DIVERGED" if r["diverged"] else ("converged" if r["converged"] else
-                                               "not converged within T")
     print(f"{scenario.name}: N = {r['N']}, sync error {r['sync_error_initial']:.3g} -> "
           f"{r['sync_error_final'] if r['sync_error_final'] is not None else float('nan'):.3g}"
-          f", t_sync = {r['t_sync']}, {status}")
+          f", t_sync = {r['t_sync']}, {res.outcome}")
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
@@ -126,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxsync",
         description="Scale-free output synchronization with unknown non-uniform input delays.")
+    parser.add_argument("--version", action="version", version=f"jaxsync {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("design", help="check the agents, build precompensators, design and "
                                       "certify the protocol")

@@ -13,14 +13,15 @@ import numpy as np  # noqa: E402
 from .outfiles import save_figure  # noqa: E402
 
 
-def _outputs_axes(ax_y, ax_e, res, title: str):
+def _outputs_axes(ax_y, ax_e, res, title: str, label_y_axis_time: bool = True):
     t, y = res.t, res.y
     for i in range(y.shape[1]):
         for k in range(y.shape[2]):
             lbl = f"agent {i + 1} ({res.model.types[i]})" + (f", y{k + 1}" if y.shape[2] > 1 else "")
             ax_y.plot(t, y[:, i, k], lw=1.2, label=lbl)
     ax_y.set_title(title)
-    ax_y.set_xlabel("t" if res.model.time == "continuous" else "step")
+    if label_y_axis_time:     # not where the time axis is shared with ax_e below it
+        ax_y.set_xlabel("t" if res.model.time == "continuous" else "step")
     ax_y.set_ylabel("outputs $y_i$")
     ax_y.legend(fontsize=7, ncol=2)
     ax_y.grid(alpha=0.3)
@@ -34,9 +35,17 @@ def _outputs_axes(ax_y, ax_e, res, title: str):
 
 
 def plot_outputs(res, path: str | Path) -> Path:
-    """Outputs of all agents over time and the sync error on a log scale."""
+    """Outputs of all agents over time and the sync error on a log scale, titled with the
+    scenario, its size, time, largest delay and outcome."""
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    _outputs_axes(a, b, res, f"N = {res.model.N}")
+    m = res.model
+    unit = "" if m.time == "continuous" else " steps"
+    outcome = res.outcome.split(" (")[0]
+    if outcome == "converged":
+        outcome = f"t_sync = {res.t_sync:.4g}"
+    title = (f"{res.name}: N = {m.N}, {m.time} time, delays up to "
+             f"{float(np.max(m.delays)):g}{unit}; {outcome}")
+    _outputs_axes(a, b, res, title, label_y_axis_time=False)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import jaxsync
+import jaxsync.plots
 from jaxsync import ScenarioError, load_scenario
 from jaxsync.cli import main
 from jaxsync.study import SCHEMA, lock_store, open_store, run_study
@@ -178,3 +179,67 @@ def test_bad_batch_size_refused_by_the_command(tmp_path, capsys, small_study):
         refused(capsys, ["study", small_study, "--out", tmp_path / "o", "--batch-size", bs],
                 f"--batch-size {bs}")
     assert not (tmp_path / "o").exists()
+
+
+# ----------------------------------------------------------------------------- messages
+
+def test_version(capsys):
+    import tomllib
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    root = Path(__file__).resolve().parents[1]
+    version = tomllib.loads((root / "pyproject.toml").read_text())["project"]["version"]
+    assert capsys.readouterr().out.strip() == f"jaxsync {version}"
+
+
+def test_uncertified_design_is_warned_about_once(tmp_path, capsys):
+    text = (SCEN / "paper_case1.toml").read_text().replace(
+        "F = [[30], [30], [10]]", "F = [[30], [30], [10]]\nrho = 50.0\neps = 0.5").replace(
+        "T = 100.0", "T = 1.0\npoints = 5")
+    f = tmp_path / "unc.toml"
+    f.write_text(text)
+    assert main(["simulate", str(f), "--out", str(tmp_path / "o"), "--quiet", "--no-plot"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert sum("certified" in line.lower() for line in err) == 1, err
+
+
+def test_t_sync_at_the_last_output_point_is_not_confirmed(tmp_path, capsys):
+    base = (SCEN / "paper_case1.toml").read_text().replace("T = 100.0", "T = 20.0\npoints = 11")
+    s = load_scenario(_write(tmp_path / "a.toml", base))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = jaxsync.simulate(s)
+    ratio = r.sync_error / r.sync_error[0]
+    assert ratio[-1] < ratio[:-1].min()       # the last point is the lowest so far
+    tol = float(np.sqrt(ratio[-1] * ratio[:-1].min()))   # crossed only at the last point
+    f = _write(tmp_path / "b.toml", base.replace("points = 11", f"points = 11\ntol = {tol!r}"))
+    assert main(["simulate", str(f), "--out", str(tmp_path / "o"), "--quiet",
+                 "--no-plot"]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert "t_sync = 20.0" in line and "not confirmed" in line, line
+    # a tolerance crossed earlier is confirmed by the later points
+    f = _write(tmp_path / "c.toml", base.replace("points = 11", "points = 11\ntol = 0.5"))
+    assert main(["simulate", str(f), "--out", str(tmp_path / "o2"), "--quiet",
+                 "--no-plot"]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert line.endswith(", converged"), line
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_outputs_plot_is_titled_and_has_one_time_label(tmp_path, short_case1, monkeypatch):
+    figs = []
+    monkeypatch.setattr(jaxsync.plots, "save_figure", lambda fig, path, dpi: figs.append(fig))
+    s = load_scenario(short_case1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = jaxsync.simulate(s)
+    jaxsync.plots.plot_outputs(res, tmp_path / "x.png")
+    top, bottom = figs[0].axes[:2]
+    title = top.get_title()
+    assert title.startswith("paper-case-1: N = 3, continuous time, delays up to 0.3"), title
+    assert top.get_xlabel() == "" and bottom.get_xlabel() == "t"

@@ -42,10 +42,25 @@ class SimulationResult:
     dt: float
     tol: float
     wall: float
+    name: str = "scenario"
 
     @property
     def converged(self) -> bool:
         return bool(np.isfinite(self.t_sync)) and not self.diverged
+
+    @property
+    def outcome(self) -> str:
+        """One phrase for the command line and the plot: diverged, converged (with t_sync),
+        or below tol only at the last output point: then no later point confirms that the
+        error stays there."""
+        if self.diverged:
+            return "DIVERGED"
+        if not self.converged:
+            return "not converged within T"
+        if self.t_sync >= self.t[-1]:
+            return (f"below tol only at the last output point t = {self.t_sync:g} (not "
+                    f"confirmed: no later point; simulate longer)")
+        return "converged"
 
     def result_json(self) -> dict:
         e0, e1 = float(self.sync_error[0]), float(self.sync_error[-1])
@@ -83,11 +98,13 @@ def result_files(plot: bool = True) -> tuple[str, ...]:
                                                                  else ())
 
 
-def certificate_warnings(d: Design, delays: np.ndarray) -> list[str]:
-    """Why a simulation request is outside the certificate (empty if inside)."""
+def certificate_warnings(d: Design, delays: np.ndarray, uncertified: bool = True) -> list[str]:
+    """Why a simulation request is outside the certificate (empty if inside);
+    ``uncertified=False`` leaves out the design's own lack of a certificate (for a design
+    made in the same call, which has already warned about it)."""
     msgs = []
     pr = d.protocol
-    if not pr.certified:
+    if not pr.certified and uncertified:
         msgs.append("the design is not certified: " + "; ".join(pr.reasons))
     if np.max(delays) > d.tau_bar:
         msgs.append(f"delays up to {np.max(delays):g} exceed tau_bar = {d.tau_bar:g}: "
@@ -144,7 +161,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     from ..graphs import check_spanning_tree
     check_spanning_tree(net.edges, net.N, name=f"{scenario.source}: [network]")
     d = design or design_scenario(scenario)
-    for msg in certificate_warnings(d, net.delays):
+    for msg in certificate_warnings(d, net.delays, uncertified=design is not None):
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
     model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)
     dt = 1.0 if scenario.discrete else sim.dt
@@ -157,4 +174,4 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     return SimulationResult(model=model, design=d, t=res.t, y=res.y[0],
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
                             diverged=bool(res.diverged[0]), T=float(sim.T), dt=float(dt),
-                            tol=sim.tol, wall=res.wall)
+                            tol=sim.tol, wall=res.wall, name=scenario.name)
