@@ -13,17 +13,28 @@ import numpy as np  # noqa: E402
 from .outfiles import save_figure  # noqa: E402
 
 
+#: agents whose outputs are drawn in one axes
+MAX_AGENTS_DRAWN = 40
+
+
 def _outputs_axes(ax_y, ax_e, res, title: str, label_y_axis_time: bool = True):
     t, y = res.t, res.y
-    for i in range(y.shape[1]):
+    N = y.shape[1]
+    # at most MAX_AGENTS_DRAWN agents, evenly spread (a line per agent of a large network
+    # is neither readable nor affordable), a legend only for a few lines
+    shown = np.unique(np.linspace(0, N - 1, min(N, MAX_AGENTS_DRAWN)).round().astype(int))
+    for i in shown:
         for k in range(y.shape[2]):
             lbl = f"agent {i + 1} ({res.model.types[i]})" + (f", y{k + 1}" if y.shape[2] > 1 else "")
             ax_y.plot(t, y[:, i, k], lw=1.2, label=lbl)
+    if len(shown) < N:
+        title += f" ({len(shown)} of {N} agents drawn)"
     ax_y.set_title(title)
     if label_y_axis_time:     # not where the time axis is shared with ax_e below it
         ax_y.set_xlabel("t" if res.model.time == "continuous" else "step")
     ax_y.set_ylabel("outputs $y_i$")
-    ax_y.legend(fontsize=7, ncol=2)
+    if len(shown) * y.shape[2] <= 12:
+        ax_y.legend(fontsize=7, ncol=2)
     ax_y.grid(alpha=0.3)
     e = np.where(res.sync_error > 0, res.sync_error, np.nan)
     ax_e.semilogy(t, e, lw=1.2, label=title)

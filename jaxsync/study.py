@@ -164,6 +164,32 @@ def open_store(path: Path, fingerprint: str) -> sqlite3.Connection:
     return con
 
 
+def default_batch(N: int) -> int:
+    """Samples per compiled batch when none is given: about 20,000 agents, at most 256."""
+    return max(1, min(256, 20000 // N))
+
+
+#: edges per agent assumed by the memory estimate (the families' mean in-degree is below)
+_EDGES_PER_AGENT = 8
+
+
+def _check_memory(scenario: Scenario, d: Design, N: int, bs: int) -> None:
+    """Refuse, before the first batch, a size whose batch does not fit in memory."""
+    from .sim.memory import check_fits, estimate
+    st = scenario.study
+    dt = 1.0 if scenario.discrete else st.dt
+    tau_max = max(st.delay_scale) * scenario.tau_bar
+    slots = int(math.ceil(tau_max / dt - 1e-9)) + 3
+    order = max(d.agents[t].order for t in st.agent_types)
+    est = estimate(bs, N, order, d.target.n, d.target.p, slots, _EDGES_PER_AGENT * N,
+                   st.points or 201, record_y=False, dtype=st.dtype,
+                   discrete=scenario.discrete)
+    smaller = f"a smaller --batch-size (now {bs}), " if bs > 1 else ""
+    check_fits(est, f"{scenario.source}: a batch of {bs} sample{'s' if bs > 1 else ''} of "
+               f"N = {N} agents", f"give {smaller}smaller sizes, or a larger dt or "
+               f"smaller delay_scale (the history ring holds {slots} steps per agent)")
+
+
 def done_keys(con: sqlite3.Connection) -> set:
     return {(f, int(N), float(s), int(k)) for f, N, s, k in
             con.execute("SELECT family, N, delay_scale, sample FROM samples")}
@@ -188,6 +214,8 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
                             f"default")
     out = check_out_dir(out, files=STUDY_FILES)
     d = design or design_scenario(scenario)
+    for N in st.sizes:
+        _check_memory(scenario, d, N, batch_size or st.batch_size or default_batch(N))
     with new_folder(out):
         lock = lock_store(out / "results.sqlite")
         try:
@@ -213,7 +241,7 @@ def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connec
     try:
         for N in st.sizes:
             group = [k for k in todo if k.N == N]
-            bs = batch_size or st.batch_size or max(1, min(256, 20000 // N))
+            bs = batch_size or st.batch_size or default_batch(N)
             for start in range(0, len(group), bs):
                 chunk = group[start:start + bs]
                 models, meta = [], []

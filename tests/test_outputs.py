@@ -159,16 +159,19 @@ def test_corrupt_or_truncated_store_is_refused(tmp_path, capsys, small_study):
         open_store(db, "f")
 
 
-def test_second_writer_is_refused_while_the_lock_is_held(tmp_path, small_study):
+def test_second_writer_is_refused_while_the_lock_is_held(tmp_path, capsys, small_study):
     out = tmp_path / "out"
     out.mkdir()
     s = load_scenario(small_study)
-    held = lock_store(out / "results.sqlite")
+    held = lock_store(out / "results.sqlite")      # as a first `jaxsync study` holds it
     try:
+        refused(capsys, ["study", small_study, "--out", out, "--quiet"],
+                "another jaxsync study process holds its lock")
         with pytest.raises(ScenarioError, match="another jaxsync study process holds its lock"):
             run_study(s, out, progress=False)
     finally:
         held.close()
+    assert listing(out) == {"results.sqlite"} and (out / "results.sqlite").stat().st_size == 0
     with pytest.raises(ScenarioError, match="batch size -3 is not a whole number >= 1"):
         run_study(s, tmp_path / "other", batch_size=-3, progress=False)
     assert not (tmp_path / "other").exists()
@@ -243,3 +246,34 @@ def test_outputs_plot_is_titled_and_has_one_time_label(tmp_path, short_case1, mo
     title = top.get_title()
     assert title.startswith("paper-case-1: N = 3, continuous time, delays up to 0.3"), title
     assert top.get_xlabel() == "" and bottom.get_xlabel() == "t"
+
+
+# ----------------------------------------------------------------------------- memory
+
+def test_simulation_that_does_not_fit_is_refused_before_work(tmp_path, capsys, short_case1,
+                                                             monkeypatch):
+    import jaxsync.sim.api as api
+    from jaxsync.sim.memory import BASE_BYTES
+    calls = []
+    monkeypatch.setattr(api, "assemble", lambda *a, **k: calls.append(1))
+    monkeypatch.setenv("JAXSYNC_MEMORY_LIMIT", str(BASE_BYTES / 2))
+    refused(capsys, ["simulate", short_case1, "--out", tmp_path / "o"], "needs about",
+            "is available", "record fewer output points")
+    assert not calls and not (tmp_path / "o").exists()
+
+
+def test_study_size_that_does_not_fit_is_refused_at_once(tmp_path, capsys, small_study,
+                                                         monkeypatch):
+    f = tmp_path / "huge.toml"
+    f.write_text(small_study.read_text().replace("sizes = [4]", "sizes = [10000000]"))
+    monkeypatch.setenv("JAXSYNC_MEMORY_LIMIT", "16e9")
+    msg = refused(capsys, ["study", f, "--out", tmp_path / "o"], "N = 10000000 agents",
+                  "history ring")
+    assert not (tmp_path / "o").exists(), msg
+    # the estimate grows with the batch: the default batch of N = 500 (40 samples) is
+    # refused under a limit that one sample fits in
+    from jaxsync.sim.memory import BASE_BYTES
+    f.write_text(small_study.read_text().replace("sizes = [4]", "sizes = [500]"))
+    monkeypatch.setenv("JAXSYNC_MEMORY_LIMIT", str(BASE_BYTES + 20e6))
+    refused(capsys, ["study", f, "--out", tmp_path / "o"], "a smaller --batch-size (now 40)")
+    assert not (tmp_path / "o").exists()

@@ -150,6 +150,27 @@ def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
     return None
 
 
+def memory_estimate(scenario: Scenario, d: Design, dt: float, points: int, dtype: str):
+    """:class:`~jaxsync.sim.memory.MemoryEstimate` of simulating ``scenario``'s network."""
+    from .memory import estimate
+    net = scenario.network
+    orders = [d.agents[t].order for t in net.agents]
+    slots = int(math.ceil(float(np.max(net.delays)) / dt - 1e-9)) + 3
+    return estimate(1, net.N, sum(orders) / len(orders), d.target.n, d.target.p, slots,
+                    len(net.edges), points, record_y=True, dtype=dtype,
+                    discrete=scenario.discrete)
+
+
+def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: str) -> None:
+    """Refuse, before anything is allocated, a simulation that does not fit in memory."""
+    from .memory import check_fits
+    net = scenario.network
+    est = memory_estimate(scenario, d, dt, points, dtype)
+    check_fits(est, f"{scenario.source}: simulating N = {net.N} agents with {points} output "
+               f"points", "record fewer output points ([simulation] points), simulate fewer "
+               "agents, or use dtype = \"float32\"")
+
+
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
              points: int | None = None, progress: bool = False) -> SimulationResult:
     """Design (unless given) and simulate ``scenario``'s [network] over [simulation]."""
@@ -163,13 +184,15 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     d = design or design_scenario(scenario)
     for msg in certificate_warnings(d, net.delays, uncertified=design is not None):
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
-    model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)
     dt = 1.0 if scenario.discrete else sim.dt
+    n_points = points or sim.points or 1001
+    _check_memory(scenario, d, dt, n_points, dtype or sim.dtype)
+    model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)
     msg = step_warning(d, model, dt)
     if msg:
         warnings.warn(msg, UserWarning, stacklevel=2)
     res: BatchResult = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol,
-                                 points=points or sim.points or 1001,
+                                 points=n_points,
                                  dtype=dtype or sim.dtype, progress=progress)
     return SimulationResult(model=model, design=d, t=res.t, y=res.y[0],
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
