@@ -608,7 +608,11 @@ def generate(family: str, N: int, rng: Any, weights: Any = (1.0, 1.0),
         raise ScenarioError(f"graph family '{family}' takes no parameter "
                             f"{', '.join(unknown)}; its parameters are: {takes}")
     lo, hi = _weights(weights)
-    rng = np.random.default_rng(rng)
+    try:
+        rng = np.random.default_rng(rng)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"rng = {rng!r} is neither a numpy Generator nor a seed; give "
+                            f"np.random.default_rng(seed) or an integer seed >= 0") from None
     j, i = _BUILDERS[family](N, rng, **params)
     j = np.asarray(j, np.int64)
     i = np.asarray(i, np.int64)

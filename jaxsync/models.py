@@ -387,6 +387,9 @@ def as_target(model: Any, *, time: str | None = None) -> Target:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario or study TOML file (ARCHITECTURE.md section 2)."""
+    if not isinstance(path, (str, Path)) or str(path) == "":
+        raise ScenarioError(f"load_scenario: {path!r} is not a file path; give the path of "
+                            f"a scenario .toml file")
     path = Path(path)
     src = path.name
     try:
@@ -414,6 +417,9 @@ def load_scenario(path: str | Path) -> Scenario:
 def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -> Scenario:
     """Validate a parsed scenario (the same checks as :func:`load_scenario`)."""
     src = source
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"{src}: the scenario is a {type(data).__name__}, not a table; "
+                            f"give a dict (e.g. tomllib.load of a scenario file)")
     _check_keys(src, "top level", data, _TOP_KEYS)
     for key in ("time", "tau_bar", "target", "agents"):
         if key not in data:

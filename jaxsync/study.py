@@ -338,7 +338,12 @@ def export_csv(out: str | Path) -> Path:
     if not db.exists():
         raise ScenarioError(f"{db} does not exist; run the study first")
     con = sqlite3.connect(db)
-    cur = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample")
+    try:
+        cur = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample")
+    except sqlite3.DatabaseError as exc:
+        con.close()
+        raise ScenarioError(f"{db} is not an intact jaxsync results database ({exc}); "
+                            f"rerun the study into another --out folder") from None
     def write(tmp: Path) -> None:
         with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)

@@ -105,6 +105,11 @@ def test_public_functions_refuse_wrong_types_with_one_line(case1):
          "A has complex entries"),
         (lambda: jaxsync.design_precompensator(AGENTS["a2"], (AT, BT, np.eye(3))),
          "has 1 outputs but the target has 3"),
+        (lambda: jaxsync.scenario_from_dict(None), "is a NoneType, not a table"),
+        (lambda: jaxsync.load_scenario(None), "None is not a file path"),
+        (lambda: jaxsync.generate("ring", 5, "seed"), "rng = 'seed' is neither"),
+        (lambda: jaxsync.simulate(s, points=0), "points = 0 is not an integer >= 2"),
+        (lambda: jaxsync.simulate(s, design="d"), "design is a str"),
     ]
     for fn, needle in cases:
         with pytest.raises(JaxsyncError) as exc:

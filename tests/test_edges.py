@@ -13,7 +13,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxsync import ScenarioError, as_system, load_scenario, scenario_from_dict
-from jaxsync.models import MAX_ENTRY
 
 BASE = """
 name = "t"
@@ -101,6 +100,7 @@ def test_entries_beyond_the_numerics_scale_are_refused_with_that_reason(tmp_path
                         "[agents.a2]\nA = [[0, 1e300, 0], [0, 0, 1], [0, 0, 0]]")
     msg = refused(text, tmp_path, "[agents.a2]", "magnitude 1e+300", "rescale the model")
     assert "right-invertible" not in msg
+    from jaxsync.models import MAX_ENTRY
     # the bound itself: squares of entries at the bound still fit in double precision
     assert math.isfinite(MAX_ENTRY ** 2)
 

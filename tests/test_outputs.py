@@ -15,7 +15,7 @@ import jaxsync
 import jaxsync.plots
 from jaxsync import ScenarioError, load_scenario
 from jaxsync.cli import main
-from jaxsync.study import SCHEMA, lock_store, open_store, run_study
+from jaxsync.study import SCHEMA, run_study
 
 SCEN = resources.files("jaxsync") / "scenarios"
 
@@ -155,6 +155,7 @@ def test_corrupt_or_truncated_store_is_refused(tmp_path, capsys, small_study):
     con.close()
     raw = db.read_bytes()
     db.write_bytes(raw[:len(raw) // 2])
+    from jaxsync.study import open_store
     with pytest.raises(ScenarioError, match="not an intact jaxsync results database"):
         open_store(db, "f")
 
@@ -163,6 +164,7 @@ def test_second_writer_is_refused_while_the_lock_is_held(tmp_path, capsys, small
     out = tmp_path / "out"
     out.mkdir()
     s = load_scenario(small_study)
+    from jaxsync.study import lock_store
     held = lock_store(out / "results.sqlite")      # as a first `jaxsync study` holds it
     try:
         refused(capsys, ["study", small_study, "--out", out, "--quiet"],
@@ -277,3 +279,10 @@ def test_study_size_that_does_not_fit_is_refused_at_once(tmp_path, capsys, small
     monkeypatch.setenv("JAXSYNC_MEMORY_LIMIT", str(BASE_BYTES + 20e6))
     refused(capsys, ["study", f, "--out", tmp_path / "o"], "a smaller --batch-size (now 40)")
     assert not (tmp_path / "o").exists()
+
+
+def test_export_of_a_corrupt_store_is_refused(tmp_path):
+    (tmp_path / "results.sqlite").write_bytes(b"garbage" * 100)
+    with pytest.raises(ScenarioError, match="not an intact jaxsync results database"):
+        jaxsync.export_csv(tmp_path)
+    assert listing(tmp_path) == {"results.sqlite"}

@@ -178,6 +178,13 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     if scenario.network is None or scenario.simulation is None:
         raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; simulate "
                             f"needs a scenario file (a [study] file goes to 'jaxsync study')")
+    if design is not None and not isinstance(design, Design):
+        raise ScenarioError(f"simulate: design is a {type(design).__name__}; give "
+                            f"jaxsync.design(scenario) or leave it out")
+    if points is not None and (isinstance(points, bool) or not isinstance(points, int)
+                               or points < 2):
+        raise ScenarioError(f"simulate: points = {points!r} is not an integer >= 2; give "
+                            f"the number of output points or leave it out")
     net, sim = scenario.network, scenario.simulation
     from ..graphs import check_spanning_tree
     check_spanning_tree(net.edges, net.N, name=f"{scenario.source}: [network]")
