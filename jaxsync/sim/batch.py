@@ -312,6 +312,14 @@ def check_run(packed: Packed, T: float, dt: float | None, tol: float, points: in
     return h, n_steps
 
 
+def _put_outputs(y: np.ndarray, k0: int, block: np.ndarray, packed: Packed) -> None:
+    """Outputs ``block`` (S_padded, k, slots, p), in slot order, into ``y[:, k0:k0 + k]``
+    in each sample's own agent order (padded agents stay NaN)."""
+    k = block.shape[1]
+    for s, (n, order) in enumerate(zip(packed.n_agents, packed.order)):
+        y[s, k0:k0 + k, :n] = block[s][:, order]
+
+
 def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
               chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
@@ -342,7 +350,14 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     p = params["C"].shape[0]
     e0 = carry[5]
     y0 = jax.vmap(lambda x: outputs(layout, params, x))(carry[0]["x"])
-    es, ys = [np.asarray(e0)[:, None]], [np.asarray(y0)[:, None]] if record_y else []
+    es = [np.asarray(e0)[:, None]]
+    # y is written chunk by chunk into its final array, in each sample's agent order (no
+    # list of chunks, no concatenated copy: the host holds the outputs once)
+    y = None
+    if record_y:
+        y0 = np.asarray(y0)
+        y = np.full((S, K + 1, max(packed.n_agents), p), np.nan, y0.dtype)
+        _put_outputs(y, 0, y0[:, None], packed)
     wall = 0.0
     done = 0
     for c in range(n_chunks):
@@ -353,7 +368,7 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec[0]))
         if record_y:
-            ys.append(np.asarray(rec[1]))
+            _put_outputs(y, 1 + done, np.asarray(rec[1]), packed)
         done += per
         if progress:
             rate = S * layout.n_agents * min(done, K) * stride / max(wall, 1e-9)
@@ -369,13 +384,6 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     t_sync = np.where(last_bad < K, (last_bad + 1) * stride * h, np.nan)
     t_sync = np.where(e0 == 0, 0.0, t_sync)
     t_sync = np.where(div, np.nan, t_sync)
-    y = None
-    if record_y:
-        yall = np.concatenate(ys, axis=1)[:S]
-        Nmax = max(packed.n_agents)
-        y = np.full((S, K + 1, Nmax, p), np.nan, yall.dtype)
-        for k in range(S):
-            y[k, :, :packed.n_agents[k]] = yall[k][:, packed.order[k]]
     t = np.arange(K + 1) * stride * h
     return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div,
                        sync_error_initial=e[:, 0], sync_error_final=e[:, -1],

@@ -10,8 +10,9 @@ E edges, a history ring of L slots, K + 1 output points):
   the state ``4 f (sum n_i + 2 n N)``;
 * the packed batch tables (delay look-up, Hermite and arrival weights, edge list):
   ``TABLE_BYTES_PER_AGENT N + 16 E`` and its device copy;
-* the recorded outputs y: the device chunk, the host list of chunks, their concatenation
-  and the reordered array: ``4 f (K + 1) N p`` (``record_y``), the sync error ``3 8 (K+1)``;
+* the recorded outputs y: the host array they are written into chunk by chunk, and at most
+  as much again for the device chunk and its host copy: ``2 f (K + 1) N p``
+  (``record_y``), the sync error ``3 8 (K + 1)``;
 * the Python model of the network (per agent an initial-state array and its entries in
   the scenario): ``PY_BYTES_PER_AGENT N``;
 * the interpreter with NumPy, SciPy, JAX and the compiled programs: ``BASE_BYTES``.
@@ -79,7 +80,7 @@ def estimate(S: int, N: int, state_per_agent: float, n: int, p: int, ring_slots:
         state=S * N * 6 * per_state,
         ring=S * N * 2 * f * ring_slots * width,
         tables=S * (TABLE_BYTES_PER_AGENT * N + 2 * 16 * n_edges),
-        outputs=(4 * f * points * N * p if record_y else 0) * S + 3 * 8 * points * S,
+        outputs=(2 * f * points * N * p if record_y else 0) * S + 3 * 8 * points * S,
         python=S * PY_BYTES_PER_AGENT * N)
 
 
