@@ -12,15 +12,14 @@ import os
 import sys
 import warnings
 
-from . import __version__
 from .errors import JaxsyncError
-from .outfiles import check_out_dir, check_out_file, write_text
 from .sim.kernel import cores    # no JAX import: the device count is set before JAX starts
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from .design.scenario_design import design, format_report
     from .models import load_scenario
+    from .outfiles import check_out_file, write_text
 
     out = check_out_file(args.json, "--json") if args.json is not None else None
     scenario = load_scenario(args.file)
@@ -42,15 +41,17 @@ def _print_warnings(caught) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import load_scenario
+    from .outfiles import check_out_dir
     from .sim.api import result_files, simulate
 
-    check_out_dir(args.out, files=result_files(not args.no_plot))
+    plot = not (args.no_plot or args.no_traces)
+    check_out_dir(args.out, files=result_files(plot))
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = simulate(scenario, progress=not args.quiet)
+        res = simulate(scenario, progress=not args.quiet, traces=not args.no_traces)
     _print_warnings(caught)
-    files = res.save(args.out, plot=not args.no_plot)
+    files = res.save(args.out, plot=plot)
     r = res.result_json()
     print(f"{scenario.name}: N = {r['N']}, sync error {r['sync_error_initial']:.3g} -> "
           f"{r['sync_error_final'] if r['sync_error_final'] is not None else float('nan'):.3g}"
@@ -61,6 +62,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .models import load_scenario
+    from .outfiles import check_out_dir
     from .tune import run_tuning
 
     check_out_dir(args.out, files=("tuning.json",))
@@ -81,6 +83,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .outfiles import check_out_dir
     from .reproduce import reproduce
 
     check_out_dir(args.out, files=("report.md", "paper_cases.png"))
@@ -94,6 +97,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from .models import load_scenario
+    from .outfiles import check_out_dir
     from .study import STUDY_FILES, export_csv, run_study
 
     if args.batch_size is not None and args.batch_size < 1:
@@ -122,6 +126,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     parser = argparse.ArgumentParser(
         prog="jaxsync",
         description="Scale-free output synchronization with unknown non-uniform input delays.")
@@ -136,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="scenario TOML file with [network] and [simulation]")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
     p.add_argument("--no-plot", action="store_true", help="skip outputs.png")
+    p.add_argument("--no-traces", action="store_true",
+                   help="do not record the outputs y (a large network): trajectories.npz "
+                        "holds t and sync_error only, no outputs.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")

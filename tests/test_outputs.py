@@ -260,7 +260,7 @@ def test_simulation_that_does_not_fit_is_refused_before_work(tmp_path, capsys, s
     monkeypatch.setattr(api, "assemble", lambda *a, **k: calls.append(1))
     monkeypatch.setenv("JAXSYNC_MEMORY_LIMIT", str(BASE_BYTES / 2))
     refused(capsys, ["simulate", short_case1, "--out", tmp_path / "o"], "needs about",
-            "is available", "record fewer output points")
+            "is available", "record fewer output points", "--no-traces")
     assert not calls and not (tmp_path / "o").exists()
 
 
@@ -286,3 +286,15 @@ def test_export_of_a_corrupt_store_is_refused(tmp_path):
     with pytest.raises(ScenarioError, match="not an intact jaxsync results database"):
         jaxsync.export_csv(tmp_path)
     assert listing(tmp_path) == {"results.sqlite"}
+
+
+def test_no_traces_records_the_sync_error_only(tmp_path, capsys, short_case1):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["simulate", str(short_case1), "--out", str(a), "--quiet", "--no-plot"]) == 0
+    assert main(["simulate", str(short_case1), "--out", str(b), "--quiet", "--no-traces"]) == 0
+    capsys.readouterr()
+    with np.load(a / "trajectories.npz") as full, np.load(b / "trajectories.npz") as short:
+        assert set(full.files) == {"t", "y", "sync_error"}
+        assert set(short.files) == {"t", "sync_error"}
+        np.testing.assert_allclose(short["sync_error"], full["sync_error"], rtol=1e-12)
+    assert listing(b) == {"result.json", "trajectories.npz", "model.json"}

@@ -34,7 +34,7 @@ class SimulationResult:
     model: NetworkModel
     design: Design
     t: np.ndarray              # (K,)
-    y: np.ndarray              # (K, N, p)
+    y: np.ndarray | None       # (K, N, p); None when simulated without traces
     sync_error: np.ndarray     # (K,)
     t_sync: float              # NaN when never
     diverged: bool
@@ -77,13 +77,18 @@ class SimulationResult:
     def save(self, out: str | Path, plot: bool = True) -> list[Path]:
         """Write the four contract files into ``out`` (created if needed): all under
         temporary names first, renamed into place once every one is written, so a failure
-        leaves the folder as it was (and no folder where there was none)."""
+        leaves the folder as it was (and no folder where there was none). Without traces
+        (``y`` None) trajectories.npz holds t and sync_error only, and there is no plot."""
+        plot = plot and self.y is not None
         out = check_out_dir(out, files=result_files(plot))
         files = [out / name for name in result_files(plot)]
         with new_folder(out), staged(files) as tmp:
             tmp[0].write_text(json.dumps(self.result_json(), indent=2, allow_nan=False) + "\n")
             with open(tmp[1], "wb") as fh:
-                np.savez_compressed(fh, t=self.t, y=self.y, sync_error=self.sync_error)
+                arrays = {"t": self.t, "sync_error": self.sync_error}
+                if self.y is not None:
+                    arrays["y"] = self.y
+                np.savez_compressed(fh, **arrays)
             with open(tmp[2], "w") as fh:
                 self.model.write_json(fh)
             if plot:
@@ -150,30 +155,35 @@ def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
     return None
 
 
-def memory_estimate(scenario: Scenario, d: Design, dt: float, points: int, dtype: str):
+def memory_estimate(scenario: Scenario, d: Design, dt: float, points: int, dtype: str,
+                    traces: bool = True):
     """:class:`~jaxsync.sim.memory.MemoryEstimate` of simulating ``scenario``'s network."""
     from .memory import estimate
     net = scenario.network
     orders = [d.agents[t].order for t in net.agents]
     slots = int(math.ceil(float(np.max(net.delays)) / dt - 1e-9)) + 3
     return estimate(1, net.N, sum(orders) / len(orders), d.target.n, d.target.p, slots,
-                    len(net.edges), points, record_y=True, dtype=dtype,
+                    len(net.edges), points, record_y=traces, dtype=dtype,
                     discrete=scenario.discrete)
 
 
-def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: str) -> None:
+def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: str,
+                  traces: bool) -> None:
     """Refuse, before anything is allocated, a simulation that does not fit in memory."""
     from .memory import check_fits
     net = scenario.network
-    est = memory_estimate(scenario, d, dt, points, dtype)
+    est = memory_estimate(scenario, d, dt, points, dtype, traces)
+    no_traces = "skip the outputs' traces (--no-traces), " if traces else ""
     check_fits(est, f"{scenario.source}: simulating N = {net.N} agents with {points} output "
-               f"points", "record fewer output points ([simulation] points), simulate fewer "
-               "agents, or use dtype = \"float32\"")
+               f"points", f"record fewer output points ([simulation] points), {no_traces}"
+               "simulate fewer agents, or use dtype = \"float32\"")
 
 
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
-             points: int | None = None, progress: bool = False) -> SimulationResult:
-    """Design (unless given) and simulate ``scenario``'s [network] over [simulation]."""
+             points: int | None = None, progress: bool = False,
+             traces: bool = True) -> SimulationResult:
+    """Design (unless given) and simulate ``scenario``'s [network] over [simulation];
+    ``traces=False`` records only the sync error, not the outputs y (``y`` is then None)."""
     check_scenario(scenario, "simulate")
     if scenario.network is None or scenario.simulation is None:
         raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; simulate "
@@ -193,15 +203,16 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
     dt = 1.0 if scenario.discrete else sim.dt
     n_points = points or sim.points or 1001
-    _check_memory(scenario, d, dt, n_points, dtype or sim.dtype)
+    _check_memory(scenario, d, dt, n_points, dtype or sim.dtype, traces)
     model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)
     msg = step_warning(d, model, dt)
     if msg:
         warnings.warn(msg, UserWarning, stacklevel=2)
     res: BatchResult = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol,
-                                 points=n_points,
+                                 points=n_points, record_y=traces,
                                  dtype=dtype or sim.dtype, progress=progress)
-    return SimulationResult(model=model, design=d, t=res.t, y=res.y[0],
+    return SimulationResult(model=model, design=d, t=res.t,
+                            y=res.y[0] if traces else None,
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
                             diverged=bool(res.diverged[0]), T=float(sim.T), dt=float(dt),
                             tol=sim.tol, wall=res.wall, name=scenario.name)
