@@ -12,7 +12,6 @@ import os
 import sys
 import time
 import warnings
-from pathlib import Path
 
 from .errors import JaxsyncError
 from .sim.kernel import cores    # no JAX import: the device count is set before JAX starts
@@ -21,7 +20,9 @@ from .sim.kernel import cores    # no JAX import: the device count is set before
 def _cmd_design(args: argparse.Namespace) -> int:
     from .design.scenario_design import design, format_report
     from .models import load_scenario
+    from .outfiles import check_out_file, write_text
 
+    out = check_out_file(args.json, "--json") if args.json is not None else None
     scenario = load_scenario(args.file)
     status = _StatusLine()
     with warnings.catch_warnings(record=True) as caught:
@@ -30,12 +31,8 @@ def _cmd_design(args: argparse.Namespace) -> int:
     status.close()
     print(format_report(d))
     _print_warnings(caught)
-    if args.json:
-        out = Path(args.json)
-        if out.parent and not out.parent.exists():
-            raise JaxsyncError(f"--json {out}: folder {out.parent} does not exist; create it "
-                               f"first")
-        out.write_text(json.dumps(d.to_json(), indent=2, allow_nan=False) + "\n")
+    if out is not None:
+        write_text(out, json.dumps(d.to_json(), indent=2, allow_nan=False) + "\n")
         print(f"wrote {out}")
     return 0
 
@@ -74,28 +71,31 @@ def _print_warnings(caught) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .sim.api import simulate
+    from .outfiles import check_out_dir
+    from .sim.api import result_files, simulate
 
+    plot = not (args.no_plot or args.no_traces)
+    check_out_dir(args.out, files=result_files(plot))
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = simulate(scenario, progress=not args.quiet)
+        res = simulate(scenario, progress=not args.quiet, traces=not args.no_traces)
     _print_warnings(caught)
-    files = res.save(args.out, plot=not args.no_plot)
+    files = res.save(args.out, plot=plot)
     r = res.result_json()
-    status = "DIVERGED" if r["diverged"] else ("converged" if r["converged"] else
-                                               "not converged within T")
     print(f"{scenario.name}: N = {r['N']}, sync error {r['sync_error_initial']:.3g} -> "
           f"{r['sync_error_final'] if r['sync_error_final'] is not None else float('nan'):.3g}"
-          f", t_sync = {r['t_sync']}, {status}")
+          f", t_sync = {r['t_sync']}, {res.outcome}")
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .models import load_scenario
+    from .outfiles import check_out_dir
     from .tune import run_tuning
 
+    check_out_dir(args.out, files=("tuning.json",))
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -113,8 +113,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .outfiles import check_out_dir
     from .reproduce import reproduce
 
+    check_out_dir(args.out, files=("report.md", "paper_cases.png"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         report = reproduce(args.out, progress=not args.quiet)
@@ -125,9 +127,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from .models import load_scenario
+    from .outfiles import check_out_dir
     from .shards import parse_shard
+    from .study import STUDY_FILES
 
+    if args.batch_size is not None and args.batch_size < 1:
+        raise JaxsyncError(f"--batch-size {args.batch_size}: give a whole number >= 1 (the "
+                           f"samples per compiled batch), or leave it out for the default")
     shard = parse_shard(args.shard) if args.shard is not None else None
+    check_out_dir(args.out, files=STUDY_FILES)
     scenario = load_scenario(args.file)
     from .study import export_csv, run_study
     with warnings.catch_warnings(record=True) as caught:
@@ -170,9 +178,11 @@ def _cmd_merge(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     parser = argparse.ArgumentParser(
         prog="jaxsync",
         description="Scale-free output synchronization with unknown non-uniform input delays.")
+    parser.add_argument("--version", action="version", version=f"jaxsync {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("design", help="check the agents, build precompensators, design and "
                                       "certify the protocol")
@@ -183,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="scenario TOML file with [network] and [simulation]")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
     p.add_argument("--no-plot", action="store_true", help="skip outputs.png")
+    p.add_argument("--no-traces", action="store_true",
+                   help="do not record the outputs y (a large network): trajectories.npz "
+                        "holds t and sync_error only, no outputs.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")

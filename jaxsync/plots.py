@@ -10,17 +10,31 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .outfiles import save_figure  # noqa: E402
 
-def _outputs_axes(ax_y, ax_e, res, title: str):
+
+#: agents whose outputs are drawn in one axes
+MAX_AGENTS_DRAWN = 40
+
+
+def _outputs_axes(ax_y, ax_e, res, title: str, label_y_axis_time: bool = True):
     t, y = res.t, res.y
-    for i in range(y.shape[1]):
+    N = y.shape[1]
+    # at most MAX_AGENTS_DRAWN agents, evenly spread (a line per agent of a large network
+    # is neither readable nor affordable), a legend only for a few lines
+    shown = np.unique(np.linspace(0, N - 1, min(N, MAX_AGENTS_DRAWN)).round().astype(int))
+    for i in shown:
         for k in range(y.shape[2]):
             lbl = f"agent {i + 1} ({res.model.types[i]})" + (f", y{k + 1}" if y.shape[2] > 1 else "")
             ax_y.plot(t, y[:, i, k], lw=1.2, label=lbl)
+    if len(shown) < N:
+        title += f" ({len(shown)} of {N} agents drawn)"
     ax_y.set_title(title)
-    ax_y.set_xlabel("t" if res.model.time == "continuous" else "step")
+    if label_y_axis_time:     # not where the time axis is shared with ax_e below it
+        ax_y.set_xlabel("t" if res.model.time == "continuous" else "step")
     ax_y.set_ylabel("outputs $y_i$")
-    ax_y.legend(fontsize=7, ncol=2)
+    if len(shown) * y.shape[2] <= 12:
+        ax_y.legend(fontsize=7, ncol=2)
     ax_y.grid(alpha=0.3)
     e = np.where(res.sync_error > 0, res.sync_error, np.nan)
     ax_e.semilogy(t, e, lw=1.2, label=title)
@@ -32,11 +46,19 @@ def _outputs_axes(ax_y, ax_e, res, title: str):
 
 
 def plot_outputs(res, path: str | Path) -> Path:
-    """Outputs of all agents over time and the sync error on a log scale."""
+    """Outputs of all agents over time and the sync error on a log scale, titled with the
+    scenario, its size, time, largest delay and outcome."""
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    _outputs_axes(a, b, res, f"N = {res.model.N}")
+    m = res.model
+    unit = "" if m.time == "continuous" else " steps"
+    outcome = res.outcome.split(" (")[0]
+    if outcome == "converged":
+        outcome = f"t_sync = {res.t_sync:.4g}"
+    title = (f"{res.name}: N = {m.N}, {m.time} time, delays up to "
+             f"{float(np.max(m.delays)):g}{unit}; {outcome}")
+    _outputs_axes(a, b, res, title, label_y_axis_time=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return Path(path)
 
@@ -49,7 +71,7 @@ def plot_cases(results: dict, path: str | Path) -> Path:
         _outputs_axes(ax, axes[-1], res, name)
     axes[-1].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return Path(path)
 
@@ -87,7 +109,7 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
         axes[0][0].set_ylabel("sync error / initial (median, IQR)")
         fig.tight_layout()
         files.append(out / "sync_error.png")
-        fig.savefig(files[-1], dpi=110)
+        save_figure(fig, files[-1], dpi=110)
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for fam in families:
@@ -108,7 +130,7 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(out / "t_sync_vs_N.png")
-    fig.savefig(files[-1], dpi=110)
+    save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for fam in families:
@@ -125,7 +147,7 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(out / "success_vs_delay.png")
-    fig.savefig(files[-1], dpi=110)
+    save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for fam in families:
@@ -138,6 +160,6 @@ def plot_study(con, summary: dict, out: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     files.append(out / "t_sync_hist.png")
-    fig.savefig(files[-1], dpi=110)
+    save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     return files

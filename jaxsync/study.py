@@ -11,6 +11,7 @@ computed twice (the primary key forbids duplicates).
 from __future__ import annotations
 
 import csv
+import fcntl
 import hashlib
 import json
 import math
@@ -25,7 +26,8 @@ import numpy as np
 from .design.scenario_design import Design, design as design_scenario
 from .errors import ScenarioError
 from .graphs import FAMILIES, generate
-from .models import Scenario, StudySpec
+from .models import Scenario, StudySpec, check_scenario
+from .outfiles import check_out_dir, new_folder, write_atomic, write_text
 from .shards import shard_keys, study_meta
 from .sim.batch import run_batch
 from .sim.network import assemble, pack
@@ -120,18 +122,73 @@ class Progress:
             print(file=sys.stderr)
 
 
+#: the files a study writes into its folder besides the plots
+STUDY_FILES = ("results.sqlite", "summary.json")
+
+
+def lock_store(path: Path):
+    """An exclusive ``flock`` on the results file, held while this process writes it, so
+    two studies never compute and insert the same rows; refused (one line) when another
+    process holds it. Returns the open file that holds the lock (close it to release)."""
+    fh = open(path, "ab")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise ScenarioError(f"{path}: another jaxsync study process holds its lock (it is "
+                            f"writing this folder); wait for it to finish, or use another "
+                            f"--out") from None
+    return fh
+
+
 def open_store(path: Path, fingerprint: str) -> sqlite3.Connection:
+    """The results database (created if new), checked to be an intact store of this study."""
     con = sqlite3.connect(path)
-    con.executescript(SCHEMA)
-    row = con.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
-    if row is None:
-        con.execute("INSERT INTO meta VALUES ('fingerprint', ?)", (fingerprint,))
-        con.commit()
-    elif row[0] != fingerprint:
+    try:
+        ok = con.execute("PRAGMA quick_check").fetchone()
+        if ok is None or ok[0] != "ok":
+            raise sqlite3.DatabaseError(ok[0] if ok else "no answer to quick_check")
+        con.executescript(SCHEMA)
+        row = con.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
+        if row is None:
+            con.execute("INSERT INTO meta VALUES ('fingerprint', ?)", (fingerprint,))
+            con.commit()
+    except sqlite3.DatabaseError as exc:
+        con.close()
+        raise ScenarioError(f"{path} is not an intact jaxsync results database ({exc}); "
+                            f"move it away (its finished rows may be recoverable with "
+                            f"sqlite3 .recover) or use another --out folder") from None
+    if row is not None and row[0] != fingerprint:
         con.close()
         raise ScenarioError(f"{path} holds results of a different study (the study file "
                             f"changed); use another --out folder or delete it")
     return con
+
+
+def default_batch(N: int) -> int:
+    """Samples per compiled batch when none is given: about 20,000 agents, at most 256."""
+    return max(1, min(256, 20000 // N))
+
+
+#: edges per agent assumed by the memory estimate (the families' mean in-degree is below)
+_EDGES_PER_AGENT = 8
+
+
+def _check_memory(scenario: Scenario, d: Design, N: int, bs: int) -> None:
+    """Refuse, before the first batch, a size whose batch does not fit in memory."""
+    from .sim.memory import check_fits, estimate
+    st = scenario.study
+    dt = 1.0 if scenario.discrete else st.dt
+    tau_max = max(st.delay_scale) * scenario.tau_bar
+    slots = int(math.ceil(tau_max / dt - 1e-9)) + 3
+    order = max(d.agents[t].order for t in st.agent_types)
+    est = estimate(bs, N, order, d.target.n, d.target.p, slots, _EDGES_PER_AGENT * N,
+                   st.points or 201, record_y=False, dtype=st.dtype,
+                   discrete=scenario.discrete)
+    smaller = f"a smaller --batch-size (now {bs}), " if bs > 1 else ""
+    check_fits(est, f"{scenario.source}: a batch of {bs} sample{'s' if bs > 1 else ''} of "
+               f"N = {N} agents", f"give {smaller}smaller sizes, or a larger dt or "
+               f"smaller delay_scale (the history ring holds {slots} steps per agent)")
 
 
 def done_keys(con: sqlite3.Connection) -> set:
@@ -145,6 +202,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary.
     ``shard = (i, n)`` runs only shard i of n of the sample keys (:mod:`jaxsync.shards`);
     its summary covers that shard, and ``jaxsync merge`` joins the shards."""
+    check_scenario(scenario, "run_study")
     st = scenario.study
     if st is None:
         raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync study' needs "
@@ -153,15 +211,37 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     if bad:
         raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; use "
                             f"some of {', '.join(FAMILIES)}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(
+            batch_size, (int, np.integer)) or batch_size < 1):
+        raise ScenarioError(f"batch size {batch_size!r} is not a whole number >= 1; give "
+                            f"the samples per compiled batch, or leave it out for the "
+                            f"default")
+    out = check_out_dir(out, files=STUDY_FILES)
     d = design or design_scenario(scenario)
-    con = open_store(out / "results.sqlite", study_fingerprint(scenario))
-    if scenario.data is not None:
-        from . import __version__
-        with con:
-            con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
-                            study_meta(scenario, __version__).items())
+    for N in st.sizes:
+        _check_memory(scenario, d, N, batch_size or st.batch_size or default_batch(N))
+    with new_folder(out):
+        lock = lock_store(out / "results.sqlite")
+        try:
+            con = open_store(out / "results.sqlite", study_fingerprint(scenario))
+        except BaseException:
+            lock.close()
+            raise
+    try:
+        if scenario.data is not None:
+            from . import __version__
+            with con:
+                con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                                study_meta(scenario, __version__).items())
+        return _run_study(scenario, st, out, con, d, batch_size, progress, shard)
+    finally:
+        con.close()
+        lock.close()
+
+
+def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connection,
+               d: Design, batch_size: int | None, progress: bool,
+               shard: tuple[int, int] | None) -> dict:
     keys = shard_keys(all_keys(st), shard)
     have = done_keys(con)
     todo = [k for k in keys if (k.family, k.N, k.delay_scale, k.sample) not in have]
@@ -171,7 +251,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     try:
         for N in st.sizes:
             group = [k for k in todo if k.N == N]
-            bs = batch_size or st.batch_size or max(1, min(256, 20000 // N))
+            bs = batch_size or st.batch_size or default_batch(N)
             for start in range(0, len(group), bs):
                 chunk = group[start:start + bs]
                 models, meta = [], []
@@ -208,9 +288,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
                 bar.update(len(chunk))
     finally:
         bar.close()
-    summary = write_summary(con, scenario, out, design=d)
-    con.close()
-    return summary
+    return write_summary(con, scenario, out, design=d)
 
 
 def write_summary(con: sqlite3.Connection, scenario: Scenario, out: Path, *,
@@ -218,7 +296,7 @@ def write_summary(con: sqlite3.Connection, scenario: Scenario, out: Path, *,
     """``summary.json`` (and the plots) of the rows in ``con``, written into ``out``."""
     d = design or design_scenario(scenario)
     summary = summarise(con, scenario, d)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     if plots:
         from .plots import plot_study
         plot_study(con, summary, out)
@@ -278,14 +356,22 @@ def export_csv(out: str | Path) -> Path:
     if not db.exists():
         raise ScenarioError(f"{db} does not exist; run the study first")
     con = sqlite3.connect(db)
-    cur = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample")
-    path = out / "samples.csv"
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow([c[0] for c in cur.description])
-        w.writerows(cur)
-    con.close()
-    return path
+    try:
+        cur = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample")
+    except sqlite3.DatabaseError as exc:
+        con.close()
+        raise ScenarioError(f"{db} is not an intact jaxsync results database ({exc}); "
+                            f"rerun the study into another --out folder") from None
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow([c[0] for c in cur.description])
+            w.writerows(cur)
+
+    try:
+        return write_atomic(out / "samples.csv", write)
+    finally:
+        con.close()
 
 
 def load_traces(con: sqlite3.Connection):

@@ -18,7 +18,8 @@ import numpy as np
 from ..design.certificate import distinct
 from ..design.scenario_design import Design, design as design_scenario
 from ..errors import ScenarioError
-from ..models import Scenario
+from ..models import Scenario, check_scenario
+from ..outfiles import check_out_dir, new_folder, staged
 from .batch import BatchResult, run_batch
 from .network import NetworkModel, assemble, pack
 
@@ -34,7 +35,8 @@ class SimulationResult:
     model: NetworkModel
     design: Design
     t: np.ndarray              # (K,)
-    y: np.ndarray              # (K, N, p); NaN from the first output after a divergence
+    y: np.ndarray | None       # (K, N, p), NaN from the first output after a divergence;
+                               # None when simulated without traces
     sync_error: np.ndarray     # (K,)
     t_sync: float              # NaN when never
     diverged: bool
@@ -43,10 +45,25 @@ class SimulationResult:
     tol: float
     wall: float
     t_diverged: float = math.nan   # first output time after the divergence (NaN: none)
+    name: str = "scenario"
 
     @property
     def converged(self) -> bool:
         return bool(np.isfinite(self.t_sync)) and not self.diverged
+
+    @property
+    def outcome(self) -> str:
+        """One phrase for the command line and the plot: diverged, converged (with t_sync),
+        or below tol only at the last output point: then no later point confirms that the
+        error stays there."""
+        if self.diverged:
+            return "DIVERGED"
+        if not self.converged:
+            return "not converged within T"
+        if self.t_sync >= self.t[-1]:
+            return (f"below tol only at the last output point t = {self.t_sync:g} (not "
+                    f"confirmed: no later point; simulate longer)")
+        return "converged"
 
     def result_json(self) -> dict:
         e0, e1 = float(self.sync_error[0]), float(self.sync_error[-1])
@@ -63,24 +80,41 @@ class SimulationResult:
                 "tau_bar": self.design.tau_bar}
 
     def save(self, out: str | Path, plot: bool = True) -> list[Path]:
-        """Write the four contract files into ``out`` (created if needed)."""
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        files = [out / "result.json", out / "trajectories.npz", out / "model.json"]
-        files[0].write_text(json.dumps(self.result_json(), indent=2, allow_nan=False) + "\n")
-        np.savez_compressed(files[1], t=self.t, y=self.y, sync_error=self.sync_error)
-        files[2].write_text(json.dumps(self.model.to_json()) + "\n")
-        if plot:
-            from ..plots import plot_outputs
-            files.append(plot_outputs(self, out / "outputs.png"))
+        """Write the four contract files into ``out`` (created if needed): all under
+        temporary names first, renamed into place once every one is written, so a failure
+        leaves the folder as it was (and no folder where there was none). Without traces
+        (``y`` None) trajectories.npz holds t and sync_error only, and there is no plot."""
+        plot = plot and self.y is not None
+        out = check_out_dir(out, files=result_files(plot))
+        files = [out / name for name in result_files(plot)]
+        with new_folder(out), staged(files) as tmp:
+            tmp[0].write_text(json.dumps(self.result_json(), indent=2, allow_nan=False) + "\n")
+            with open(tmp[1], "wb") as fh:
+                arrays = {"t": self.t, "sync_error": self.sync_error}
+                if self.y is not None:
+                    arrays["y"] = self.y
+                np.savez_compressed(fh, **arrays)
+            with open(tmp[2], "w") as fh:
+                self.model.write_json(fh)
+            if plot:
+                from ..plots import plot_outputs
+                plot_outputs(self, tmp[3])
         return files
 
 
-def certificate_warnings(d: Design, delays: np.ndarray) -> list[str]:
-    """Why a simulation request is outside the certificate (empty if inside)."""
+def result_files(plot: bool = True) -> tuple[str, ...]:
+    """The files :meth:`SimulationResult.save` writes (ARCHITECTURE.md section 2)."""
+    return ("result.json", "trajectories.npz", "model.json") + (("outputs.png",) if plot
+                                                                 else ())
+
+
+def certificate_warnings(d: Design, delays: np.ndarray, uncertified: bool = True) -> list[str]:
+    """Why a simulation request is outside the certificate (empty if inside);
+    ``uncertified=False`` leaves out the design's own lack of a certificate (for a design
+    made in the same call, which has already warned about it)."""
     msgs = []
     pr = d.protocol
-    if not pr.certified:
+    if not pr.certified and uncertified:
         msgs.append("the design is not certified: " + "; ".join(pr.reasons))
     if np.max(delays) > d.tau_bar:
         big, bound = distinct(float(np.max(delays)), float(d.tau_bar))
@@ -126,27 +160,65 @@ def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
     return None
 
 
+def memory_estimate(scenario: Scenario, d: Design, dt: float, points: int, dtype: str,
+                    traces: bool = True):
+    """:class:`~jaxsync.sim.memory.MemoryEstimate` of simulating ``scenario``'s network."""
+    from .memory import estimate
+    net = scenario.network
+    orders = [d.agents[t].order for t in net.agents]
+    slots = int(math.ceil(float(np.max(net.delays)) / dt - 1e-9)) + 3
+    return estimate(1, net.N, sum(orders) / len(orders), d.target.n, d.target.p, slots,
+                    len(net.edges), points, record_y=traces, dtype=dtype,
+                    discrete=scenario.discrete)
+
+
+def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: str,
+                  traces: bool) -> None:
+    """Refuse, before anything is allocated, a simulation that does not fit in memory."""
+    from .memory import check_fits
+    net = scenario.network
+    est = memory_estimate(scenario, d, dt, points, dtype, traces)
+    no_traces = "skip the outputs' traces (--no-traces), " if traces else ""
+    check_fits(est, f"{scenario.source}: simulating N = {net.N} agents with {points} output "
+               f"points", f"record fewer output points ([simulation] points), {no_traces}"
+               "simulate fewer agents, or use dtype = \"float32\"")
+
+
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
-             points: int | None = None, progress: bool = False) -> SimulationResult:
-    """Design (unless given) and simulate ``scenario``'s [network] over [simulation]."""
+             points: int | None = None, progress: bool = False,
+             traces: bool = True) -> SimulationResult:
+    """Design (unless given) and simulate ``scenario``'s [network] over [simulation];
+    ``traces=False`` records only the sync error, not the outputs y (``y`` is then None)."""
+    check_scenario(scenario, "simulate")
     if scenario.network is None or scenario.simulation is None:
         raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; simulate "
                             f"needs a scenario file (a [study] file goes to 'jaxsync study')")
+    if design is not None and not isinstance(design, Design):
+        raise ScenarioError(f"simulate: design is a {type(design).__name__}; give "
+                            f"jaxsync.design(scenario) or leave it out")
+    if points is not None and (isinstance(points, bool) or not isinstance(points, int)
+                               or points < 2):
+        raise ScenarioError(f"simulate: points = {points!r} is not an integer >= 2; give "
+                            f"the number of output points or leave it out")
     net, sim = scenario.network, scenario.simulation
     from ..graphs import check_spanning_tree
     check_spanning_tree(net.edges, net.N, name=f"{scenario.source}: [network]")
     d = design or design_scenario(scenario)
-    for msg in certificate_warnings(d, net.delays):
+    for msg in certificate_warnings(d, net.delays, uncertified=design is not None):
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
-    model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)
     dt = 1.0 if scenario.discrete else sim.dt
+    n_points = points or sim.points or 1001
+    _check_memory(scenario, d, dt, n_points, dtype or sim.dtype, traces)
+    model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)
     msg = step_warning(d, model, dt)
     if msg:
         warnings.warn(msg, UserWarning, stacklevel=2)
     res: BatchResult = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol,
-                                 points=points or sim.points or 1001,
+                                 points=n_points, record_y=traces,
                                  dtype=dtype or sim.dtype, progress=progress)
-    return SimulationResult(model=model, design=d, t=res.t, y=res.y[0],
+    return SimulationResult(model=model, design=d, t=res.t,
+                            y=res.y[0] if traces else None,
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
                             diverged=bool(res.diverged[0]), T=float(sim.T), dt=float(dt),
-                            tol=sim.tol, wall=res.wall, t_diverged=float(res.t_diverged[0]))
+                            tol=sim.tol, wall=res.wall, t_diverged=float(res.t_diverged[0]),
+                            name=scenario.name)

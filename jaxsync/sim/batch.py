@@ -210,6 +210,9 @@ def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bo
     """Device arrays ``(params, batch, carry)`` for :func:`advance` (the batch padded to a
     multiple of the device count and sharded over the devices)."""
     layout = packed.layout
+    if dtype not in DTYPES:
+        from ..errors import ScenarioError
+        raise ScenarioError(f"dtype = {dtype!r} is not supported; use 'float64' or 'float32'")
     fdt = jnp.float64 if dtype == "float64" else jnp.float32
     S = len(packed.n_agents)
     n_dev = n_devices(S, shard)
@@ -268,7 +271,57 @@ def _kernel_target(packed: Packed, kernel_mode: str | None) -> str | None:
     return kernel.build(packed.params, required=(m == "c"))
 
 
-def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
+DTYPES = ("float64", "float32")
+
+
+def check_run(packed: Packed, T: float, dt: float | None, tol: float, points: int,
+              dtype: str, chunk_outputs: int) -> tuple[float, int]:
+    """Validate a :func:`run_batch` request before anything is compiled; return the step h
+    and the number of steps. The delay tables of ``packed`` are for its own step, so any
+    other ``dt`` is refused (it would silently simulate other delays); T must be a whole
+    number of steps (the scan runs whole steps)."""
+    from ..errors import ScenarioError
+    from ..models import whole_steps
+    from .network import _positive
+    if not isinstance(packed, Packed):
+        raise ScenarioError(f"run_batch: got {type(packed).__name__}; give pack([...], dt)")
+    discrete = packed.layout.time == "discrete"
+    T = _positive("run_batch: T", T)
+    if dt is not None:
+        dt = _positive("run_batch: dt", dt)
+    if discrete:
+        h = 1.0
+    else:
+        h = packed.dt if dt is None else dt
+        if h is None:
+            raise ScenarioError("run_batch: the batch does not record its step; give dt")
+        if packed.dt is not None and abs(h - packed.dt) > 1e-12 * packed.dt:
+            raise ScenarioError(f"run_batch: dt = {h:g} but the batch was packed for dt = "
+                                f"{packed.dt:g} (its delay tables are in those steps); "
+                                f"pack it again with pack(models, {h:g}) or leave dt out")
+    n_steps = whole_steps(T, h)
+    if n_steps is None:
+        raise ScenarioError(f"run_batch: T = {T:g} is not a whole number of steps "
+                            f"{h:g} (T / dt = {T / h:.6g}); give T a multiple of the step")
+    _positive("run_batch: tol", tol)
+    for name, v, lo in (("points", points, 2), ("chunk_outputs", chunk_outputs, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ScenarioError(f"run_batch: {name} = {v!r} is not an integer >= {lo}")
+    if dtype not in DTYPES:
+        raise ScenarioError(f"run_batch: dtype = {dtype!r} is not supported; use "
+                            f"'float64' or 'float32'")
+    return h, n_steps
+
+
+def _put_outputs(y: np.ndarray, k0: int, block: np.ndarray, packed: Packed) -> None:
+    """Outputs ``block`` (S_padded, k, slots, p), in slot order, into ``y[:, k0:k0 + k]``
+    in each sample's own agent order (padded agents stay NaN)."""
+    k = block.shape[1]
+    for s, (n, order) in enumerate(zip(packed.n_agents, packed.order)):
+        y[s, k0:k0 + k, :n] = block[s][:, order]
+
+
+def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
               chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
               label: str = "simulate", kernel_mode: str | None = None,
@@ -280,14 +333,11 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     ``jax`` never, ``c`` always (an error where it cannot be built). ``kernel_threads``
     (default: ``$JAXSYNC_THREADS``, else the CPU cores over the devices the batch is
     sharded on): the threads each kernel call uses, over samples, or over one sample's
-    agents where there are fewer samples than threads (kernel.plan)."""
+    agents where there are fewer samples than threads (kernel.plan). ``dt`` defaults to
+    the step ``packed`` was packed for; another one is refused."""
+    h, n_steps = check_run(packed, T, dt, tol, points, dtype, chunk_outputs)
     layout = packed.layout
     S = len(packed.n_agents)
-    discrete = layout.time == "discrete"
-    h = 1.0 if discrete else float(dt)
-    n_steps = int(round(T / h))
-    if n_steps < 1:
-        raise ValueError("T must be at least one step")
     stride = divisor_stride(n_steps, points)
     K = n_steps // stride                       # outputs after t = 0
     per = max(d for d in range(1, min(K, max(1, chunk_outputs)) + 1) if K % d == 0)
@@ -301,7 +351,14 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     p = params["C"].shape[0]
     e0 = carry[5]
     y0 = jax.vmap(lambda x: outputs(layout, params, x))(carry[0]["x"])
-    es, ys = [np.asarray(e0)[:, None]], [np.asarray(y0)[:, None]] if record_y else []
+    es = [np.asarray(e0)[:, None]]
+    # y is written chunk by chunk into its final array, in each sample's agent order (no
+    # list of chunks, no concatenated copy: the host holds the outputs once)
+    y = None
+    if record_y:
+        y0 = np.asarray(y0)
+        y = np.full((S, K + 1, max(packed.n_agents), p), np.nan, y0.dtype)
+        _put_outputs(y, 0, y0[:, None], packed)
     wall = 0.0
     done = 0
     for c in range(n_chunks):
@@ -312,7 +369,7 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec[0]))
         if record_y:
-            ys.append(np.asarray(rec[1]))
+            _put_outputs(y, 1 + done, np.asarray(rec[1]), packed)
         done += per
         if progress:
             rate = S * layout.n_agents * min(done, K) * stride / max(wall, 1e-9)
@@ -334,13 +391,7 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     # that nothing recomputed from y can look synchronised
     dead = np.isnan(e)
     t_div = np.where(dead.any(axis=1), t[np.argmax(dead, axis=1)], np.nan)
-    y = None
-    if record_y:
-        yall = np.concatenate(ys, axis=1)[:S]
-        Nmax = max(packed.n_agents)
-        y = np.full((S, K + 1, Nmax, p), np.nan, yall.dtype)
-        for k in range(S):
-            y[k, :, :packed.n_agents[k]] = yall[k][:, packed.order[k]]
+    if y is not None:
         y[dead] = np.nan
     return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div, t_diverged=t_div,
                        sync_error_initial=e[:, 0], sync_error_final=e[:, -1],
