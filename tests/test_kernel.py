@@ -37,7 +37,12 @@ def _random_models(s, d, sizes, seed=0):
         parent = [rng.integers(0, i) for i in range(1, N)]
         edges = [[p, i, rng.uniform(0.5, 1.5)] for i, p in zip(range(1, N), parent)]
         edges += [[int(rng.integers(N)), int(rng.integers(N)), 1.0] for _ in range(N)]
-        edges = np.array([e for e in edges if e[0] != e[1]])
+        # no self loops and each (j, i) once, as assemble requires (the loader's rules)
+        kept = {}
+        for e in edges:
+            if e[0] != e[1]:
+                kept.setdefault((int(e[0]), int(e[1])), e)
+        edges = np.array(list(kept.values()))
         tau = rng.uniform(0, 0.6, N)
         tau[:4] = [0.0, 0.003, 0.3, 0.6][:min(4, N)]
         tau[4:6] = [0.0071, 0.01]
