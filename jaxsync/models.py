@@ -519,6 +519,9 @@ def _network(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: b
             raise _fail(src, where, f"is missing {k}", f"add {k} = [...]")
     types = _list(src, where, "agents", tbl["agents"])
     for k, t in enumerate(types):
+        if not isinstance(t, str):
+            raise _fail(src, where, f"agents[{k}] = {t!r} is not an agent type name",
+                        f"write the names of agent types in quotes, one of {', '.join(agents)}")
         if t not in agents:
             close = difflib.get_close_matches(str(t), list(agents), n=1)
             hint = f"did you mean '{close[0]}'?" if close else \
@@ -634,7 +637,7 @@ def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: boo
                         for s in _list(src, where, "delay_scale", scales))
     types = tuple(_list(src, where, "agent_types", tbl.get("agent_types", list(agents))))
     for t in types:
-        if t not in agents:
+        if not isinstance(t, str) or t not in agents:
             raise _fail(src, where, f"agent_types entry {t!r} is not a defined agent type",
                         f"define [agents.{t}] or use one of {', '.join(agents)}")
     weights = tbl.get("weights", [1.0, 1.0])

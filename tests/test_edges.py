@@ -187,3 +187,14 @@ def test_fuzz_scenario_dicts_load_or_raise_scenario_error(d):
                 flat = np.array(tbl[key], dtype=object).ravel()
                 assert all(isinstance(v, (int, float)) and not isinstance(v, bool)
                            for v in flat), tbl[key]
+
+
+def test_agent_type_that_is_not_a_name_is_refused(tmp_path):
+    """A list or a table where an agent type's name belongs (the fuzz test found
+    agents = [[...]], which escaped as TypeError: unhashable type) is one ScenarioError."""
+    from importlib import resources
+    text = resources.files("jaxsync").joinpath("scenarios/paper_case2.toml").read_text()
+    data = tomllib.loads(text)
+    data["network"]["agents"][1] = ["a1"]
+    with pytest.raises(ScenarioError, match=r"agents\[1\].*not an agent type name"):
+        scenario_from_dict(data, source="x.toml")
