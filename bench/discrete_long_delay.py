@@ -1,7 +1,7 @@
 """Discrete designs with long delay bounds: whole-process time of ``jaxsync design`` for
 tau_bar = 50, 100, 1000 on bench/discrete_long.toml, and the certificate of each design
 checked against the lifted companion matrices at a few delays (their spectral radius is
-the exact one; the certificate's is an upper bound within 1e-6 for large delays).
+the exact one; the certificate's is an upper bound within 1e-5 for large delays).
 
     python bench/discrete_long_delay.py [--taus 50 100 1000]
 

@@ -101,7 +101,7 @@ class TuneOptions:
     T_loss: float | None = None           # training horizon; default study.T / 2 (on the grid)
     floor: float = 1e-6                   # loss floor on e/e0
     floor_width: float = 1.0              # softness of the floor (natural-log units)
-    rho_box: tuple = (1e-2, 1e2)           # = the automatic design's search box
+    rho_box: tuple = (1e-2, 1e2)           # the tuner's box (the search's is wider)
     eps_box: tuple = (1e-8, 1e2)
     grid_rho: tuple | None = None         # default: see default_grid
     grid_eps: tuple | None = None

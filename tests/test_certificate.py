@@ -6,6 +6,7 @@ direct roots of characteristic polynomials, or simulation of the delayed system.
 """
 
 import functools
+import warnings
 import math
 
 import numpy as np
@@ -617,3 +618,38 @@ def test_long_delay_radius_and_worst_case_bound_the_lifted_ones():
         stable = [r < 1 for r in radii]
         expect = (stable.index(False) - 1) if False in stable else tau_bar
         assert delay_margin_discrete(A, K, tau_bar) == expect
+
+
+def test_clustered_roots_of_a_low_gain_double_integrator():
+    """A low-gain loop on a discrete double integrator has a pair of roots creeping to the
+    unit circle as the delay grows (radii 1 - 1.8e-6 .. 1 - 1e-8 at delays 415 to 418):
+    the margin is that of the lifted matrices exactly, and the radius at delay 230 is an
+    upper bound within 2e-5 of the lifted one."""
+    from jaxsync.design.protocol import feedback_gain, low_gain_riccati
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])
+    B = np.array([[0.0], [1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        P = low_gain_riccati(A, B, 1e-10, "discrete")
+    K = B @ feedback_gain(A, B, P, 0.1, "discrete")
+    lifted = {t: np.max(np.abs(np.linalg.eigvals(lifted_matrix(A, K, t))))
+              for t in (230, 417, 418, 419)}
+    assert lifted[418] < 1.0 <= lifted[419] and lifted[417] < 1.0
+    assert delay_margin_discrete(A, K, 425) == 418
+    got = spectral_radius_discrete(A, K, 230)
+    assert lifted[230] * (1 - 1e-12) <= got <= lifted[230] * (1 + 2e-5)
+
+
+def test_certify_accepts_the_tuners_boundary_point():
+    """The tuner's largest certified eps (eps_max, bisected on certifies_discrete) on a
+    discrete double integrator at tau_bar = 70 is certified by certify as well: the two use
+    one predicate, although the reported worst-case rate is an upper bound."""
+    from jaxsync import tune as tn
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])
+    B = np.array([[0.0], [1.0]])
+    em = tn.eps_max(A, B, 1.0, "discrete", 70, upper=1.0, lower=1e-12)
+    assert em is not None
+    K = B @ tn._gain(A, B, 1.0, em, "discrete")
+    c = certify(A, K, 70, "discrete")
+    assert c.certified and c.delay_margin >= 70
+    assert tn.certified(A, B, 1.0, em, "discrete", 70)

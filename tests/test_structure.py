@@ -194,3 +194,18 @@ def test_issue_agent_with_relative_degrees_2_1_is_right_invertible():
     assert st.right_invertible and st.normal_rank == 2
     assert st.infinite_zero_orders == (1, 2)
     assert st.invariant_zeros.size == 0
+
+
+def test_output_reading_an_unreachable_state_is_rank_deficient():
+    """y2 reads a state no input reaches: the transfer matrix's second row is zero (to
+    rounding after a change of coordinates), normal rank 1 < p = 2: refused as not
+    right-invertible, not scaled up into a spurious rank 2."""
+    A = np.diag([-1.0, -2.0, -3.0])
+    A[0, 1] = 1.0
+    B = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(0)
+    for trial in range(4):
+        T = np.linalg.qr(rng.standard_normal((3, 3)))[0] if trial else np.eye(3)
+        st = analyse(make_system(T.T @ A @ T, T.T @ B, C @ T))
+        assert st.normal_rank == 1 and not st.right_invertible

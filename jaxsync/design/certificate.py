@@ -405,18 +405,25 @@ def _newton_discrete(G, tau: int, z: complex, iters: int = 60) -> complex | None
     characteristic equation, z != 0); None if it does not converge."""
     n = G.shape[0] - 1
     e = (np.arange(n + 1)[:, None] - tau * np.arange(n + 1)[None, :]).astype(float)
+    best, best_f = None, math.inf
     for _ in range(iters):
         if z == 0 or not np.isfinite(z):
-            return None
+            break
         p = np.exp(e * np.log(z))                     # z^(a - tau b)
         f, df = np.sum(G * p), np.sum(G * e * p) / z
+        if abs(f) < best_f:
+            best, best_f = complex(z), abs(f)
+        elif abs(f) > 4.0 * best_f and best is not None:
+            break                                     # stagnating at rounding level
         if df == 0:
-            return None
+            break
         step = f / df
         z = z - step
-        if abs(step) <= 1e-15 * abs(z):
+        if abs(step) <= 1e-11 * abs(z):
             return complex(z)
-    return None
+    # the steps level off at rounding (about 1e-13 |z| here): the best iterate, whose
+    # modulus the callers verify with a fine count
+    return best if best is not None and best_f < 1e-6 * np.sum(np.abs(G)) else None
 
 
 class _DiscreteLoop:
@@ -543,11 +550,13 @@ class _DiscreteLoop:
         counts as outside."""
         if self.r == 0 or self._size(tau) <= _EIG_TEST:
             return self._eig_radius(tau) < r
-        out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES if fine else 0)
+        out = _roots_outside(self.G, self.r, tau, r)
         if out is None and self._size(tau) <= _EIG_FALLBACK:
             return self._eig_radius(tau) < r
         if out is None and fine:
-            return self._near_circle(tau, r) is True
+            out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES)
+            if out is None:
+                return self._near_circle(tau, r) is True
         return out == 0
 
     def worst(self, taus, rtol: float = DISCRETE_RESOLUTION) -> float:
@@ -560,11 +569,13 @@ class _DiscreteLoop:
         small = [t for t in taus if self.r == 0 or self._size(t) <= _EIG_RADIUS]
         large = [t for t in taus if t not in set(small)]
         best = max((self._eig_radius(t) for t in small), default=0.0)
+        skipped = 0.0            # bound on the radii of the delays found below best (1 + rtol)
         for tau in reversed(large):
             if best > 0.0 and self.inside(tau, best * (1.0 + rtol)):
+                skipped = max(skipped, best * (1.0 + rtol))
                 continue
             best = max(best, self.radius(tau, above=best, rtol=rtol))
-        return best * (1.0 + rtol) if large else best
+        return max(best, skipped)
 
 
 def spectral_radius_discrete(A, K, tau: int) -> float:
@@ -884,7 +895,10 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None,
     elif margin < tau_bar:
         reasons.append(f"delay margin {margin} steps is below tau_bar = {tau_bar} "
                        f"(delay {margin + 1} is unstable)")
-    if not rate < 1.0 - tol:
+    # the rate is an upper bound: where it does not clear 1 - tol, every delay is tested
+    # at that radius itself (the tuner's predicate, certifies_discrete)
+    elif not (rate < 1.0 - tol or all(loop.inside(t, 1.0 - tol, fine=True)
+                                      for t in range(tau_bar, -1, -1))):
         reasons.append(f"worst-case spectral radius {rate:.10g} over delays 0..{tau_bar} "
                        f"is not below 1 - {tol:.1e} (the certificate's resolution)")
     return Certificate(int(margin), rate, tau_bar, om, not reasons, tuple(reasons),

@@ -109,8 +109,9 @@ def normal_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
     rank G(s) equals the normal rank for all but finitely many s. G is evaluated at six
     fixed pseudo-random points of modulus 0.5 to 2 times max(1, spectral radius of A) (a
     similarity invariant, unlike ||A||), its rows and then its columns are scaled to unit
-    norm (which changes no rank, and evens out outputs of different relative degrees), and
-    a singular value counts when it exceeds ``_RANK_TOL`` times the largest. The result is
+    norm (which changes no rank, and evens out outputs of different relative degrees; one
+    at rounding level, 1e-12 of the largest, is set to zero instead), and a singular value
+    counts when it exceeds ``_RANK_TOL`` times the largest. The result is
     the largest rank over the points: a point near a pole or a zero can only lower the rank
     found there.
     """
@@ -129,8 +130,10 @@ def normal_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
         except np.linalg.LinAlgError:
             continue
         for axis in (1, 0):
+            # a row (column) at rounding level is zero, not scaled up to norm 1
             nrm = np.linalg.norm(G, axis=axis, keepdims=True)
-            G = G / np.where(nrm > 0, nrm, 1.0)
+            live = nrm > 1e-12 * max(float(nrm.max()), 1e-300)
+            G = np.where(live, G / np.where(live, nrm, 1.0), 0.0)
         sv = np.linalg.svd(G, compute_uv=False)
         if sv.size and sv[0] > 0:
             best = max(best, int(np.sum(sv > _RANK_TOL * sv[0])))
@@ -183,7 +186,7 @@ def ab08nd(A: np.ndarray, B: np.ndarray, C: np.ndarray):
             return res
     raise StructureError(
         f"the system structure could not be computed reliably: SLICOT AB08ND's normal rank "
-        f"disagrees with the rank {rank} of the system matrix at generic points on "
+        f"disagrees with the rank {rank} of the transfer matrix at generic points on "
         f"{2 + _ORTHO_TRIES} equivalent realizations; rescale the model (states of similar "
         f"size) or report the model")
 
