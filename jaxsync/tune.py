@@ -74,6 +74,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .design.blas import one_blas_thread, single_blas_thread
 from .design.certificate import (certify, delay_margin_continuous, delay_margin_discrete,
                                  omega_max)
 from .design.protocol import design_protocol, feedback_gain, low_gain_riccati
@@ -118,6 +119,7 @@ def _gain(A, B, rho, eps, time):
     return feedback_gain(A, B, P, rho, time)
 
 
+@single_blas_thread
 def margin(A, B, rho: float, eps: float, time: str, tau_limit: int | None = None):
     """Exact delay margin of the single-delay loop for (rho, eps) (MATH.md section 6):
     continuous: ``delay_margin_continuous(A, B K)``; discrete: ``delay_margin_discrete(A,
@@ -428,6 +430,7 @@ def _start(prob: TuningProblem):
     return float(rho), float(eps)
 
 
+@single_blas_thread
 def prob_auto(prob: TuningProblem):
     """(rho, eps) of the automatic design (design_protocol with rho = eps = None)."""
     if getattr(prob, "_auto", None) is None:
@@ -505,7 +508,8 @@ def evaluate(prob: TuningProblem, rho: float, eps: float, batch: Batch | None = 
            "converged_fraction": float(np.mean(np.isfinite(ts))),
            "t_sync": [float(v) if math.isfinite(v) else None for v in ts]}
     if full:
-        c = certify(prob.A, prob.B @ K, prob.tau_bar, prob.time)
+        with one_blas_thread():
+            c = certify(prob.A, prob.B @ K, prob.tau_bar, prob.time)
         mg = c.delay_margin
         out.update({"delay_margin": (mg if isinstance(mg, int) else float(mg))
                     if math.isfinite(mg) else None,

@@ -11,6 +11,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..models import LinearSystem, Scenario, Target
+from .blas import single_blas_thread
 from .precompensator import CompensatedAgent, design_precompensator
 from .structure import TargetStructure, analyse, check_target
 
@@ -62,9 +63,11 @@ def design_agents(agents: Mapping[str, LinearSystem], target: Target, time: str,
             for name, sys_ in agents.items()}
 
 
+@single_blas_thread
 def design(scenario: Scenario, *, protocol: bool = True) -> Design:
     """Design a scenario: precompensators for all agent types, then (by default) the
-    protocol gains and the exact delay certificate for ``scenario.tau_bar``."""
+    protocol gains and the exact delay certificate for ``scenario.tau_bar``, on one BLAS
+    thread (blas.py: the matrices are tiny)."""
     ts = check_target(scenario.target, scenario.time)
     agents = design_agents(scenario.agents, scenario.target, scenario.time, ts)
     proto = None

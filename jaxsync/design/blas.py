@@ -1,0 +1,39 @@
+"""One BLAS thread for the design's small dense linear algebra.
+
+The design's matrices are a few rows (a 3 x 3 CARE, Chebyshev-collocation eigenproblems
+of a few dozen rows): OpenBLAS's threads cost more to start and join than such a product
+or factorisation takes (``scipy.linalg.solve_continuous_are`` on the paper's 3 x 3 target:
+25 ms on 2 threads, 2.5 ms on one, 2-core machine). :func:`one_blas_thread` limits every
+loaded BLAS to one thread for the duration of a ``with`` block (or a decorated call) and
+restores the previous counts after it (threadpoolctl), so nothing outside the design work
+is affected.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from threadpoolctl import ThreadpoolController
+
+__all__ = ["one_blas_thread", "single_blas_thread"]
+
+
+@functools.cache
+def _controller() -> ThreadpoolController:
+    # The BLAS libraries loaded now (NumPy's, SciPy's, slycot's: all imported by the design
+    # modules); looking them up costs about 4 ms, so it is done once per process.
+    return ThreadpoolController()
+
+
+def one_blas_thread():
+    """Context manager: every BLAS library of this process on one thread inside it."""
+    return _controller().limit(limits=1, user_api="blas")
+
+
+def single_blas_thread(fn):
+    """Decorator: ``fn`` runs inside :func:`one_blas_thread`."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with one_blas_thread():
+            return fn(*args, **kwargs)
+    return wrapper
