@@ -18,13 +18,14 @@ from .sim.kernel import cores    # no JAX import: the device count is set before
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
-    from .design.scenario_design import design, format_report
+    from .design.cache import cached_design
+    from .design.scenario_design import format_report
     from .models import load_scenario
 
     scenario = load_scenario(args.file)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        d = design(scenario)
+        d = cached_design(scenario, use_cache=not args.no_cache)
     print(format_report(d))
     _print_warnings(caught)
     if args.json:
@@ -42,14 +43,23 @@ def _print_warnings(caught) -> None:
         print(f"warning: {w.message}", file=sys.stderr)
 
 
+def _compilation_cache(args: argparse.Namespace) -> None:
+    """JAX's persistent compilation cache in jaxsync's cache folder (cache.py), unless
+    ``--no-cache``; called once the input is checked, since it imports JAX."""
+    if not args.no_cache:
+        from .cache import enable_compilation_cache
+        enable_compilation_cache()
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .sim.api import simulate
 
     scenario = load_scenario(args.file)
+    _compilation_cache(args)
+    from .sim.api import simulate
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = simulate(scenario, progress=not args.quiet)
+        res = simulate(scenario, progress=not args.quiet, design_cache=not args.no_cache)
     _print_warnings(caught)
     files = res.save(args.out, plot=not args.no_plot)
     r = res.result_json()
@@ -64,9 +74,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .tune import run_tuning
 
     scenario = load_scenario(args.file)
+    _compilation_cache(args)
+    from .tune import run_tuning
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = run_tuning(scenario, args.out, progress=not args.quiet)
@@ -83,6 +94,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    _compilation_cache(args)
     from .reproduce import reproduce
 
     with warnings.catch_warnings(record=True) as caught:
@@ -95,14 +107,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .study import export_csv, run_study
 
     scenario = load_scenario(args.file)
+    _compilation_cache(args)
+    from .study import export_csv, run_study
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             summary = run_study(scenario, args.out, batch_size=args.batch_size,
-                                progress=not args.quiet)
+                                progress=not args.quiet, design_cache=not args.no_cache)
         except KeyboardInterrupt:
             print(f"error: interrupted; finished batches are saved in {args.out}/"
                   f"results.sqlite: rerun the same command to resume", file=sys.stderr)
@@ -123,16 +136,21 @@ def build_parser() -> argparse.ArgumentParser:
         prog="jaxsync",
         description="Scale-free output synchronization with unknown non-uniform input delays.")
     sub = parser.add_subparsers(dest="command", required=True)
+    no_cache = dict(action="store_true",
+                    help="neither read nor write jaxsync's caches of designs and compiled "
+                         "JAX programs ($JAXSYNC_CACHE, default ~/.cache/jaxsync)")
     p = sub.add_parser("design", help="check the agents, build precompensators, design and "
                                       "certify the protocol")
     p.add_argument("file", help="scenario or study TOML file")
     p.add_argument("--json", metavar="OUT", help="also write the design as JSON")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_design)
     p = sub.add_parser("simulate", help="simulate a scenario's network")
     p.add_argument("file", help="scenario TOML file with [network] and [simulation]")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
     p.add_argument("--no-plot", action="store_true", help="skip outputs.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")
     p.add_argument("file", help="study TOML file with a [study] table")
@@ -140,15 +158,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", choices=["csv"], help="also write samples.csv")
     p.add_argument("--batch-size", type=int, default=None, help="samples per compiled batch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_study)
     p = sub.add_parser("tune", help="tune eps and rho by gradient descent, staying certified")
     p.add_argument("file", help="TOML file with a [study] table (the sample distribution)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for tuning.json and plots")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_tune)
     p = sub.add_parser("reproduce", help="the paper's Case 1 and Case 2: figure and report")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_reproduce)
     return parser
 

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .design.scenario_design import Design, design as design_scenario
+from .design.cache import cached_design
+from .design.scenario_design import Design
 from .errors import ScenarioError
 from .graphs import FAMILIES, generate
 from .models import Scenario, StudySpec
@@ -139,8 +140,11 @@ def done_keys(con: sqlite3.Connection) -> set:
 
 
 def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = None,
-              progress: bool = True, design: Design | None = None) -> dict:
-    """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary."""
+              progress: bool = True, design: Design | None = None,
+              design_cache: bool = False) -> dict:
+    """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary.
+    The design is ``design``, else computed (read from the design cache, design/cache.py,
+    with ``design_cache``)."""
     st = scenario.study
     if st is None:
         raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync study' needs "
@@ -151,7 +155,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
                             f"some of {', '.join(FAMILIES)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    d = design or design_scenario(scenario)
+    d = design or cached_design(scenario, use_cache=design_cache)
     con = open_store(out / "results.sqlite", study_fingerprint(scenario))
     keys = all_keys(st)
     have = done_keys(con)

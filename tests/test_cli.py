@@ -38,6 +38,13 @@ def scenario(tmp_path: Path, agent: str, time="continuous", tau_bar="0.6", **tar
     return f
 
 
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path_factory, monkeypatch):
+    """The commands' caches (design, compiled programs) in a folder of the test session,
+    never the user's."""
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path_factory.getbasetemp() / "jaxsync-cache"))
+
+
 def run(*args):
     return subprocess.run([sys.executable, "-m", "jaxsync", *map(str, args)],
                           capture_output=True, text=True, timeout=120)
@@ -167,3 +174,51 @@ def test_cli_makes_one_cpu_device_per_core_unless_told():
                    code="import sys; from jaxsync.cli import main; sys.exit(main(['--help']))")
     assert bad.returncode == 2 and "JAXSYNC_CPU_DEVICES" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+NO_JAX = """
+import sys
+from jaxsync.cli import main
+rc = main(sys.argv[1:])
+assert not any(m == "jax" or m.startswith(("jax.", "jaxlib")) for m in sys.modules), \
+    sorted(m for m in sys.modules if m.startswith("jax"))
+sys.exit(rc)
+"""
+
+
+def test_design_and_refusals_never_import_jax(tmp_path):
+    """``design`` and every command refusing its input finish without importing JAX (a bad
+    scenario is refused before the simulator is loaded)."""
+    def run_no_jax(*args):
+        return subprocess.run([sys.executable, "-c", NO_JAX, *map(str, args)],
+                              capture_output=True, text=True, timeout=120)
+
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+        res = run_no_jax("design", f, "--no-cache")
+        assert res.returncode == 0, res.stderr
+        res = run_no_jax("design", f)          # fills the design cache
+        assert res.returncode == 0, res.stderr
+        res = run_no_jax("design", f)          # reads it
+        assert res.returncode == 0 and "certified: yes" in res.stdout, res.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("time = 'continuous'\n")
+    for cmd in ("simulate", "study", "tune"):
+        assert_refused(run_no_jax(cmd, bad, "--out", tmp_path / "o"), "tau_bar")
+    assert_refused(run_no_jax("simulate", tmp_path / "missing.toml", "--out", tmp_path / "o"),
+                   "file not found")
+
+
+def test_design_cache_gives_the_same_report_and_no_cache_skips_it(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("JAXSYNC_CACHE", str(cache))
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+        fresh = run("design", f, "--no-cache", "--json", tmp_path / "a.json")
+        assert fresh.returncode == 0, fresh.stderr
+        assert not (cache / "design").exists()
+        filled = run("design", f)
+        assert len(list((cache / "design").glob("*.pkl"))) == 1
+        hit = run("design", f, "--json", tmp_path / "b.json")
+    assert fresh.stdout.splitlines()[:-1] == filled.stdout.splitlines() == \
+        hit.stdout.splitlines()[:-1]       # the last line: "wrote ..."
+    assert json.loads((tmp_path / "a.json").read_text()) == \
+        json.loads((tmp_path / "b.json").read_text())

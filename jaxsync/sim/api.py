@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..design.scenario_design import Design, design as design_scenario
+from ..design.cache import cached_design
+from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario
 from .batch import BatchResult, run_batch
@@ -123,15 +124,17 @@ def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
 
 
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
-             points: int | None = None, progress: bool = False) -> SimulationResult:
-    """Design (unless given) and simulate ``scenario``'s [network] over [simulation]."""
+             points: int | None = None, progress: bool = False,
+             design_cache: bool = False) -> SimulationResult:
+    """Design (unless given; from the design cache, design/cache.py, with
+    ``design_cache``) and simulate ``scenario``'s [network] over [simulation]."""
     if scenario.network is None or scenario.simulation is None:
         raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; simulate "
                             f"needs a scenario file (a [study] file goes to 'jaxsync study')")
     net, sim = scenario.network, scenario.simulation
     from ..graphs import check_spanning_tree
     check_spanning_tree(net.edges, net.N, name=f"{scenario.source}: [network]")
-    d = design or design_scenario(scenario)
+    d = design or cached_design(scenario, use_cache=design_cache)
     for msg in certificate_warnings(d, net.delays):
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
     model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed)

@@ -12,8 +12,9 @@ sums (a loop over the receiver-sorted edge list with 8 columns per row), one loo
 the block's agents of its type and one protocol loop shared by the types, both in
 structure-of-arrays layout that the compiler vectorises, then the block's delayed inputs
 (vectorised: reused or gathered, ``delay_pass``). It is compiled
-once per model with the system's C++ compiler (``$CXX``, default ``g++``; cached under
-``$JAXSYNC_CACHE`` or ``~/.cache/jaxsync/kernels`` by a hash of the source, the flags, the
+once per model with the system's C++ compiler (``$CXX``, default ``g++``; cached in the
+``kernels`` folder of jaxsync's cache (cache.py: ``$JAXSYNC_CACHE/kernels``, default
+``~/.cache/jaxsync/kernels``) by a hash of the source, the flags, the
 CPU's feature flags and the JAX version).
 
 What it computes (every sample of a batch, steps n, n+1, ... from n >= 2): classical RK4 on
@@ -918,8 +919,8 @@ static ffi::Error run(Arrays<T>& a, int64_t n0, int64_t steps, T h, int64_t thre
 
 
 def _cache_dir() -> Path:
-    d = os.environ.get("JAXSYNC_CACHE")
-    return Path(d) if d else Path.home() / ".cache" / "jaxsync" / "kernels"
+    from ..cache import folder
+    return folder("kernels")
 
 
 def _cpu_tag() -> str:

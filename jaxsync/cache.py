@@ -1,0 +1,69 @@
+"""Where jaxsync keeps what it can reuse between processes, and how a file gets there.
+
+One folder, ``$JAXSYNC_CACHE`` (default ``~/.cache/jaxsync``), with one subfolder per kind:
+
+* ``kernels/``  the compiled CPU kernels (sim/kernel.py), by a hash of their source;
+* ``design/``   scenario designs (design/cache.py), by a hash of the design's inputs, the
+  jaxsync version and the design code;
+* ``xla/``      JAX's persistent compilation cache of the simulation programs
+  (:func:`enable_compilation_cache`).
+
+Deleting the folder (or any subfolder) is always safe: everything in it is rebuilt on
+demand. Files are written whole or not at all (:func:`write_atomic`), so processes that
+fill the same cache at once never leave a partial file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+KINDS = ("kernels", "design", "xla")
+
+
+def root() -> Path:
+    """The cache folder: ``$JAXSYNC_CACHE``, else ``~/.cache/jaxsync``."""
+    d = os.environ.get("JAXSYNC_CACHE", "").strip()
+    return Path(d).expanduser() if d else Path.home() / ".cache" / "jaxsync"
+
+
+def folder(kind: str) -> Path:
+    """The subfolder of one kind of cached file (not created here)."""
+    if kind not in KINDS:
+        raise ValueError(f"cache kind {kind!r}: use one of {', '.join(KINDS)}")
+    return root() / kind
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and
+    ``os.replace``: a reader sees the old file or the new one, never a part of either."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def enable_compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache in ``folder('xla')`` for this process
+    (every compiled program is stored, however small or quick to compile, so a second
+    process skips XLA's compilation of the simulation's scan programs). Returns the folder,
+    or None when it cannot be created (then nothing is cached)."""
+    import jax
+    d = folder("xla")
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(d))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return d
