@@ -45,8 +45,9 @@ class BatchResult:
     sync_error_initial: np.ndarray
     sync_error_final: np.ndarray
     n_agents: list
-    wall: float                   # seconds spent in simulation calls
+    wall: float                   # seconds spent stepping (the compiled chunks' calls)
     steps: int
+    compile: float = 0.0          # seconds spent tracing and compiling (or loading) them
 
 
 def _init_carry(layout: Layout, b, dtype):
@@ -220,13 +221,14 @@ def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bo
             a = a.astype(fdt)
         if pad:
             a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)], axis=0)
-        return jnp.asarray(a)
+        return jax.device_put(a)   # a plain copy (jnp.asarray compiles a conversion per shape)
 
-    params = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a), fdt), packed.params)
+    params = jax.tree_util.tree_map(lambda a: jax.device_put(np.asarray(a, fdt)),
+                                    packed.params)
     b = {k: (tuple(cast(x) for x in v) if isinstance(v, tuple) else cast(v))
          for k, v in packed.batch.items()}
     b["tol"] = cast(np.full(S, tol))
-    return (params,) + _shard(init_carry(layout, params, b), n_dev)
+    return (params,) + _shard(_init_carry_jit(layout, params, b), n_dev)
 
 
 def init_carry(layout: Layout, params, b):
@@ -245,6 +247,18 @@ def init_carry(layout: Layout, params, b):
     carry = (state, buf, jnp.zeros((), jnp.int32), jnp.zeros(Sp, jnp.int32),
              jnp.zeros(Sp, bool), e0, size0)
     return b, carry
+
+
+# init_carry as one compiled program: run op by op it traced and compiled some forty small
+# programs (about 0.8 s of a whole ``jaxsync simulate``); the persistent compilation cache
+# then keeps the one program between processes
+_init_carry_jit = jax.jit(init_carry, static_argnums=0)
+
+
+@partial(jax.jit, static_argnums=0)
+def _outputs0(layout: Layout, params, x):
+    """y of every sample at t = 0 (one compiled program, as _init_carry_jit)."""
+    return jax.vmap(lambda xs: outputs(layout, params, xs))(x)
 
 
 def advance(layout: Layout, stride: int, n_out: int, h: float, params, b, carry,
@@ -299,8 +313,17 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
             if target else (1, 1))
     p = params["C"].shape[0]
     e0 = carry[5]
-    y0 = jax.vmap(lambda x: outputs(layout, params, x))(carry[0]["x"])
+    y0 = _outputs0(layout, params, carry[0]["x"])
     es, ys = [np.asarray(e0)[:, None]], [np.asarray(y0)[:, None]] if record_y else []
+    # The chunk program is compiled (or found: in this process's jit cache, or JAX's
+    # persistent cache) before the first chunk, so the progress line's rate and ``wall``
+    # count the stepping only; the jitted call below then reuses this executable.
+    t0 = _time.perf_counter()
+    if progress:
+        print(f"\r{label}: compiling", end="", file=sys.stderr, flush=True)
+    _run_chunk.lower(layout, stride, per, record_y, h, params, b, carry, target, n_dev,
+                     plan).compile()
+    compile_s = _time.perf_counter() - t0
     wall = 0.0
     done = 0
     for c in range(n_chunks):
@@ -316,8 +339,8 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
         if progress:
             rate = S * layout.n_agents * min(done, K) * stride / max(wall, 1e-9)
             print(f"\r{label}: chunk {c + 1}/{n_chunks}, t = {min(done, K) * stride * h:.6g}"
-                  f" of {n_steps * h:.6g}, {rate:.3g} agent-steps/s", end="", file=sys.stderr,
-                  flush=True)
+                  f" of {n_steps * h:.6g}, {rate:.3g} agent-steps/s (compiled in "
+                  f"{compile_s:.2g} s)", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
     e = np.concatenate(es, axis=1)[:S]
@@ -337,4 +360,5 @@ def run_batch(packed: Packed, T: float, dt: float = 0.01, tol: float = 1e-3,
     t = np.arange(K + 1) * stride * h
     return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div,
                        sync_error_initial=e[:, 0], sync_error_final=e[:, -1],
-                       n_agents=list(packed.n_agents), wall=wall, steps=n_steps)
+                       n_agents=list(packed.n_agents), wall=wall, steps=n_steps,
+                       compile=compile_s)
