@@ -17,6 +17,7 @@ import math
 import sqlite3
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from .errors import ScenarioError
 from .graphs import FAMILIES, generate
 from .models import Scenario, StudySpec
 from .sim.batch import run_batch
-from .sim.network import assemble, pack
+from .sim.network import NetworkModel, assemble, pack
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS samples (
@@ -139,6 +140,79 @@ def done_keys(con: sqlite3.Connection) -> set:
             con.execute("SELECT family, N, delay_scale, sample FROM samples")}
 
 
+@dataclass(frozen=True)
+class DrawnSample:
+    """One sample's key, seed, assembled network and largest delay."""
+
+    key: SampleKey
+    seed: int
+    model: NetworkModel
+    max_delay: float
+
+
+def _draw_group(scenario: Scenario, d: Design, keys: list[SampleKey]) -> list[DrawnSample]:
+    out = []
+    for k in keys:
+        seed = sample_seed(scenario.study, k)
+        types, edges, delays, x0seed = draw_network(scenario, k, seed)
+        out.append(DrawnSample(k, seed, assemble(d, types, edges, delays, seed=x0seed),
+                               float(np.max(delays))))
+    return out
+
+
+#: agents per batch (samples x N) by default: large enough that a batch's kernel calls
+#: outweigh its fixed costs, small enough for the history buffers (tens of MB)
+BATCH_AGENTS = 50_000
+MAX_BATCH = 400
+
+
+def batch_plan(n: int, N: int, batch_size: int | None) -> tuple[int, int]:
+    """``(batches, size)`` for ``n`` samples of N agents: at most ``batch_size`` (default
+    BATCH_AGENTS // N, at most MAX_BATCH) samples per batch, split evenly, so every batch of
+    a size has the same number of samples (the last one padded): one compiled program."""
+    bs = batch_size or max(1, min(MAX_BATCH, BATCH_AGENTS // N))
+    batches = -(-n // bs)
+    return batches, -(-n // batches)
+
+
+def _run_group(con, st: StudySpec, drawn: list[DrawnSample], dt: float, points: int,
+               tau_max: float, batch_size: int | None, bar: "Progress") -> None:
+    """Simulate and store one size's samples, batch by batch. Every batch has the same
+    padded layout (type slots and edges rounded up from the largest of the whole group,
+    the same number of samples): nothing is compiled twice."""
+    models = [s.model for s in drawn]
+    slots = tuple(_round_up(max(1, max(sum(1 for t in m.types if t == name) for m in models)),
+                            8) for name in st.agent_types)
+    E = _round_up(max(len(m.edges) for m in models), 64)
+    n_b, size = batch_plan(len(drawn), drawn[0].key.N, batch_size)
+    for b0 in range(0, len(drawn), size):
+        chunk = drawn[b0:b0 + size]
+        batch = [s.model for s in chunk]
+        batch += [batch[-1]] * (size - len(batch))     # padding rows, not stored
+        pk = pack(batch, dt, tau_max=tau_max, type_slots=slots, n_edges=E,
+                  type_names=st.agent_types)
+        r = run_batch(pk, st.T, dt, tol=st.tol, points=points, record_y=False,
+                      dtype=st.dtype, progress=False)
+        rows, traces = [], []
+        for b, s in enumerate(chunk):
+            k = s.key
+            ts = r.t_sync[b]
+            conv = bool(np.isfinite(ts)) and not bool(r.diverged[b])
+            ef = r.sync_error_final[b]
+            rows.append((k.family, k.N, k.sample, s.seed, k.delay_scale, s.max_delay,
+                         float(r.sync_error_initial[b]),
+                         float(ef) if np.isfinite(ef) else None,
+                         float(ts) if conv else None, int(conv), int(r.diverged[b])))
+            traces.append((k.family, k.N, k.sample, k.delay_scale,
+                           r.sync_error[b].astype(np.float32).tobytes()))
+        with con:   # one transaction per batch: all rows of it or none
+            con.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?)", rows)
+            con.executemany("INSERT INTO traces VALUES (?,?,?,?,?)", traces)
+            con.execute("INSERT OR REPLACE INTO meta VALUES ('t_grid', ?)",
+                        (json.dumps(r.t.tolist()),))
+        bar.update(len(chunk))
+
+
 def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = None,
               progress: bool = True, design: Design | None = None,
               design_cache: bool = False) -> dict:
@@ -163,44 +237,19 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     bar = Progress(len(keys), len(keys) - len(todo), progress)
     dt = 1.0 if scenario.discrete else st.dt
     points = st.points or 201
+    tau_max = max(st.delay_scale) * scenario.tau_bar
+    groups = [g for g in ([k for k in todo if k.N == N] for N in st.sizes) if g]
     try:
-        for N in st.sizes:
-            group = [k for k in todo if k.N == N]
-            bs = batch_size or st.batch_size or max(1, min(256, 20000 // N))
-            for start in range(0, len(group), bs):
-                chunk = group[start:start + bs]
-                models, meta = [], []
-                for k in chunk:
-                    seed = sample_seed(st, k)
-                    types, edges, delays, x0seed = draw_network(scenario, k, seed)
-                    models.append(assemble(d, types, edges, delays, seed=x0seed))
-                    meta.append((k, seed, float(np.max(delays))))
-                # quantised layout: few distinct shapes, few compilations
-                slots = tuple(_round_up(max(1, max(sum(1 for t in m.types if t == name)
-                                                   for m in models)), 8)
-                              for name in st.agent_types)
-                E = _round_up(max(len(m.edges) for m in models), 64)
-                pk = pack(models, dt, tau_max=max(st.delay_scale) * scenario.tau_bar,
-                          type_slots=slots, n_edges=E, type_names=st.agent_types)
-                r = run_batch(pk, st.T, dt, tol=st.tol, points=points, record_y=False,
-                              dtype=st.dtype, progress=False)
-                rows, traces = [], []
-                for b, (k, seed, mx) in enumerate(meta):
-                    ts = r.t_sync[b]
-                    conv = bool(np.isfinite(ts)) and not bool(r.diverged[b])
-                    ef = r.sync_error_final[b]
-                    rows.append((k.family, k.N, k.sample, seed, k.delay_scale, mx,
-                                 float(r.sync_error_initial[b]),
-                                 float(ef) if np.isfinite(ef) else None,
-                                 float(ts) if conv else None, int(conv), int(r.diverged[b])))
-                    traces.append((k.family, k.N, k.sample, k.delay_scale,
-                                   r.sync_error[b].astype(np.float32).tobytes()))
-                with con:   # one transaction per batch: all rows of it or none
-                    con.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?)", rows)
-                    con.executemany("INSERT INTO traces VALUES (?,?,?,?,?)", traces)
-                    con.execute("INSERT OR REPLACE INTO meta VALUES ('t_grid', ?)",
-                                (json.dumps(r.t.tolist()),))
-                bar.update(len(chunk))
+        # The networks of the next size are drawn (graphs, delays, assembly) on a second
+        # thread while this size's batches run: the compiled kernel releases the GIL.
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            nxt = pool.submit(_draw_group, scenario, d, groups[0]) if groups else None
+            for gi, group in enumerate(groups):
+                drawn = nxt.result()
+                if gi + 1 < len(groups):
+                    nxt = pool.submit(_draw_group, scenario, d, groups[gi + 1])
+                _run_group(con, st, drawn, dt, points, tau_max,
+                           batch_size or st.batch_size, bar)
     finally:
         bar.close()
     summary = summarise(con, scenario, d)

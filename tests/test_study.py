@@ -142,3 +142,46 @@ def test_unknown_family_refused(tmp_path):
                         str(tmp_path / "x"), "--quiet"], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 2 and "starr" in r.stderr and "\n" not in r.stderr.strip()
+
+
+def test_batch_plan_splits_evenly():
+    from jaxsync.study import batch_plan
+    assert batch_plan(400, 500, None) == (4, 100)
+    assert batch_plan(400, 5, None) == (1, 400)
+    assert batch_plan(36, 9, 4) == (9, 4)
+    assert batch_plan(37, 9, 4) == (10, 4)
+    assert batch_plan(10, 9, 4) == (3, 4)          # 4 + 4 + 2, the last padded to 4
+    for n, N, bs in ((1200, 50, None), (7, 3, 5), (1, 100, None)):
+        b, size = batch_plan(n, N, bs)
+        assert b * size >= n > (b - 1) * size and size <= (bs or 400)
+
+
+def test_every_batch_of_a_size_is_one_compiled_program_and_batching_changes_nothing(
+        tmp_path, monkeypatch):
+    """All batches of one N share a padded layout and sample count: after a size's first
+    batch nothing is traced again; and the rows do not depend on how the samples were
+    batched (36 samples per size: 9 x 4, and 6 x 6 where 7 were allowed, not 5 x 7 + 1)."""
+    import jaxsync.study as study_mod
+    from jaxsync.sim import batch as sim_batch
+    f = small_study(tmp_path)
+    s = jaxsync.load_scenario(f)
+    calls = []
+    real = study_mod.run_batch
+
+    def counting(pk, *a, **kw):
+        before = sim_batch.TRACE_COUNT["chunk"]
+        r = real(pk, *a, **kw)
+        calls.append((max(pk.n_agents), sim_batch.TRACE_COUNT["chunk"] - before))
+        return r
+
+    monkeypatch.setattr(study_mod, "run_batch", counting)
+    for bs in (4, 7):
+        calls.clear()
+        run_study(s, tmp_path / f"by{bs}", progress=False, batch_size=bs)
+        assert len(calls) == 2 * (9 if bs == 4 else 6)
+        for N in s.study.sizes:
+            traced = [t for n, t in calls if n == N]
+            assert sum(traced[1:]) == 0, (bs, N, traced)
+    a, _ = table(tmp_path / "by4" / "results.sqlite")
+    b, _ = table(tmp_path / "by7" / "results.sqlite")
+    assert a == b and len(a) == 72
