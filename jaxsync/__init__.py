@@ -34,12 +34,15 @@ __all__ = [
 
 __version__ = "0.1.0"
 
-
-from .graphs import FAMILIES, as_edges, check_spanning_tree, generate, has_spanning_tree
+_GRAPHS = ("FAMILIES", "generate", "as_edges", "has_spanning_tree", "check_spanning_tree")
 
 
 def __getattr__(name):
-    # the JAX side is imported on first use, so the design commands start fast
+    # the JAX side and the graphs (scipy.sparse) are imported on first use, so the design
+    # commands start fast
+    if name in _GRAPHS:
+        from . import graphs
+        return getattr(graphs, name)
     if name in ("simulate", "SimulationResult"):
         from .sim import api
         return getattr(api, name)

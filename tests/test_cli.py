@@ -182,6 +182,7 @@ from jaxsync.cli import main
 rc = main(sys.argv[1:])
 assert not any(m == "jax" or m.startswith(("jax.", "jaxlib")) for m in sys.modules), \
     sorted(m for m in sys.modules if m.startswith("jax"))
+print("scipy.optimize imported:", "scipy.optimize" in sys.modules)
 sys.exit(rc)
 """
 
@@ -198,8 +199,9 @@ def test_design_and_refusals_never_import_jax(tmp_path):
         assert res.returncode == 0, res.stderr
         res = run_no_jax("design", f)          # fills the design cache
         assert res.returncode == 0, res.stderr
-        res = run_no_jax("design", f)          # reads it
+        res = run_no_jax("design", f)          # reads it: no search, so no scipy.optimize
         assert res.returncode == 0 and "certified: yes" in res.stdout, res.stderr
+        assert "scipy.optimize imported: False" in res.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text("time = 'continuous'\n")
     for cmd in ("simulate", "study", "tune"):

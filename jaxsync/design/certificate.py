@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.optimize import minimize_scalar
 
 __all__ = [
     "Certificate",
@@ -475,6 +474,8 @@ def decay_rate_continuous(A, K, tau_bar: float, n_grid: int = 41, n_cheb: int | 
 
 def _worst_case_continuous(A, K, tau_bar, n_grid=41, n_cheb=None, refine=True):
     """(worst rightmost real part, tau attaining it) over [0, tau_bar]; see above."""
+    # imported here: scipy.optimize takes longer to import than a cached design to load
+    from scipy.optimize import minimize_scalar
     A = _as_square(A, "A")
     A1 = -_as_square(K, "K")
     tau_bar = float(tau_bar)

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.optimize import minimize, minimize_scalar
 
 from jaxsync.errors import DesignError, NumericalWarning
 
@@ -326,6 +325,8 @@ def _search_objective(A, B, time, tau_bar):
 def _choose(A, B, time, tau_bar, rho, eps):
     """Fastest worst-case decay: coarse log grid over the free parameter(s), then local
     refinement (Nelder-Mead in (log rho, log eps), or bounded Brent in one variable)."""
+    # imported here: scipy.optimize takes longer to import than a cached design to load
+    from scipy.optimize import minimize, minimize_scalar
     phi = _search_objective(A, B, time, tau_bar)
     lr_grid = [math.log(rho)] if rho is not None else list(np.log(_RHO_GRID))
     le_grid = [math.log(eps)] if eps is not None else list(np.log(_EPS_GRID))
