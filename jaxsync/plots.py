@@ -35,7 +35,9 @@ def plot_outputs(res, path: str | Path) -> Path:
     """Outputs of all agents over time and the sync error on a log scale."""
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     _outputs_axes(a, b, res, f"N = {res.model.N}")
-    fig.tight_layout()
+    # fixed margins: tight_layout draws the figure once more to measure it (a third of
+    # this function's time)
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.95, hspace=0.15)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
