@@ -18,7 +18,8 @@ from .sim.kernel import cores    # no JAX import: the device count is set before
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
-    from .design.scenario_design import design, format_report
+    from .design.cache import cached_design
+    from .design.scenario_design import format_report
     from .models import load_scenario
     from .outfiles import check_out_file, write_text
 
@@ -27,7 +28,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     status = _StatusLine()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        d = design(scenario, progress=status)
+        d = cached_design(scenario, use_cache=not args.no_cache, progress=status)
     status.close()
     print(format_report(d))
     _print_warnings(caught)
@@ -69,17 +70,28 @@ def _print_warnings(caught) -> None:
         print(f"warning: {w.message}", file=sys.stderr)
 
 
+def _compilation_cache(args: argparse.Namespace) -> None:
+    """JAX's persistent compilation cache in jaxsync's cache folder (cache.py), unless
+    ``--no-cache``; called once the input is checked, since it imports JAX."""
+    if not args.no_cache:
+        from .cache import enable_compilation_cache
+        enable_compilation_cache()
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import load_scenario
     from .outfiles import check_out_dir
-    from .sim.api import result_files, simulate
 
     plot = not (args.no_plot or args.no_traces)
-    check_out_dir(args.out, files=result_files(plot))
+    check_out_dir(args.out, files=("result.json", "trajectories.npz", "model.json")
+                  + (("outputs.png",) if plot else ()))
     scenario = load_scenario(args.file)
+    _compilation_cache(args)
+    from .sim.api import simulate
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = simulate(scenario, progress=not args.quiet, traces=not args.no_traces)
+        res = simulate(scenario, progress=not args.quiet, traces=not args.no_traces,
+                       design_cache=not args.no_cache)
     _print_warnings(caught)
     files = res.save(args.out, plot=plot)
     r = res.result_json()
@@ -93,10 +105,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .models import load_scenario
     from .outfiles import check_out_dir
-    from .tune import run_tuning
 
     check_out_dir(args.out, files=("tuning.json",))
     scenario = load_scenario(args.file)
+    _compilation_cache(args)
+    from .tune import run_tuning
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = run_tuning(scenario, args.out, progress=not args.quiet)
@@ -114,9 +127,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .outfiles import check_out_dir
-    from .reproduce import reproduce
 
     check_out_dir(args.out, files=("report.md", "paper_cases.png"))
+    _compilation_cache(args)
+    from .reproduce import reproduce
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         report = reproduce(args.out, progress=not args.quiet)
@@ -137,12 +151,14 @@ def _cmd_study(args: argparse.Namespace) -> int:
     shard = parse_shard(args.shard) if args.shard is not None else None
     check_out_dir(args.out, files=STUDY_FILES)
     scenario = load_scenario(args.file)
+    _compilation_cache(args)
     from .study import export_csv, run_study
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             summary = run_study(scenario, args.out, batch_size=args.batch_size,
-                                progress=not args.quiet, shard=shard)
+                                progress=not args.quiet, shard=shard,
+                                design_cache=not args.no_cache)
         except KeyboardInterrupt:
             print(f"error: interrupted; finished batches are saved in {args.out}/"
                   f"results.sqlite: rerun the same command to resume", file=sys.stderr)
@@ -184,10 +200,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Scale-free output synchronization with unknown non-uniform input delays.")
     parser.add_argument("--version", action="version", version=f"jaxsync {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    no_cache = dict(action="store_true",
+                    help="neither read nor write jaxsync's caches of designs and compiled "
+                         "JAX programs ($JAXSYNC_CACHE, default ~/.cache/jaxsync)")
     p = sub.add_parser("design", help="check the agents, build precompensators, design and "
                                       "certify the protocol")
     p.add_argument("file", help="scenario or study TOML file")
     p.add_argument("--json", metavar="OUT", help="also write the design as JSON")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_design)
     p = sub.add_parser("simulate", help="simulate a scenario's network")
     p.add_argument("file", help="scenario TOML file with [network] and [simulation]")
@@ -197,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not record the outputs y (a large network): trajectories.npz "
                         "holds t and sync_error only, no outputs.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")
     p.add_argument("file", help="study TOML file with a [study] table")
@@ -207,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--shard", metavar="i/n", default=None,
                    help="run only shard i of n of the samples (job arrays; join with merge)")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_study)
     p = sub.add_parser("merge", help="join the shards of one study (jaxsync study --shard)")
     p.add_argument("out", metavar="OUT", help="folder for the merged results")
@@ -218,10 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="TOML file with a [study] table (the sample distribution)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for tuning.json and plots")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_tune)
     p = sub.add_parser("reproduce", help="the paper's Case 1 and Case 2: figure and report")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_reproduce)
     return parser
 

@@ -57,7 +57,9 @@ def plot_outputs(res, path: str | Path) -> Path:
     title = (f"{res.name}: N = {m.N}, {m.time} time, delays up to "
              f"{float(np.max(m.delays)):g}{unit}; {outcome}")
     _outputs_axes(a, b, res, title, label_y_axis_time=False)
-    fig.tight_layout()
+    # fixed margins: tight_layout draws the figure once more to measure it (a third of
+    # this function's time)
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.94, hspace=0.15)
     save_figure(fig, path, dpi=120)
     plt.close(fig)
     return Path(path)

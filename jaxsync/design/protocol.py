@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.optimize import minimize, minimize_scalar
 
 from jaxsync.errors import DesignError, NumericalWarning
 
@@ -363,6 +362,8 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
     refinement (Nelder-Mead in (log rho, log eps), or bounded Brent in one variable), in the
     box rho in _RHO_RANGE, eps in [eps_floor, _EPS_RANGE[1]]. Returns (rho, eps, note): the
     note says when the optimum lies on the box's edge (empty when it is interior)."""
+    # imported here: scipy.optimize takes longer to import than a cached design to load
+    from scipy.optimize import minimize, minimize_scalar
     phi = _search_objective(A, B, time, tau_bar, progress)
     lr_grid = [math.log(rho)] if rho is not None else list(np.log(_RHO_GRID))
     le_grid = [math.log(eps)] if eps is not None else list(np.log(_EPS_GRID))

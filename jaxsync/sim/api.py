@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..design.cache import cached_design
 from ..design.certificate import distinct
-from ..design.scenario_design import Design, design as design_scenario
+from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario, check_scenario
 from ..outfiles import check_out_dir, new_folder, staged
@@ -186,8 +187,9 @@ def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: 
 
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
              points: int | None = None, progress: bool = False,
-             traces: bool = True) -> SimulationResult:
-    """Design (unless given) and simulate ``scenario``'s [network] over [simulation];
+             traces: bool = True, design_cache: bool = False) -> SimulationResult:
+    """Design (unless given; from the design cache, design/cache.py, with
+    ``design_cache``) and simulate ``scenario``'s [network] over [simulation];
     ``traces=False`` records only the sync error, not the outputs y (``y`` is then None)."""
     check_scenario(scenario, "simulate")
     if scenario.network is None or scenario.simulation is None:
@@ -203,7 +205,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     net, sim = scenario.network, scenario.simulation
     from ..graphs import check_spanning_tree
     check_spanning_tree(net.edges, net.N, name=f"{scenario.source}: [network]")
-    d = design or design_scenario(scenario)
+    d = design or cached_design(scenario, use_cache=design_cache)
     for msg in certificate_warnings(d, net.delays, uncertified=design is not None):
         warnings.warn(msg, UncertifiedWarning, stacklevel=2)
     dt = 1.0 if scenario.discrete else sim.dt
