@@ -141,9 +141,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .outfiles import check_out_dir
+    from .outfiles import STUDY_FILES, check_out_dir
     from .shards import parse_shard
-    from .study import STUDY_FILES
 
     if args.batch_size is not None and args.batch_size < 1:
         raise JaxsyncError(f"--batch-size {args.batch_size}: give a whole number >= 1 (the "

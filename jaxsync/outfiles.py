@@ -13,6 +13,9 @@ from typing import Callable, Iterable, Iterator
 
 from .errors import JaxsyncError
 
+#: the files a study writes into its folder besides the plots
+STUDY_FILES = ("results.sqlite", "summary.json")
+
 
 def _existing_ancestor(p: Path) -> Path:
     a = p.absolute()

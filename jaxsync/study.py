@@ -29,7 +29,7 @@ from .design.scenario_design import Design, design as design_scenario
 from .errors import ScenarioError
 from .graphs import FAMILIES, generate
 from .models import Scenario, StudySpec, check_scenario
-from .outfiles import check_out_dir, new_folder, write_atomic, write_text
+from .outfiles import STUDY_FILES, check_out_dir, new_folder, write_atomic, write_text
 from .shards import shard_keys, study_meta
 from .sim.batch import run_batch
 from .sim.network import NetworkModel, assemble, pack
@@ -124,8 +124,6 @@ class Progress:
             print(file=sys.stderr)
 
 
-#: the files a study writes into its folder besides the plots
-STUDY_FILES = ("results.sqlite", "summary.json")
 
 
 def lock_store(path: Path):

@@ -272,12 +272,14 @@ def test_study_size_that_does_not_fit_is_refused_at_once(tmp_path, capsys, small
     msg = refused(capsys, ["study", f, "--out", tmp_path / "o"], "N = 10000000 agents",
                   "history ring")
     assert not (tmp_path / "o").exists(), msg
-    # the estimate grows with the batch: the default batch of N = 500 (40 samples) is
-    # refused under a limit that one sample fits in
+    # the estimate grows with the batch: a batch of 40 samples of N = 500 is refused under
+    # a limit that one sample fits in
     from jaxsync.sim.memory import BASE_BYTES
-    f.write_text(small_study.read_text().replace("sizes = [4]", "sizes = [500]"))
+    f.write_text(small_study.read_text().replace("sizes = [4]", "sizes = [500]")
+                 .replace("samples = 2", "samples = 40"))
     monkeypatch.setenv("JAXSYNC_MEMORY_LIMIT", str(BASE_BYTES + 20e6))
-    refused(capsys, ["study", f, "--out", tmp_path / "o"], "a smaller --batch-size (now 40)")
+    refused(capsys, ["study", f, "--out", tmp_path / "o", "--batch-size", "40"],
+            "a smaller --batch-size (now 40)")
     assert not (tmp_path / "o").exists()
 
 
