@@ -40,3 +40,25 @@ B = [[0], [0], [1]]
 C = [[1, 0, 0]]
 Cm = [[1, 0, 0], [0, 0, 1]]
 """
+
+
+#: a small valid scenario (three a2-type agents on a path) for the loader's tests
+SMALL_SCENARIO = """
+name = "t"
+time = "continuous"
+tau_bar = 0.6
+[target]
+A = [[0, 1, 0], [0, 0, 1], [0, -1, 0]]
+B = [[0], [0], [1]]
+C = [[1, 0, 0]]
+[agents.a2]
+A = [[0, 1, 0], [0, 0, 1], [0, 0, 0]]
+B = [[0], [0], [1]]
+C = [[1, 0, 0]]
+[network]
+agents = ["a2", "a2", "a2"]
+edges = [[0, 1, 1.0], [1, 2, 1.0]]
+delays = [0.1, 0.2, 0.3]
+[simulation]
+T = 10.0
+"""

@@ -11,29 +11,13 @@ import sys
 import numpy as np
 import pytest
 
-SCEN = """
-time = "continuous"
-tau_bar = 0.6
-[target]
-A = [[0, 1, 0], [0, 0, 1], [0, -1, 0]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[design]
-rho = 2.0
-eps = 0.05
-F = [[30], [30], [10]]
-[agents.x]
-A = [[0, 1, 0], [0, 0, 1], [0, 0, 0]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[network]
-agents = ["x", "x", "x"]
-edges = [[0, 1, 1.0], [1, 2, 1.0]]
-delays = [0.1, 0.2, 0.3]
-[simulation]
-T = 1.0
-dt = 0.01
-"""
+from paper import SMALL_SCENARIO
+
+# the small scenario with fixed gains (no search) and a short horizon
+SCEN = (SMALL_SCENARIO.replace("C = [[1, 0, 0]]\n[agents.a2]",
+                               "C = [[1, 0, 0]]\n[design]\nrho = 2.0\neps = 0.05\n"
+                               "F = [[30], [30], [10]]\n[agents.a2]", 1)
+        .replace("T = 10.0", "T = 1.0\ndt = 0.01"))
 
 EVENTS = """
 import json, sys
@@ -90,7 +74,7 @@ def small_batch():
     sc = scenario_from_dict(tomllib.loads(SCEN))
     d = design(sc)
     # an odd size and horizon of its own: its programs are compiled in this test
-    models = [assemble(d, ["x"] * 7, np.array([[i, i + 1, 1.0] for i in range(6)]),
+    models = [assemble(d, ["a2"] * 7, np.array([[i, i + 1, 1.0] for i in range(6)]),
                        np.linspace(0.0, 0.5, 7), seed=k) for k in range(3)]
     return pack(models, 0.01)
 

@@ -14,25 +14,9 @@ from hypothesis import strategies as st
 
 from jaxsync import ScenarioError, as_system, load_scenario, scenario_from_dict
 
-BASE = """
-name = "t"
-time = "continuous"
-tau_bar = 0.6
-[target]
-A = [[0, 1, 0], [0, 0, 1], [0, -1, 0]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[agents.a2]
-A = [[0, 1, 0], [0, 0, 1], [0, 0, 0]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[network]
-agents = ["a2", "a2", "a2"]
-edges = [[0, 1, 1.0], [1, 2, 1.0]]
-delays = [0.1, 0.2, 0.3]
-[simulation]
-T = 10.0
-"""
+from paper import SMALL_SCENARIO
+
+BASE = SMALL_SCENARIO
 BASE_DICT = tomllib.loads(BASE)
 
 STUDY = BASE[:BASE.index("[network]")] + """

@@ -9,27 +9,9 @@ import pytest
 
 from jaxsync import ScenarioError, as_system, load_scenario, scenario_from_dict
 
-from paper import AGENTS, AT, BT, CT
+from paper import AGENTS, AT, BT, CT, SMALL_SCENARIO
 
-BASE = """
-name = "t"
-time = "continuous"
-tau_bar = 0.6
-[target]
-A = [[0, 1, 0], [0, 0, 1], [0, -1, 0]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[agents.a2]
-A = [[0, 1, 0], [0, 0, 1], [0, 0, 0]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[network]
-agents = ["a2", "a2", "a2"]
-edges = [[0, 1, 1.0], [1, 2, 1.0]]
-delays = [0.1, 0.2, 0.3]
-[simulation]
-T = 10.0
-"""
+BASE = SMALL_SCENARIO
 
 
 def load(text: str, tmp_path: Path):
