@@ -367,11 +367,10 @@ def _roots_outside(G, r_K: int, tau: int, r: float, max_samples: int = 0) -> int
     lie outside. f is a trigonometric polynomial in theta of degrees -r_K tau .. n
     (r_K = rank K); it is sampled at M = 8 (n + r_K tau) + 64 points and M is doubled
     (three times at most, or up to ``max_samples``) until every phase step is below
-    pi / 2: a simple root at distance d from the circle needs M of about 2 pi r / d. A
-    cluster of several roots between two samples can still lose part of its turns, but
-    never all of them (a cluster of m outside roots still counts at least m / 2), so a
-    count of zero outside, the only answer the stability tests act on, is not produced by
-    it. f is scaled by the positive constant min(1, r^tau)^n, which leaves W unchanged and
+    pi / 2: a simple root at distance d from the circle needs M of about 2 pi r / d. The
+    test bounds isolated roots only: a tight cluster between two samples can lose part of
+    its turns (two double roots just outside were counted as 2 of 4; a cluster counted as
+    none has not been seen). f is scaled by the positive constant min(1, r^tau)^n, which leaves W unchanged and
     keeps r^{-tau} from overflowing. A sample with |f| below 1e-12 of the largest means a
     root on the circle to rounding: undecided.
     """
