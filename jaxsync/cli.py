@@ -80,11 +80,10 @@ def _compilation_cache(args: argparse.Namespace) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import load_scenario
-    from .outfiles import check_out_dir
+    from .outfiles import check_out_dir, result_files
 
     plot = not (args.no_plot or args.no_traces)
-    check_out_dir(args.out, files=("result.json", "trajectories.npz", "model.json")
-                  + (("outputs.png",) if plot else ()))
+    check_out_dir(args.out, files=result_files(plot))
     scenario = load_scenario(args.file)
     _compilation_cache(args)
     from .sim.api import simulate

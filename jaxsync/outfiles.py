@@ -17,6 +17,13 @@ from .errors import JaxsyncError
 STUDY_FILES = ("results.sqlite", "summary.json")
 
 
+def result_files(plot: bool = True) -> tuple[str, ...]:
+    """The files ``jaxsync simulate`` (SimulationResult.save) writes (ARCHITECTURE.md
+    section 2)."""
+    return ("result.json", "trajectories.npz", "model.json") + (("outputs.png",) if plot
+                                                                 else ())
+
+
 def _existing_ancestor(p: Path) -> Path:
     a = p.absolute()
     while not a.exists() and a != a.parent:

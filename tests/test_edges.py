@@ -174,8 +174,8 @@ def test_fuzz_scenario_dicts_load_or_raise_scenario_error(d):
 
 
 def test_agent_type_that_is_not_a_name_is_refused(tmp_path):
-    """A list or a table where an agent type's name belongs (the fuzz test found
-    agents = [[...]], which escaped as TypeError: unhashable type) is one ScenarioError."""
+    """A list where an agent type's name belongs (agents = [[...]]) is one ScenarioError,
+    not a TypeError from looking up an unhashable name."""
     from importlib import resources
     text = resources.files("jaxsync").joinpath("scenarios/paper_case2.toml").read_text()
     data = tomllib.loads(text)

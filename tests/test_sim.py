@@ -378,7 +378,7 @@ def test_float32_option_tracks_float64(case2):
 
 def test_certificate_warning_shows_the_difference(case2):
     """Delays 1e-9 above tau_bar = 0.6 are outside the certificate; the warning prints the
-    two numbers with the digits that show they differ (it printed 0.6 against 0.6)."""
+    two numbers with the digits that show they differ."""
     from jaxsync.sim.api import certificate_warnings
     s, d = case2
     (msg,) = certificate_warnings(d, np.array([0.1, d.tau_bar + 1e-9]))

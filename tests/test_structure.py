@@ -144,10 +144,9 @@ def _chain_agent(rng, orders, n_zeros):
 @pytest.mark.parametrize("time", ["continuous", "discrete"])
 def test_structure_survives_similarities_of_exact_chains(time):
     """Chains of integrators with simple entries, rotated by random orthogonal or general
-    similarities, keep their structure: none is refused as not right-invertible (AB08ND
-    alone called about one in five of the rotated ones rank deficient, the issue's
-    'relative degrees [2, 1]' agent among them), and their infinite-zero orders and zeros
-    are the prescribed ones. The rank-deficient variants (two proportional outputs, or two
+    similarities, keep their structure: none is refused as not right-invertible (the
+    exact zero patterns of their Markov parameters are where AB08ND's own rank decision
+    goes wrong), and their infinite-zero orders and zeros are the prescribed ones. The rank-deficient variants (two proportional outputs, or two
     equal input columns) still are refused."""
     rng = np.random.default_rng(19 if time == "continuous" else 20)
     structures = [(1, 2), (2, 1), (1, 1, 2), (2, 2), (1, 3), (3,)]

@@ -560,6 +560,11 @@ class _DiscreteLoop:
                 return self._near_circle(tau, r) is True
         return out == 0
 
+    def all_inside(self, tau_bar: int, r: float) -> bool:
+        """Every delay 0..tau_bar has all its roots in |z| < r (fine tests, the largest
+        delay first)."""
+        return all(self.inside(t, r, fine=True) for t in range(int(tau_bar), -1, -1))
+
     def worst(self, taus, rtol: float = DISCRETE_RESOLUTION) -> float:
         """max over ``taus`` of the spectral radius, an upper bound resolved to a relative
         ``rtol`` where delays beyond size _EIG_RADIUS take part: the small ones by their
@@ -621,9 +626,7 @@ def certifies_discrete(A, K, tau_bar: int) -> bool:
     """Whether every integer delay 0..tau_bar is stable by the certificate's resolution:
     every root inside the circle of radius 1 - :func:`rate_tolerance` (A, K)."""
     A, K = _as_square(A, "A"), _as_square(K, "K")
-    loop = _DiscreteLoop(A, K)
-    r = 1.0 - rate_tolerance(A, K)
-    return all(loop.inside(t, r, fine=True) for t in range(int(tau_bar), -1, -1))
+    return _DiscreteLoop(A, K).all_inside(tau_bar, 1.0 - rate_tolerance(A, K))
 
 
 def decay_rate_discrete(A, K, tau_bar: int, taus=None,
@@ -900,8 +903,7 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None,
                        f"(delay {margin + 1} is unstable)")
     # the rate is an upper bound: where it does not clear 1 - tol, every delay is tested
     # at that radius itself (the tuner's predicate, certifies_discrete)
-    elif not (rate < 1.0 - tol or all(loop.inside(t, 1.0 - tol, fine=True)
-                                      for t in range(tau_bar, -1, -1))):
+    elif not (rate < 1.0 - tol or loop.all_inside(tau_bar, 1.0 - tol)):
         reasons.append(f"worst-case spectral radius {rate:.10g} over delays 0..{tau_bar} "
                        f"is not below 1 - {tol:.1e} (the certificate's resolution)")
     return Certificate(int(margin), rate, tau_bar, om, not reasons, tuple(reasons),

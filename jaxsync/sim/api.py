@@ -20,7 +20,7 @@ from ..design.certificate import distinct
 from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario, check_scenario
-from ..outfiles import check_out_dir, new_folder, staged
+from ..outfiles import check_out_dir, new_folder, result_files, staged
 from .batch import BatchResult, run_batch
 from .network import NetworkModel, assemble, pack
 
@@ -101,12 +101,6 @@ class SimulationResult:
                 from ..plots import plot_outputs
                 plot_outputs(self, tmp[3])
         return files
-
-
-def result_files(plot: bool = True) -> tuple[str, ...]:
-    """The files :meth:`SimulationResult.save` writes (ARCHITECTURE.md section 2)."""
-    return ("result.json", "trajectories.npz", "model.json") + (("outputs.png",) if plot
-                                                                 else ())
 
 
 def certificate_warnings(d: Design, delays: np.ndarray, uncertified: bool = True) -> list[str]:
