@@ -32,6 +32,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..models import check_time
+from .minimize import bounded_scalar
 
 __all__ = [
     "MARGIN_RESOLUTION",
@@ -776,8 +777,6 @@ def decay_rate_continuous(A, K, tau_bar: float, n_grid: int = 41, n_cheb: int | 
 
 def _worst_case_continuous(A, K, tau_bar, n_grid=41, n_cheb=None, refine=True):
     """(worst rightmost real part, tau attaining it) over [0, tau_bar]; see above."""
-    # imported here: scipy.optimize takes longer to import than a cached design to load
-    from scipy.optimize import minimize_scalar
     A = _as_square(A, "A")
     A1 = -_as_square(K, "K")
     tau_bar = float(tau_bar)
@@ -796,8 +795,7 @@ def _worst_case_continuous(A, K, tau_bar, n_grid=41, n_cheb=None, refine=True):
     if refine:
         lo = taus[max(i - 1, 0)]
         hi = taus[min(i + 1, len(taus) - 1)]
-        res = minimize_scalar(lambda t: -f(t), bounds=(lo, hi), method="bounded",
-                              options={"xatol": 1e-7 * max(1.0, tau_bar)})
+        res = bounded_scalar(lambda t: -f(t), lo, hi, xatol=1e-7 * max(1.0, tau_bar))
         if -res.fun > best:
             best, best_tau = float(-res.fun), float(res.x)
     return best, best_tau

@@ -39,6 +39,7 @@ from .certificate import (
     margin_clears,
     omega_max,
 )
+from .minimize import bounded_scalar, nelder_mead
 from .stability import is_stable
 
 __all__ = [
@@ -350,8 +351,6 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
     refinement (Nelder-Mead in (log rho, log eps), or bounded Brent in one variable), in the
     box rho in _RHO_RANGE, eps in [eps_floor, _EPS_RANGE[1]]. Returns (rho, eps, note): the
     note says when the optimum lies on the box's edge (empty when it is interior)."""
-    # imported here: scipy.optimize takes longer to import than a cached design to load
-    from scipy.optimize import minimize, minimize_scalar
     phi = _search_objective(A, B, time, tau_bar, progress)
     lr_grid = [math.log(rho)] if rho is not None else list(np.log(_RHO_GRID))
     le_grid = [math.log(eps)] if eps is not None else list(np.log(_EPS_GRID))
@@ -371,22 +370,18 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
         dr = lr_grid[1] - lr_grid[0]
         de = le_grid[1] - le_grid[0]
         simplex = np.array([[lr0, le0], [lr0 + 0.5 * dr, le0], [lr0, le0 + 0.5 * de]])
-        res = minimize(lambda x: phi(x[0], x[1]), np.array([lr0, le0]), method="Nelder-Mead",
-                       bounds=[lr_b, le_b],
-                       options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-5,
-                                "maxfev": 120})
+        res = nelder_mead(lambda x: phi(x[0], x[1]), np.array([lr0, le0]), [lr_b, le_b],
+                          initial_simplex=simplex, xatol=1e-3, fatol=1e-5, maxfev=120)
         if res.fun < vals[i, j]:
             lr0, le0 = float(res.x[0]), float(res.x[1])
     elif rho is None:
         lo, hi = neighbours(lr_grid, i, lr_b)
-        res = minimize_scalar(lambda a: phi(a, le0), bounds=(lo, hi), method="bounded",
-                              options={"xatol": 1e-3})
+        res = bounded_scalar(lambda a: phi(a, le0), lo, hi, xatol=1e-3)
         if res.fun < vals[i, j]:
             lr0 = float(res.x)
     elif eps is None:
         lo, hi = neighbours(le_grid, j, le_b)
-        res = minimize_scalar(lambda b: phi(lr0, b), bounds=(lo, hi), method="bounded",
-                              options={"xatol": 1e-3})
+        res = bounded_scalar(lambda b: phi(lr0, b), lo, hi, xatol=1e-3)
         if res.fun < vals[i, j]:
             le0 = float(res.x)
     notes = []

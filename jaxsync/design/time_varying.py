@@ -84,6 +84,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .minimize import bounded_scalar
+
 __all__ = [
     "HINF_MARGIN",
     "HINF_RTOL",
@@ -188,7 +190,6 @@ def _rate_gain(d: float) -> float:
 def _best_theta(A, B, Kv, tau_bar: float, d: float) -> tuple[float, float]:
     """(min over theta in [0, 1] of ||W_theta T||_inf, its theta), the norm an upper
     bound (times 1 + HINF_MARGIN). Convex in theta: bounded Brent plus the two ends."""
-    from scipy.optimize import minimize_scalar
     k = _rate_gain(d)
 
     def f(theta):
@@ -197,8 +198,7 @@ def _best_theta(A, B, Kv, tau_bar: float, d: float) -> tuple[float, float]:
                                     math.sqrt(1.0 - theta) * k), "continuous")
         return g * (1.0 + HINF_MARGIN)
 
-    res = minimize_scalar(f, bounds=(0.0, 1.0), method="bounded",
-                          options={"xatol": 1e-10})
+    res = bounded_scalar(f, 0.0, 1.0, xatol=1e-10)
     cands = [(f(0.0), 0.0), (f(1.0), 1.0), (float(res.fun), float(res.x))]
     return min(cands)
 
