@@ -443,3 +443,31 @@ def test_discrete_design_too_long_to_certify_is_refused_up_front():
         design_protocol(np.eye(1), np.eye(1), np.eye(1), "discrete", 100_000)
     t_max = int(e.value.args[0].split("use tau_bar <= ")[1].split()[0])
     assert 1000 <= t_max < 100_000
+
+
+@pytest.mark.parametrize("tau_bar", [0.3, 0.6, 1.2])
+def test_search_grid_skips_only_what_cannot_win(tau_bar):
+    """The (rho, eps) grid keeps a lower bound where a point cannot beat the best so far;
+    against every point evaluated exactly (a second objective, nothing shared): the same
+    first smallest point and value, each bound below its point's exact value and not
+    below the best value before it."""
+    from jaxsync.design import protocol as P
+    lr = list(np.log(P._RHO_GRID))
+    le = list(np.log(P._EPS_GRID))
+    exact = P._SearchObjective(A_PAPER, B_PAPER, "continuous", tau_bar)
+    full = np.array([[exact(a, b) for b in le] for a in lr])
+    lazy = P._SearchObjective(A_PAPER, B_PAPER, "continuous", tau_bar)
+    best, skipped = math.inf, 0
+    got = np.empty_like(full)
+    for i, a in enumerate(lr):
+        for j, b in enumerate(le):
+            got[i, j] = lazy.at_least(a, b, best)
+            if got[i, j] != full[i, j]:
+                skipped += 1
+                assert got[i, j] >= best and full[i, j] >= best
+                if full[i, j] < 0.5:
+                    assert got[i, j] <= full[i, j]
+            best = min(best, got[i, j])
+    assert skipped > 0
+    assert np.argmin(got) == np.argmin(full)
+    assert got.min() == full.min()

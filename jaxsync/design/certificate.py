@@ -25,6 +25,7 @@ All inputs are real float64 arrays; outputs are Python floats / ints.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -170,12 +171,13 @@ def _crossing_newton(A0, A1, w, tau, iters: int = 8):
     return w, tau
 
 
-def _crossing_residual(A0, A1, w, tau) -> float:
-    """sigma_min(j w I - A0 - A1 e^{-j w tau}) / (|w| + ||A0|| + ||A1||)."""
+def _crossing_residual(A0, A1, w, tau, norms) -> float:
+    """sigma_min(j w I - A0 - A1 e^{-j w tau}) / (|w| + ||A0|| + ||A1||);
+    ``norms`` = (||A0||, ||A1||) (2-norms)."""
     n = A0.shape[0]
     M = 1j * w * np.eye(n) - A0 - A1 * np.exp(-1j * w * tau)
     smin = np.linalg.svd(M, compute_uv=False)[-1]
-    return float(smin / (abs(w) + np.linalg.norm(A0, 2) + np.linalg.norm(A1, 2)))
+    return float(smin / (abs(w) + norms[0] + norms[1]))
 
 
 def _crossing_candidates(A0, A1, tol: float = 1e-4):
@@ -206,7 +208,8 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
     R = np.block([[II, Z], [Z, M2]])
     zs = sla.eig(L, R, right=False, homogeneous_eigvals=True)
     alpha, beta = zs[0], zs[1]
-    scale_a = np.linalg.norm(A0, 2) + np.linalg.norm(A1, 2)
+    norms = (np.linalg.norm(A0, 2), np.linalg.norm(A1, 2))
+    scale_a = norms[0] + norms[1]
     out = []
     for a, b in zip(alpha, beta):
         if abs(b) <= 1e-13 * abs(a):  # infinite eigenvalue
@@ -221,7 +224,7 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
                 continue
             w = float(mu.imag)
             tau = ((-np.angle(z)) % _TWO_PI) / w
-            raw = _crossing_residual(A0, A1, w, tau)
+            raw = _crossing_residual(A0, A1, w, tau, norms)
             if raw < 1e-12:
                 out.append((w, tau))
                 continue
@@ -229,7 +232,7 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
             if refined is not None and refined[0] > 0:
                 w_r, tau_r = refined
                 tau_r = tau_r % (_TWO_PI / w_r)
-                if _crossing_residual(A0, A1, w_r, tau_r) < 1e-9:
+                if _crossing_residual(A0, A1, w_r, tau_r, norms) < 1e-9:
                     out.append((w_r, tau_r))
                     continue
             if raw < 1e-6:
@@ -650,8 +653,10 @@ def decay_rate_discrete(A, K, tau_bar: int, taus=None,
 # ---------------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=None)
 def _cheb(N: int):
-    """Chebyshev points x_j = cos(j pi / N), j = 0..N, and differentiation matrix (Trefethen)."""
+    """Chebyshev points x_j = cos(j pi / N), j = 0..N, and differentiation matrix
+    (Trefethen); computed once per N (read-only arrays)."""
     x = np.cos(np.pi * np.arange(N + 1) / N)
     c = np.ones(N + 1)
     c[0] = c[-1] = 2.0
@@ -660,43 +665,93 @@ def _cheb(N: int):
     dX = X - X.T
     D = np.outer(c, 1.0 / c) / (dX + np.eye(N + 1))
     D -= np.diag(D.sum(axis=1))
+    x.setflags(write=False)
+    D.setflags(write=False)
     return x, D
 
 
-def _generator_matrix(A, A1, tau: float, N: int) -> np.ndarray:
-    """Chebyshev collocation of the infinitesimal generator of x' = A x + A1 x(t - tau).
+def _kron(X, Y) -> np.ndarray:
+    """np.kron(X, Y) of two matrices: the same products X_ij Y_kl, without np.kron's
+    general-purpose set-up (it dominated the small generator matrices' assembly)."""
+    return (X[:, None, :, None] * Y[None, :, None, :]).reshape(
+        X.shape[0] * Y.shape[0], X.shape[1] * Y.shape[1])
 
-    Write A1 = U V^T (rank r, from an SVD; U = A1, V = I when A1 has full rank) and
-    w(t) = V^T x(t), so that x' = A x + U w(t - tau).  The state (x(t), w_t) with
-    w_t(theta) = w(t + theta), theta in [-tau, 0], w_t(0) = V^T x(t), has the same
-    characteristic roots det(s I - A - A1 e^{-s tau}) = 0.  The history w_t is sampled at
-    theta_j = tau (x_j - 1) / 2, j = 1..N (theta_N = -tau; theta_0 = 0 is eliminated by
-    w(0) = V^T x), giving the (n + r N) square matrix
 
-        x'          = A x + U w(theta_N),
-        w'(theta_j) = (2/tau) (D_j0 V^T x + sum_{k>=1} D_jk w(theta_k)),   j = 1..N,
+class _DelayLoop:
+    """x'(t) = A x(t) + A1 x(t - tau) for one (A, A1): what the collocation of every delay
+    shares (A1's low-rank factors, the node scale) computed once, and the rightmost root of
+    each delay asked about remembered."""
 
-    with D the Chebyshev differentiation matrix.  With U = A1, V = I this is exactly the
-    collocation of Breda, Maset & Vermiglio on n (N + 1) unknowns with the domain condition
-    phi'(0) = A phi(0) + A1 phi(-tau) substituted.
-    """
-    n = A.shape[0]
-    Uf, sv, Vt = np.linalg.svd(A1)
-    r = int(np.sum(sv > 1e-13 * max(sv[0], 1e-300))) if sv.size else 0
-    if r == n:
-        U, V = A1, np.eye(n)
-    else:
-        U, V = Uf[:, :r] * sv[:r], Vt[:r].T
-    _, D = _cheb(N)
-    D = (2.0 / tau) * D
-    G = np.zeros((n + r * N, n + r * N))
-    G[:n, :n] = A
-    if r == 0:
-        return G[:n, :n]
-    G[:n, n + r * (N - 1):] = U
-    G[n:, :n] = np.kron(D[1:, :1], V.T)
-    G[n:, n:] = np.kron(D[1:, 1:], np.eye(r))
-    return G
+    def __init__(self, A, A1):
+        self.A, self.A1 = A, A1
+        n = A.shape[0]
+        Uf, sv, Vt = np.linalg.svd(A1)
+        r = int(np.sum(sv > 1e-13 * max(sv[0], 1e-300))) if sv.size else 0
+        if r == n:
+            self.U, self.V = A1, np.eye(n)
+        else:
+            self.U, self.V = Uf[:, :r] * sv[:r], Vt[:r].T
+        self.r = r
+        # frequencies of the roots of interest are of the order of rho(A) + ||A1||
+        self.scale = float(np.max(np.abs(np.linalg.eigvals(A)))) + float(np.linalg.norm(A1, 2))
+        self._roots: dict = {}
+
+    def nodes(self, tau: float) -> int:
+        """Collocation size resolving e^{s theta} on [-tau, 0] for the roots of interest:
+        Chebyshev interpolation needs about (frequency * tau) / 2 nodes plus a dozen for
+        spectral accuracy; at most 150."""
+        return int(min(150, 12 + math.ceil(0.6 * tau * self.scale)))
+
+    def generator(self, tau: float, N: int) -> np.ndarray:
+        """Chebyshev collocation of the infinitesimal generator.
+
+        Write A1 = U V^T (rank r, from an SVD; U = A1, V = I when A1 has full rank) and
+        w(t) = V^T x(t), so that x' = A x + U w(t - tau).  The state (x(t), w_t) with
+        w_t(theta) = w(t + theta), theta in [-tau, 0], w_t(0) = V^T x(t), has the same
+        characteristic roots det(s I - A - A1 e^{-s tau}) = 0.  The history w_t is sampled
+        at theta_j = tau (x_j - 1) / 2, j = 1..N (theta_N = -tau; theta_0 = 0 is eliminated
+        by w(0) = V^T x), giving the (n + r N) square matrix
+
+            x'          = A x + U w(theta_N),
+            w'(theta_j) = (2/tau) (D_j0 V^T x + sum_{k>=1} D_jk w(theta_k)),   j = 1..N,
+
+        with D the Chebyshev differentiation matrix.  With U = A1, V = I this is exactly the
+        collocation of Breda, Maset & Vermiglio on n (N + 1) unknowns with the domain
+        condition phi'(0) = A phi(0) + A1 phi(-tau) substituted.
+        """
+        n, r = self.A.shape[0], self.r
+        _, D = _cheb(N)
+        D = (2.0 / tau) * D
+        G = np.zeros((n + r * N, n + r * N))
+        G[:n, :n] = self.A
+        if r == 0:
+            return G[:n, :n]
+        G[:n, n + r * (N - 1):] = self.U
+        G[n:, :n] = _kron(D[1:, :1], self.V.T)
+        G[n:, n:] = D[1:, 1:] if r == 1 else _kron(D[1:, 1:], np.eye(r))
+        return G
+
+    def rightmost(self, tau: float, n_cheb: int | None = None, refine: bool = True) -> complex:
+        """See :func:`rightmost_root_continuous` (remembered per (tau, n_cheb, refine))."""
+        key = (tau, n_cheb, refine)
+        if key not in self._roots:
+            self._roots[key] = self._rightmost(tau, n_cheb, refine)
+        return self._roots[key]
+
+    def _rightmost(self, tau, n_cheb, refine) -> complex:
+        A, A1 = self.A, self.A1
+        if tau == 0.0:
+            lam = np.linalg.eigvals(A + A1)
+        else:
+            N = self.nodes(tau) if n_cheb is None else int(n_cheb)
+            lam = np.linalg.eigvals(self.generator(tau, N))
+        s = lam[np.argmax(lam.real)]
+        if refine and tau > 0.0:
+            s_new = _newton_root(A, A1, tau, complex(s))
+            if s_new is not None and abs(s_new - s) < 1e-3 * (1.0 + abs(s)):
+                s = s_new
+        s = complex(s)
+        return s if s.imag >= 0 else s.conjugate()
 
 
 def _newton_root(A, A1, tau: float, s: complex, iters: int = 20):
@@ -721,14 +776,6 @@ def _newton_root(A, A1, tau: float, s: complex, iters: int = 20):
     return s
 
 
-def _default_nodes(A, A1, tau: float) -> int:
-    """Collocation size resolving e^{s theta} on [-tau, 0] for the roots of interest:
-    their frequencies are of the order of rho(A) + ||A1||, and Chebyshev interpolation
-    needs about (frequency * tau) / 2 nodes plus a dozen for spectral accuracy."""
-    r = float(np.max(np.abs(np.linalg.eigvals(A)))) + float(np.linalg.norm(A1, 2))
-    return int(min(150, 12 + math.ceil(0.6 * tau * r)))
-
-
 def rightmost_root_continuous(A, A1, tau: float, n_cheb: int | None = None,
                               refine: bool = True) -> complex:
     """Rightmost characteristic root of x'(t) = A x(t) + A1 x(t - tau).
@@ -736,29 +783,18 @@ def rightmost_root_continuous(A, A1, tau: float, n_cheb: int | None = None,
     Roots of det(s I - A - A1 e^{-s tau}) = 0.  tau = 0 gives the rightmost eigenvalue of
     A + A1.  For tau > 0 the infinitesimal generator of the DDE is discretised by
     Chebyshev collocation on n_cheb + 1 nodes (Breda, Maset & Vermiglio, 2005; see
-    ``_generator_matrix``); its rightmost eigenvalue converges spectrally to the rightmost
-    root.  Default n_cheb = 12 + ceil(0.6 tau (rho(A) + ||A1||)), at most 150.  With
-    ``refine`` the result is polished by Newton on the determinant (accepted only if it
-    moves by less than 1e-3 (1 + |s|), i.e. stays on the same root).  Of a
-    conjugate pair the root with Im s >= 0 is returned.
+    ``_DelayLoop.generator``); its rightmost eigenvalue converges spectrally to the
+    rightmost root.  Default n_cheb = 12 + ceil(0.6 tau (rho(A) + ||A1||)), at most 150.
+    With ``refine`` the result is polished by Newton on the determinant (accepted only if
+    it moves by less than 1e-3 (1 + |s|), i.e. stays on the same root).  Of a conjugate
+    pair the root with Im s >= 0 is returned.
     """
     A = _as_square(A, "A")
     A1 = _as_square(A1, "A1")
     tau = float(tau)
     if tau < 0:
         raise ValueError(f"tau must be >= 0, got {tau}")
-    if tau == 0.0:
-        lam = np.linalg.eigvals(A + A1)
-    else:
-        N = _default_nodes(A, A1, tau) if n_cheb is None else int(n_cheb)
-        lam = np.linalg.eigvals(_generator_matrix(A, A1, tau, N))
-    s = lam[np.argmax(lam.real)]
-    if refine and tau > 0.0:
-        s_new = _newton_root(A, A1, tau, complex(s))
-        if s_new is not None and abs(s_new - s) < 1e-3 * (1.0 + abs(s)):
-            s = s_new
-    s = complex(s)
-    return s if s.imag >= 0 else s.conjugate()
+    return _DelayLoop(A, A1).rightmost(tau, n_cheb, refine)
 
 
 def decay_rate_continuous(A, K, tau_bar: float, n_grid: int = 41, n_cheb: int | None = None,
@@ -775,16 +811,18 @@ def decay_rate_continuous(A, K, tau_bar: float, n_grid: int = 41, n_cheb: int | 
                                   refine=refine)[0]
 
 
-def _worst_case_continuous(A, K, tau_bar, n_grid=41, n_cheb=None, refine=True):
-    """(worst rightmost real part, tau attaining it) over [0, tau_bar]; see above."""
+def _worst_case_continuous(A, K, tau_bar, n_grid=41, n_cheb=None, refine=True, loop=None):
+    """(worst rightmost real part, tau attaining it) over [0, tau_bar]; see above.
+    ``loop``: the :class:`_DelayLoop` of (A, -K), when the caller already has one."""
     A = _as_square(A, "A")
     A1 = -_as_square(K, "K")
     tau_bar = float(tau_bar)
     if tau_bar < 0:
         raise ValueError(f"tau_bar must be >= 0, got {tau_bar}")
+    loop = _DelayLoop(A, A1) if loop is None else loop
 
     def f(t):
-        return rightmost_root_continuous(A, A1, t, n_cheb=n_cheb).real
+        return loop.rightmost(float(t), n_cheb).real
 
     if tau_bar == 0.0:
         return f(0.0), 0.0

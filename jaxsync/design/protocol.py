@@ -32,6 +32,7 @@ from ..errors import DesignError, NumericalWarning
 from ..models import check_time
 from .certificate import (
     Certificate,
+    _DelayLoop,
     _worst_case_continuous,
     certify,
     decay_rate_discrete,
@@ -278,7 +279,7 @@ def _gains(A, B, rho, eps, time):
     return P, Kv
 
 
-def _search_objective(A, B, time, tau_bar, progress=None):
+class _SearchObjective:
     """phi(log rho, log eps): coarse worst-case rate (smaller is better), penalised when the
     exact margin does not clear tau_bar, and inf when the Riccati solve fails or warns.
 
@@ -286,44 +287,93 @@ def _search_objective(A, B, time, tau_bar, progress=None):
     rightmost real part on 9 delays in [0, tau_bar]; else 1 + (tau_bar - margin) >= 1.
     discrete: max spectral radius over the delays 0..16 and 17 evenly spaced ones up to
     tau_bar (all of 0..tau_bar when tau_bar <= 32), to a relative 1e-4.
-    """
-    cache: dict = {}
-    search_taus = None
-    if time == "discrete":
-        T = int(tau_bar)
-        search_taus = sorted(set(range(min(T, 16) + 1))
-                             | {int(round(v)) for v in np.linspace(0, T, 17)})
 
-    def phi(lr, le):
-        key = (round(float(lr), 12), round(float(le), 12))
-        if key in cache:
-            return cache[key]
-        if progress is not None and len(cache) % 10 == 0:
-            progress(f"design: (rho, eps) search, {len(cache)} candidates evaluated")
+    The Riccati solution depends on eps alone, so it is solved once per eps (the grid's
+    rows share it). :meth:`at_least` lets the grid skip what cannot win (continuous).
+    """
+
+    def __init__(self, A, B, time, tau_bar, progress=None):
+        self.A, self.B, self.time, self.tau_bar = A, B, time, tau_bar
+        self.progress = progress
+        self.values: dict = {}          # exact phi by (log rho, log eps)
+        self._riccati: dict = {}        # P by eps (None: failed or warned)
+        self._loops: dict = {}          # the collocation loop (A, -B Kv) by (rho, eps)
+        self.search_taus = None
+        if time == "discrete":
+            T = int(tau_bar)
+            self.search_taus = sorted(set(range(min(T, 16) + 1))
+                                      | {int(round(v)) for v in np.linspace(0, T, 17)})
+
+    @staticmethod
+    def _key(lr, le):
+        return (round(float(lr), 12), round(float(le), 12))
+
+    def _loop_matrix(self, lr, le):
+        """B Kv at (rho, eps) = exp(lr, le), or None when the Riccati solve fails or warns
+        (ill-conditioned): then not a candidate."""
         rho, eps = math.exp(lr), math.exp(le)
-        try:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                _, Kv = _gains(A, B, rho, eps, time)
-        except DesignError:
-            caught = [None]
-        if caught:  # failed or ill-conditioned Riccati solve: not a candidate
-            cache[key] = math.inf
-            return math.inf
-        Kl = B @ Kv
-        if time == "continuous":
-            margin = delay_margin_continuous(A, Kl)
-            if margin_clears(margin, tau_bar):
-                val, _ = _worst_case_continuous(A, Kl, tau_bar, n_grid=9, refine=False)
+        if eps not in self._riccati:
+            try:
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    P = low_gain_riccati(self.A, self.B, eps, self.time)
+            except DesignError:
+                caught = [None]
+            self._riccati[eps] = None if caught else P
+        P = self._riccati[eps]
+        if P is None:
+            return None
+        return self.B @ feedback_gain(self.A, self.B, P, rho, self.time)
+
+    def _loop(self, lr, le, Kl):
+        key = self._key(lr, le)
+        if key not in self._loops:
+            self._loops[key] = _DelayLoop(self.A, -Kl)
+        return self._loops[key]
+
+    def __call__(self, lr, le) -> float:
+        key = self._key(lr, le)
+        if key in self.values:
+            return self.values[key]
+        if self.progress is not None and len(self.values) % 10 == 0:
+            self.progress(f"design: (rho, eps) search, {len(self.values)} candidates "
+                          "evaluated")
+        Kl = self._loop_matrix(lr, le)
+        if Kl is None:
+            val = math.inf
+        elif self.time == "continuous":
+            margin = delay_margin_continuous(self.A, Kl)
+            if margin_clears(margin, self.tau_bar):
+                val, _ = _worst_case_continuous(self.A, Kl, self.tau_bar, n_grid=9,
+                                                refine=False, loop=self._loop(lr, le, Kl))
             else:  # infeasible: >= 1, larger the further the margin is from tau_bar
-                val = 1.0 + (tau_bar - margin)
+                val = 1.0 + (self.tau_bar - margin)
         else:
             # < 1 iff those delays are stable; the exact certificate checks all of them
-            val = decay_rate_discrete(A, Kl, int(tau_bar), taus=search_taus, rtol=1e-4)
-        cache[key] = float(val)
+            val = decay_rate_discrete(self.A, Kl, int(self.tau_bar), taus=self.search_taus,
+                                      rtol=1e-4)
+        self.values[key] = float(val)
         return float(val)
 
-    return phi
+    def at_least(self, lr, le, best: float) -> float:
+        """phi(lr, le), or, when the point cannot beat ``best``, a lower bound of it that is
+        >= best. Continuous time, once some candidate is feasible (best < 0.5; infeasible
+        values are >= 1): the rates at tau = 0 and at tau_bar are two of the nine the value
+        is the maximum of, so either one >= best settles it without the margin and the
+        other seven delays."""
+        key = self._key(lr, le)
+        if key in self.values or self.time != "continuous" or not best < 0.5:
+            return self(lr, le)
+        Kl = self._loop_matrix(lr, le)
+        if Kl is None:
+            return self(lr, le)
+        loop = self._loop(lr, le, Kl)
+        for tau in (0.0, float(self.tau_bar)):
+            with np.errstate(all="ignore"):    # a candidate far from stable may overflow
+                bound = loop.rightmost(tau).real
+            if bound >= best:
+                return bound
+        return self(lr, le)
 
 
 def eps_floor(A, B, time: str) -> float:
@@ -351,10 +401,17 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
     refinement (Nelder-Mead in (log rho, log eps), or bounded Brent in one variable), in the
     box rho in _RHO_RANGE, eps in [eps_floor, _EPS_RANGE[1]]. Returns (rho, eps, note): the
     note says when the optimum lies on the box's edge (empty when it is interior)."""
-    phi = _search_objective(A, B, time, tau_bar, progress)
+    phi = _SearchObjective(A, B, time, tau_bar, progress)
     lr_grid = [math.log(rho)] if rho is not None else list(np.log(_RHO_GRID))
     le_grid = [math.log(eps)] if eps is not None else list(np.log(_EPS_GRID))
-    vals = np.array([[phi(a, b) for b in le_grid] for a in lr_grid])
+    # the grid, in order: a point that cannot beat the best so far keeps a lower bound
+    # (>= that best), which leaves the first smallest value where it is
+    vals = np.empty((len(lr_grid), len(le_grid)))
+    best = math.inf
+    for i, a in enumerate(lr_grid):
+        for j, b in enumerate(le_grid):
+            vals[i, j] = phi.at_least(a, b, best)
+            best = min(best, vals[i, j])
     i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
     lr0, le0 = lr_grid[i], le_grid[j]
     e_lo = eps_floor(A, B, time) if eps is None else _EPS_RANGE[0]
