@@ -18,6 +18,8 @@ The public API, re-exported once here:
 from .errors import DesignError, JaxsyncError, NumericalWarning, ScenarioError, StructureError
 from .models import (LinearSystem, Scenario, Target, as_system, load_scenario, make_system,
                      make_target, scenario_from_dict)
+# the design modules import scipy.linalg and slycot only where they compute; bound here
+# eagerly so that ``jaxsync.design`` stays the function, never the subpackage
 from .design.structure import Structure, analyse, check_target
 from .design.precompensator import CompensatedAgent, Precompensator, design_precompensator
 from .design.scenario_design import Design, design

@@ -98,15 +98,21 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     plot = not (args.no_plot or args.no_traces)
     check_out_dir(args.out, files=result_files(plot))
     scenario = _load_runnable(args.file, "simulate")
-    _compilation_cache(args)
-    from .sim.api import simulate
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        res = simulate(scenario, progress=not args.quiet, traces=not args.no_traces,
-                       design_cache=not args.no_cache)
-    _print_warnings(caught)
-    from .results import save_simulation
-    files = save_simulation(res, args.out, plot=plot)
+    # the figure is drawn by a second process, which imports matplotlib meanwhile
+    from .plotter import Plotter
+    with contextlib.ExitStack() as stack:
+        plotter = Plotter.start() if plot else None
+        if plotter is not None:
+            stack.callback(plotter.close)
+        _compilation_cache(args)
+        from .sim.api import simulate
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            res = simulate(scenario, progress=not args.quiet, traces=not args.no_traces,
+                           design_cache=not args.no_cache)
+        _print_warnings(caught)
+        from .results import save_simulation
+        files = save_simulation(res, args.out, plot=plot, plotter=plotter)
     r = res.result_json()
     print(f"{scenario.name}: N = {r['N']}, sync error {r['sync_error_initial']:.3g} -> "
           f"{r['sync_error_final'] if r['sync_error_final'] is not None else float('nan'):.3g}"

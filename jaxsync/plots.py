@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .figure_data import OutputsFigure  # noqa: E402
 from .outfiles import save_figure  # noqa: E402
 
 
@@ -17,46 +18,45 @@ from .outfiles import save_figure  # noqa: E402
 MAX_AGENTS_DRAWN = 40
 
 
-def _outputs_axes(ax_y, ax_e, res, title: str, label_y_axis_time: bool = True):
-    t, y = res.t, res.y
+def _outputs_axes(ax_y, ax_e, f: OutputsFigure, title: str, label_y_axis_time: bool = True):
+    t, y = f.t, f.y
     N = y.shape[1]
     # at most MAX_AGENTS_DRAWN agents, evenly spread (a line per agent of a large network
     # is neither readable nor affordable), a legend only for a few lines
     shown = np.unique(np.linspace(0, N - 1, min(N, MAX_AGENTS_DRAWN)).round().astype(int))
     for i in shown:
         for k in range(y.shape[2]):
-            lbl = f"agent {i + 1} ({res.model.types[i]})" + (f", y{k + 1}" if y.shape[2] > 1 else "")
+            lbl = f"agent {i + 1} ({f.types[i]})" + (f", y{k + 1}" if y.shape[2] > 1 else "")
             ax_y.plot(t, y[:, i, k], lw=1.2, label=lbl)
     if len(shown) < N:
         title += f" ({len(shown)} of {N} agents drawn)"
     ax_y.set_title(title)
     if label_y_axis_time:     # not where the time axis is shared with ax_e below it
-        ax_y.set_xlabel("t" if res.model.time == "continuous" else "step")
+        ax_y.set_xlabel("t" if f.time == "continuous" else "step")
     ax_y.set_ylabel("outputs $y_i$")
     if len(shown) * y.shape[2] <= 12:
         ax_y.legend(fontsize=7, ncol=2)
     ax_y.grid(alpha=0.3)
-    e = np.where(res.sync_error > 0, res.sync_error, np.nan)
+    e = np.where(f.sync_error > 0, f.sync_error, np.nan)
     ax_e.semilogy(t, e, lw=1.2, label=title)
-    if np.isfinite(res.t_sync):
-        ax_e.axvline(res.t_sync, ls="--", lw=0.8, color=ax_e.lines[-1].get_color())
-    ax_e.set_xlabel("t" if res.model.time == "continuous" else "step")
+    if np.isfinite(f.t_sync):
+        ax_e.axvline(f.t_sync, ls="--", lw=0.8, color=ax_e.lines[-1].get_color())
+    ax_e.set_xlabel("t" if f.time == "continuous" else "step")
     ax_e.set_ylabel(r"sync error $\max_{i,j}|y_i - y_j|$")
     ax_e.grid(alpha=0.3, which="both")
 
 
-def plot_outputs(res, path: str | Path) -> Path:
+def plot_outputs(f: OutputsFigure, path: str | Path) -> Path:
     """Outputs of all agents over time and the sync error on a log scale, titled with the
     scenario, its size, time, largest delay and outcome."""
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    m = res.model
-    unit = "" if m.time == "continuous" else " steps"
-    outcome = res.outcome.split(" (")[0]
+    unit = "" if f.time == "continuous" else " steps"
+    outcome = f.outcome.split(" (")[0]
     if outcome == "converged":
-        outcome = f"t_sync = {res.t_sync:.4g}"
-    title = (f"{res.name}: N = {m.N}, {m.time} time, delays up to "
-             f"{float(np.max(m.delays)):g}{unit}; {outcome}")
-    _outputs_axes(a, b, res, title, label_y_axis_time=False)
+        outcome = f"t_sync = {f.t_sync:.4g}"
+    title = (f"{f.name}: N = {f.N}, {f.time} time, delays up to "
+             f"{f.max_delay:g}{unit}; {outcome}")
+    _outputs_axes(a, b, f, title, label_y_axis_time=False)
     # fixed margins: tight_layout draws the figure once more to measure it (a third of
     # this function's time)
     fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.94, hspace=0.15)
@@ -65,17 +65,31 @@ def plot_outputs(res, path: str | Path) -> Path:
     return Path(path)
 
 
-def plot_cases(results: dict, path: str | Path) -> Path:
-    """The paper's promised figure: outputs of all agents (each case), sync errors."""
-    n = len(results)
+def plot_cases(figures: dict, path: str | Path) -> Path:
+    """The paper's promised figure: outputs of all agents (each case), sync errors;
+    ``figures``: {title: :class:`~jaxsync.figure_data.OutputsFigure`}."""
+    n = len(figures)
     fig, axes = plt.subplots(n + 1, 1, figsize=(8, 3.2 * (n + 1)))
-    for ax, (name, res) in zip(axes[:-1], results.items()):
-        _outputs_axes(ax, axes[-1], res, name)
+    for ax, (name, f) in zip(axes[:-1], figures.items()):
+        _outputs_axes(ax, axes[-1], f, name)
     axes[-1].legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def warm_up() -> None:
+    """Draw and encode one small figure (fonts, text layout, the Agg renderer, PNG): what
+    the first real figure of a process would otherwise pay for (jaxsync/plotter.py)."""
+    import io
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.semilogy([0.0, 1.0], [1.0, 10.0], label="x")
+    ax.set_title("t")
+    ax.set_xlabel("$y_i$")
+    ax.legend(fontsize=7)
+    fig.savefig(io.BytesIO(), dpi=50, format="png")
+    plt.close(fig)
 
 
 def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) -> list[Path]:

@@ -11,7 +11,7 @@ from .design.scenario_design import design, format_report
 from .models import load_scenario
 from .outfiles import check_out_dir, write_text
 from .plots import plot_cases
-from .results import save_simulation
+from .results import outputs_figure, save_simulation
 from .sim.api import simulate
 
 CASES = {"Case 1 (N = 3, path a21 = a32 = 1)": "paper_case1.toml",
@@ -28,7 +28,7 @@ def reproduce(out: str | Path, progress: bool = False) -> str:
         d = design(sc)
         res = simulate(sc, design=d, progress=progress)
         save_simulation(res, out / f"case{k}", plot=True)
-        results[title] = res
+        results[title] = outputs_figure(res)
         if k == 1:
             lines += ["## Design (the same for both cases: scale-free)", "", "```",
                       format_report(d), "```", ""]

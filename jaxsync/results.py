@@ -13,18 +13,30 @@ from pathlib import Path
 
 import numpy as np
 
+from .figure_data import OutputsFigure
 from .outfiles import check_out_dir, new_folder, result_files, staged, write_text
 
-__all__ = ["save_simulation", "write_study_summary", "write_tuning"]
+__all__ = ["outputs_figure", "save_simulation", "write_study_summary", "write_tuning"]
 
 
-def save_simulation(res, out: str | Path, plot: bool = True) -> list[Path]:
+def outputs_figure(res):
+    """The :class:`~jaxsync.figure_data.OutputsFigure` of a
+    :class:`~jaxsync.sim.api.SimulationResult` (with traces)."""
+    m = res.model
+    return OutputsFigure(name=res.name, N=m.N, time=m.time, max_delay=float(np.max(m.delays)),
+                         types=tuple(m.types), outcome=res.outcome, t_sync=float(res.t_sync),
+                         t=res.t, y=res.y, sync_error=res.sync_error)
+
+
+def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> list[Path]:
     """Write the four files of a :class:`~jaxsync.sim.api.SimulationResult` into ``out``
     (created if needed): result.json, trajectories.npz, model.json, outputs.png. All are
     written under temporary names first and renamed once every one is written, so a
     failure leaves the folder as it was (and no folder where there was none). Without
     traces (``res.y`` None) trajectories.npz holds t and sync_error only, and there is no
-    plot."""
+    plot. ``plotter``: a started :class:`jaxsync.plotter.Plotter` draws the figure (the
+    command line's, whose matplotlib is imported while the simulation runs); else it is
+    drawn here."""
     plot = plot and res.y is not None
     out = check_out_dir(out, files=result_files(plot))
     files = [out / name for name in result_files(plot)]
@@ -38,8 +50,10 @@ def save_simulation(res, out: str | Path, plot: bool = True) -> list[Path]:
         with open(tmp[2], "w") as fh:
             res.model.write_json(fh)
         if plot:
-            from .plots import plot_outputs
-            plot_outputs(res, tmp[3])
+            fig = outputs_figure(res)
+            if plotter is None or not plotter.draw("plot_outputs", fig, tmp[3]):
+                from .plots import plot_outputs
+                plot_outputs(fig, tmp[3])
     return files
 
 

@@ -187,14 +187,17 @@ from jaxsync.cli import main
 rc = main(sys.argv[1:])
 assert not any(m == "jax" or m.startswith(("jax.", "jaxlib")) for m in sys.modules), \
     sorted(m for m in sys.modules if m.startswith("jax"))
-print("scipy.optimize imported:", "scipy.optimize" in sys.modules)
+for m in ("scipy.optimize", "scipy.linalg", "slycot"):
+    print(m, "imported:", m in sys.modules)
 sys.exit(rc)
 """
 
 
-def test_design_and_refusals_never_import_jax(tmp_path):
+def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
     """``design`` and every command refusing its input finish without importing JAX (a bad
-    scenario is refused before the simulator is loaded)."""
+    scenario is refused before the simulator is loaded); a design read from the cache
+    imports neither SciPy's linear algebra nor SLICOT."""
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path / "cache"))
     def run_no_jax(*args):
         return subprocess.run([sys.executable, "-c", NO_JAX, *map(str, args)],
                               capture_output=True, text=True, timeout=120)
@@ -202,11 +205,13 @@ def test_design_and_refusals_never_import_jax(tmp_path):
     with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
         res = run_no_jax("design", f, "--no-cache")
         assert res.returncode == 0, res.stderr
+        assert "scipy.optimize imported: False" in res.stdout   # its own minimisers
         res = run_no_jax("design", f)          # fills the design cache
         assert res.returncode == 0, res.stderr
-        res = run_no_jax("design", f)          # reads it: no search, so no scipy.optimize
+        res = run_no_jax("design", f)          # reads it: no SciPy, no SLICOT
         assert res.returncode == 0 and "certified: yes" in res.stdout, res.stderr
-        assert "scipy.optimize imported: False" in res.stdout
+        assert "scipy.linalg imported: False" in res.stdout
+        assert "slycot imported: False" in res.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text("time = 'continuous'\n")
     for cmd in ("simulate", "study", "tune"):

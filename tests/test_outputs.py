@@ -15,7 +15,7 @@ import jaxsync
 import jaxsync.plots
 from jaxsync import ScenarioError, load_scenario
 from jaxsync.cli import main
-from jaxsync.results import save_simulation
+from jaxsync.results import outputs_figure, save_simulation
 from jaxsync.store import SCHEMA
 from jaxsync.study import run_study
 
@@ -245,7 +245,7 @@ def test_outputs_plot_is_titled_and_has_one_time_label(tmp_path, short_case1, mo
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = jaxsync.simulate(s)
-    jaxsync.plots.plot_outputs(res, tmp_path / "x.png")
+    jaxsync.plots.plot_outputs(outputs_figure(res), tmp_path / "x.png")
     top, bottom = figs[0].axes[:2]
     title = top.get_title()
     assert title.startswith("paper-case-1: N = 3, continuous time, delays up to 0.3"), title
@@ -302,3 +302,44 @@ def test_no_traces_records_the_sync_error_only(tmp_path, capsys, short_case1):
         assert set(short.files) == {"t", "sync_error"}
         np.testing.assert_allclose(short["sync_error"], full["sync_error"], rtol=1e-12)
     assert listing(b) == {"result.json", "trajectories.npz", "model.json"}
+
+
+# ----------------------------------------------------------------------------- plotter
+
+def _figure(N=4, K=301):
+    from jaxsync.figure_data import OutputsFigure
+    t = np.linspace(0.0, 30.0, K)
+    y = np.sin(t[:, None, None] + np.arange(N)[None, :, None]) * np.exp(-0.05 * t)[:, None, None]
+    return OutputsFigure(name="fig", N=N, time="continuous", max_delay=0.5,
+                         types=tuple("ab"[i % 2] for i in range(N)), outcome="converged",
+                         t_sync=12.5, t=t, y=y, sync_error=np.exp(-0.3 * t))
+
+
+def test_plotter_draws_the_same_file_as_this_process(tmp_path):
+    from jaxsync.plotter import Plotter
+    f = _figure()
+    jaxsync.plots.plot_outputs(f, tmp_path / "here.png")
+    p = Plotter.start()
+    assert p is not None
+    assert p.draw("plot_outputs", f, tmp_path / "there.png")
+    assert (tmp_path / "there.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+    p.close()
+
+
+def test_plotter_that_cannot_draw_says_so(tmp_path):
+    """A plotter that cannot draw (its process gone) answers False, so that the caller
+    draws the figure itself (results.save_simulation); a closed plotter's process ends;
+    an unknown function is refused."""
+    from jaxsync.plotter import Plotter
+    p = Plotter.start()
+    p.proc.kill()
+    p.proc.wait()
+    assert p.draw("plot_outputs", _figure(), tmp_path / "x.png") is False
+    assert not (tmp_path / "x.png").exists()
+    q = Plotter.start()
+    q.close()
+    assert q.proc.poll() is not None
+    r = Plotter.start()
+    with pytest.raises(ValueError, match="plot_outputs"):
+        r.draw("plot_study", None)
+    r.close()

@@ -30,7 +30,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
+
+# scipy.linalg and slycot are imported inside the functions that use them, so that a cached
+# design (jaxsync simulate, study) loads without them
 
 from ..models import check_time
 from .minimize import bounded_scalar
@@ -196,6 +198,7 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
     Newton-refined on det(j w I - A0 - A1 e^{-j w tau}) = 0 and kept only if the refined
     (or, failing Newton, the raw) point has a small relative residual.
     """
+    import scipy.linalg as sla
     n = A0.shape[0]
     I = np.eye(n)
     M2 = np.kron(A1, I)

@@ -45,8 +45,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
-import slycot
+
+# scipy.linalg and slycot are imported inside the functions that use them, so that a cached
+# design (jaxsync simulate, study) loads without them
 
 from ..errors import ScenarioError, StructureError
 from ..models import LinearSystem, Target, as_system, as_target, check_time
@@ -214,6 +215,8 @@ def stabilizing_gain(A: np.ndarray, B: np.ndarray, time: str) -> np.ndarray:
     Uncontrollable modes (found with SLICOT AB01ND) are left in place; the caller decides
     whether they are acceptable.
     """
+    import scipy.linalg as sla
+    import slycot
     n, m = A.shape[0], B.shape[1]
     if n == 0 or m == 0:
         return np.zeros((m, n))
@@ -234,6 +237,7 @@ def stabilizing_gain(A: np.ndarray, B: np.ndarray, time: str) -> np.ndarray:
 
 def uncontrollable_modes(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Eigenvalues of the uncontrollable part of (A, B) (SLICOT AB01ND staircase)."""
+    import slycot
     n, m = A.shape[0], B.shape[1]
     if n == 0:
         return np.zeros(0, dtype=complex)
@@ -279,6 +283,7 @@ def design_precompensator(agent: LinearSystem, target: Target, time: str = "cont
     """Check the agent (MATH.md section 4 conditions) and build its exact precompensator.
 
     ``agent`` and ``target``: anything :func:`~jaxsync.models.as_system` accepts."""
+    import scipy.linalg as sla
     time = check_time(time)
     agent = as_system(agent, name=name, time=time)
     target = as_target(target, time=time)

@@ -26,7 +26,9 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
+
+# scipy.linalg and slycot are imported inside the functions that use them, so that a cached
+# design (jaxsync simulate, study) loads without them
 
 from ..errors import DesignError, NumericalWarning
 from ..models import check_time
@@ -105,6 +107,7 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     :class:`NumericalWarning` is emitted when eps is so small that the solve no longer
     resolves it (||residual|| > 1e-4 eps) or cond(P) > 1e12.
     """
+    import scipy.linalg as sla
     check_time(time)
     A = _mat(A, "A")
     B = _mat(B, "B")
@@ -175,6 +178,7 @@ def observer_gain(A, C, time: str, F=None) -> np.ndarray:
     A user-given F is only checked.  Raises :class:`DesignError` (naming eig(A - F C)) when
     A - F C is not stable.
     """
+    import scipy.linalg as sla
     check_time(time)
     A, C = _mat(A, "A"), _mat(C, "C")
     n, p = A.shape[0], C.shape[0]

@@ -24,8 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
-import slycot
+
+# scipy.linalg and slycot are imported inside the functions that use them, so that a cached
+# design (jaxsync simulate, study) loads without them
 
 from ..errors import StructureError
 from ..models import LinearSystem, Target, as_system, as_target, check_time
@@ -177,6 +178,8 @@ def ab08nd(A: np.ndarray, B: np.ndarray, C: np.ndarray):
 
 
 def _ab08nd_raw(A: np.ndarray, B: np.ndarray, C: np.ndarray):
+    import scipy.linalg as sla
+    import slycot
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     D = np.zeros((p, m))
     nu, rank, dinfz, nkror, nkrol, infz, kronr, kronl, Af, Bf = slycot.ab08nd(

@@ -1,0 +1,28 @@
+"""What a figure shows, as plain data: built where the results are (jaxsync/results.py),
+drawn by jaxsync/plots.py, in this process or in the plotter's (jaxsync/plotter.py), so it
+imports neither matplotlib nor JAX."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["OutputsFigure"]
+
+
+class OutputsFigure(NamedTuple):
+    """What :func:`jaxsync.plots.plot_outputs` draws of one simulation: its output grid ``t`` (K,), the
+    outputs ``y`` (K, N, p), the sync error (K,), t_sync (NaN: never), and the title's
+    facts (scenario name, N, time, largest delay, agent type names, outcome phrase)."""
+
+    name: str
+    N: int
+    time: str
+    max_delay: float
+    types: tuple
+    outcome: str
+    t_sync: float
+    t: np.ndarray
+    y: np.ndarray
+    sync_error: np.ndarray
