@@ -169,13 +169,20 @@ def main() -> None:
     cache = work / "cache"
     env = dict(os.environ, JAXSYNC_CACHE=str(cache), PYTHONPATH=str(ROOT) + (
         os.pathsep + os.environ["PYTHONPATH"] if os.environ.get("PYTHONPATH") else ""))
+    # as on a user's machine, the package's modules load from compiled bytecode (an
+    # installed package has it; PYTHONDONTWRITEBYTECODE, set in some sandboxes, would
+    # recompile every module in every process, about 0.1 s)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "jaxsync")],
+                   check=True)
 
     def empty_cache():
         shutil.rmtree(cache, ignore_errors=True)
 
     rows: dict = {}
     rec = {"machine": {"cores": os.cpu_count(), "load_at_start": load(),
-                       "python": sys.version.split()[0]}, "rows": rows}
+                       "python": sys.version.split()[0], "bytecode": "compiled"},
+           "rows": rows}
     jx = [py, "-m", "jaxsync"]
     R = args.repeats
 

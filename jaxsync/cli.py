@@ -166,10 +166,22 @@ def _cmd_study(args: argparse.Namespace) -> int:
                            f"samples per compiled batch), or leave it out for the default")
     shard = parse_shard(args.shard) if args.shard is not None else None
     if args.dask is not None:
-        from .dask_runner import check_address, connect
+        from .dask_runner import check_address
         check_address(args.dask)
     check_out_dir(args.out, files=STUDY_FILES)
     scenario = _load_runnable(args.file, "study")
+    from .plotter import Plotter
+    plotter = Plotter.start()         # imports matplotlib while the study runs
+    try:
+        return _run_study_command(args, scenario, shard, plotter)
+    finally:
+        if plotter is not None:
+            plotter.close()
+
+
+def _run_study_command(args: argparse.Namespace, scenario, shard, plotter) -> int:
+    if args.dask is not None:
+        from .dask_runner import connect
     _compilation_cache(args)
     from .study import run_study
     with warnings.catch_warnings(record=True) as caught:
@@ -179,7 +191,8 @@ def _cmd_study(args: argparse.Namespace) -> int:
                   else connect(args.dask)) as client:
                 summary = run_study(scenario, args.out, batch_size=args.batch_size,
                                     progress=not args.quiet, shard=shard,
-                                    design_cache=not args.no_cache, dask=client)
+                                    design_cache=not args.no_cache, dask=client,
+                                    plotter=plotter)
         except KeyboardInterrupt:
             print(f"error: interrupted; finished batches are saved in {args.out}/"
                   f"results.sqlite: rerun the same command to resume", file=sys.stderr)

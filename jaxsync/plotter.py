@@ -1,7 +1,8 @@
 """Figures drawn by a second Python process, so that a command's plotting costs no wait.
 
 Importing matplotlib and drawing a process's first figure take about 0.7 s, a third of
-what ``import jax`` takes. ``jaxsync simulate`` therefore starts :class:`Plotter` first:
+what ``import jax`` takes. ``jaxsync simulate`` and ``study`` therefore start
+:class:`Plotter` first:
 its process (``python -m jaxsync.plotter``) imports :mod:`jaxsync.plots` and draws a
 warm-up figure on another core while the command imports JAX, designs and simulates;
 then :meth:`Plotter.draw` sends it a plot function's name and its arguments (pickled
@@ -20,7 +21,7 @@ import sys
 __all__ = ["Plotter"]
 
 #: the plot functions a plotter may be asked to call (names in jaxsync.plots)
-DRAWABLE = ("plot_outputs",)
+DRAWABLE = ("plot_outputs", "plot_study")
 
 
 class Plotter:

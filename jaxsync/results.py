@@ -58,11 +58,13 @@ def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> li
 
 
 def write_study_summary(out: Path, summary: dict, t, traces: dict, t_sync: dict,
-                        plots: bool = True) -> None:
+                        plots: bool = True, plotter=None) -> None:
     """summary.json and (``plots``) the study figures into ``out``; ``t``, ``traces`` and
-    ``t_sync`` as :func:`jaxsync.plots.plot_study` takes them."""
+    ``t_sync`` as :func:`jaxsync.plots.plot_study` takes them; ``plotter``: a started
+    :class:`jaxsync.plotter.Plotter` draws them (else they are drawn here)."""
     write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    if plots:
+    if plots and (plotter is None
+                  or not plotter.draw("plot_study", summary, t, traces, t_sync, out)):
         from .plots import plot_study
         plot_study(summary, t, traces, t_sync, out)
 

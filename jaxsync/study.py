@@ -120,14 +120,15 @@ def _run_group(con, st: StudySpec, drawn: list[DrawnSample], dt: float, points: 
 def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = None,
               progress: bool = True, design: Design | None = None,
               shard: tuple[int, int] | None = None, design_cache: bool = False,
-              dask=None) -> dict:
+              dask=None, plotter=None) -> dict:
     """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary.
     The design is ``design``, else computed (read from the design cache, design/cache.py,
     with ``design_cache``). ``shard = (i, n)`` runs only shard i of n of the sample keys
     (:mod:`jaxsync.shards`); its summary covers that shard, and ``jaxsync merge`` joins
     the shards. ``dask`` (a ``distributed.Client``, a scheduler address or ``'local:K'``)
     runs the batches on a Dask cluster (:mod:`jaxsync.dask_runner`); this process still
-    writes every row."""
+    writes every row. ``plotter``: a started :class:`jaxsync.plotter.Plotter` draws the
+    figures (the command line's, whose matplotlib is imported while the study runs)."""
     check_scenario(scenario, "run_study")
     check_simulable(scenario, "run_study")
     st = scenario.study
@@ -161,7 +162,8 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
             with con:
                 con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
                                 study_meta(scenario, __version__).items())
-        return _run_study(scenario, st, out, con, d, batch_size, progress, shard, dask)
+        return _run_study(scenario, st, out, con, d, batch_size, progress, shard, dask,
+                          plotter)
     finally:
         con.close()
         lock.close()
@@ -169,7 +171,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
 
 def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connection,
                d: Design, batch_size: int | None, progress: bool,
-               shard: tuple[int, int] | None, dask=None) -> dict:
+               shard: tuple[int, int] | None, dask=None, plotter=None) -> dict:
     keys = shard_keys(all_keys(st), shard)
     have = done_keys(con)
     todo = [k for k in keys if key_tuple(k) not in have]
@@ -192,7 +194,7 @@ def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connec
                        batch_size or st.batch_size)
     finally:
         bar.close()
-    return write_summary(con, scenario, out, design=d)
+    return write_summary(con, scenario, out, design=d, plotter=plotter)
 
 
 def _run_local(scenario: Scenario, st: StudySpec, d: Design, con: sqlite3.Connection,
@@ -210,8 +212,9 @@ def _run_local(scenario: Scenario, st: StudySpec, d: Design, con: sqlite3.Connec
 
 
 def write_summary(con: sqlite3.Connection, scenario: Scenario, out: Path, *,
-                  design: Design | None = None, plots: bool = True) -> dict:
-    """``summary.json`` (and the plots) of the rows in ``con``, written into ``out``."""
+                  design: Design | None = None, plots: bool = True, plotter=None) -> dict:
+    """``summary.json`` (and the plots, by ``plotter`` where given) of the rows in
+    ``con``, written into ``out``."""
     d = design or design_scenario(scenario)
     summary = summarise(con, scenario, d)
     t, traces = load_traces(con) if plots else (None, {})
@@ -219,7 +222,7 @@ def write_summary(con: sqlite3.Connection, scenario: Scenario, out: Path, *,
     for fam, ts in con.execute("SELECT family, t_sync FROM samples WHERE t_sync IS NOT NULL "
                                f"ORDER BY {KEY_COLUMNS}"):
         t_sync.setdefault(fam, []).append(ts)
-    write_study_summary(out, summary, t, traces, t_sync, plots=plots)
+    write_study_summary(out, summary, t, traces, t_sync, plots=plots, plotter=plotter)
     return summary
 
 

@@ -341,5 +341,5 @@ def test_plotter_that_cannot_draw_says_so(tmp_path):
     assert q.proc.poll() is not None
     r = Plotter.start()
     with pytest.raises(ValueError, match="plot_outputs"):
-        r.draw("plot_study", None)
+        r.draw("plot_tuning", None)
     r.close()

@@ -136,6 +136,23 @@ def test_summary_and_plots(tmp_path):
     json.loads((out / "summary.json").read_text())
     csvp = export_csv(out)
     assert len(csvp.read_text().strip().splitlines()) == 73
+    # the command line's plotter process draws the very same figures
+    import sqlite3
+    from jaxsync.plotter import Plotter
+    from jaxsync.study import write_summary
+    (tmp_path / "o2").mkdir()
+    con = sqlite3.connect(out / "results.sqlite")
+    p = Plotter.start()
+    answers, draw = [], p.draw
+    p.draw = lambda *a: answers.append(draw(*a)) or answers[-1]
+    try:
+        write_summary(con, s, tmp_path / "o2", plotter=p)
+    finally:
+        con.close()
+    assert answers == [True]          # drawn there, not here
+    for name in ("summary.json", "sync_error.png", "t_sync_vs_N.png", "success_vs_delay.png",
+                 "t_sync_hist.png"):
+        assert (tmp_path / "o2" / name).read_bytes() == (out / name).read_bytes(), name
 
 
 def test_unknown_family_refused(tmp_path):
