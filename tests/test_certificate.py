@@ -653,3 +653,19 @@ def test_certify_accepts_the_tuners_boundary_point():
     c = certify(A, K, 70, "discrete")
     assert c.certified and c.delay_margin >= 70
     assert cs.certified(A, B, 1.0, em, "discrete", 70)
+
+
+def test_roots_of_many_delays_at_once_are_those_one_by_one():
+    """The collocation of several delays at once (stacked eigenvalue calls, Newton on all
+    of them) gives the bits of each delay alone, random loops of full and low rank."""
+    from jaxsync.design.certificate import _DelayLoop
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        n = int(rng.integers(1, 5))
+        A = rng.standard_normal((n, n))
+        A1 = (np.outer(rng.standard_normal(n), rng.standard_normal(n)) if trial % 3 == 0
+              else rng.uniform(0.1, 2.0) * rng.standard_normal((n, n)))
+        taus = [float(t) for t in np.linspace(0.0, rng.uniform(0.1, 3.0), 9)]
+        together = _DelayLoop(A, A1).rightmost_many(taus)
+        alone = [rightmost_root_continuous(A, A1, t) for t in taus]
+        assert together == alone

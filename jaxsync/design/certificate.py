@@ -736,47 +736,98 @@ class _DelayLoop:
 
     def rightmost(self, tau: float, n_cheb: int | None = None, refine: bool = True) -> complex:
         """See :func:`rightmost_root_continuous` (remembered per (tau, n_cheb, refine))."""
-        key = (tau, n_cheb, refine)
-        if key not in self._roots:
-            self._roots[key] = self._rightmost(tau, n_cheb, refine)
-        return self._roots[key]
+        return self.rightmost_many([tau], n_cheb, refine)[0]
 
-    def _rightmost(self, tau, n_cheb, refine) -> complex:
+    def rightmost_many(self, taus, n_cheb: int | None = None,
+                       refine: bool = True) -> list[complex]:
+        """:meth:`rightmost` of each delay of ``taus``; those not yet known are computed
+        together (one stacked eigenvalue call per collocation size, Newton on all at once:
+        the same operations, the same bits, as one by one)."""
+        todo = [t for t in dict.fromkeys(taus) if (t, n_cheb, refine) not in self._roots]
+        if todo:
+            for t, s in zip(todo, self._rightmost_many(todo, n_cheb, refine)):
+                self._roots[(t, n_cheb, refine)] = s
+        return [self._roots[(t, n_cheb, refine)] for t in taus]
+
+    def _rightmost_many(self, taus, n_cheb, refine) -> list[complex]:
         A, A1 = self.A, self.A1
-        if tau == 0.0:
-            lam = np.linalg.eigvals(A + A1)
-        else:
-            N = self.nodes(tau) if n_cheb is None else int(n_cheb)
-            lam = np.linalg.eigvals(self.generator(tau, N))
-        s = lam[np.argmax(lam.real)]
-        if refine and tau > 0.0:
-            s_new = _newton_root(A, A1, tau, complex(s))
-            if s_new is not None and abs(s_new - s) < 1e-3 * (1.0 + abs(s)):
-                s = s_new
-        s = complex(s)
-        return s if s.imag >= 0 else s.conjugate()
+        lams, by_size = {}, {}
+        for t in taus:
+            if t == 0.0:
+                lams[t] = np.linalg.eigvals(A + A1)
+            else:
+                by_size.setdefault(self.nodes(t) if n_cheb is None else int(n_cheb),
+                                   []).append(t)
+        for N, ts in by_size.items():
+            stacked = np.linalg.eigvals(np.stack([self.generator(t, N) for t in ts]))
+            lams.update(zip(ts, stacked))
+        s = {t: lams[t][np.argmax(lams[t].real)] for t in taus}
+        delayed = [t for t in taus if t > 0.0]
+        if refine and delayed:
+            polished = _newton_roots(A, A1, delayed, [complex(s[t]) for t in delayed])
+            for t, s_new in zip(delayed, polished):
+                if s_new is not None and abs(s_new - s[t]) < 1e-3 * (1.0 + abs(s[t])):
+                    s[t] = s_new
+        out = []
+        for t in taus:
+            r = complex(s[t])
+            out.append(r if r.imag >= 0 else r.conjugate())
+        return out
 
 
-def _newton_root(A, A1, tau: float, s: complex, iters: int = 20):
-    """Newton on f(s) = det(s I - A - A1 e^{-s tau}): s <- s - 1 / tr(M(s)^{-1} M'(s)),
-    M'(s) = I + tau A1 e^{-s tau}.  Returns the refined root or None."""
-    n = A.shape[0]
-    eye = np.eye(n)
+def _solve_each(M, R):
+    """np.linalg.solve of every matrix of a stack; the matrices that are exactly singular
+    are marked (their solutions left zero) instead of failing the whole stack."""
+    try:
+        return np.linalg.solve(M, R), np.zeros(len(M), bool)
+    except np.linalg.LinAlgError:
+        X, singular = np.zeros_like(R), np.zeros(len(M), bool)
+        for k in range(len(M)):
+            try:
+                X[k] = np.linalg.solve(M[k], R[k])
+            except np.linalg.LinAlgError:
+                singular[k] = True
+        return X, singular
+
+
+def _newton_roots(A, A1, taus, s0, iters: int = 20) -> list:
+    """Newton on f(s) = det(s I - A - A1 e^{-s tau}) for each delay of ``taus`` from its
+    start in ``s0``: s <- s - 1 / tr(M(s)^{-1} M'(s)), M'(s) = I + tau A1 e^{-s tau},
+    until the step is below 1e-15 max(1, |s|) or after ``iters`` steps. Returns, per
+    delay, the refined root (the current point where M(s) is exactly singular: already on
+    the root), or None where the step breaks down."""
+    eye = np.eye(A.shape[0])
+    taus = np.asarray(taus, dtype=float)
+    s = np.asarray(s0, dtype=complex).copy()
+    out: list = [None] * len(taus)
+    active = list(range(len(taus)))
     for _ in range(iters):
-        e = np.exp(-s * tau)
-        M = s * eye - A - A1 * e
-        Md = eye + tau * A1 * e
-        try:
-            g = np.trace(np.linalg.solve(M, Md))
-        except np.linalg.LinAlgError:
-            return s
-        if g == 0 or not np.isfinite(g):
-            return None
-        step = 1.0 / g
-        s = s - step
-        if abs(step) <= 1e-15 * max(1.0, abs(s)):
+        if not active:
             break
-    return s
+        idx = np.array(active)
+        sa, ta = s[idx], taus[idx]
+        e = np.exp(-sa * ta)[:, None, None]
+        M = sa[:, None, None] * eye - A - A1 * e
+        Md = eye + ta[:, None, None] * A1 * e
+        X, singular = _solve_each(M, Md)
+        g = np.trace(X, axis1=1, axis2=2)
+        going = []
+        for k, i in enumerate(active):
+            if singular[k]:
+                out[i] = s[i]
+            elif g[k] == 0 or not np.isfinite(g[k]):
+                out[i] = None
+            else:
+                step = 1.0 / g[k]
+                s[i] = s[i] - step
+                if abs(step) <= 1e-15 * max(1.0, abs(s[i])):
+                    out[i] = s[i]
+                else:
+                    going.append(i)
+        active = going
+    for i in active:
+        out[i] = s[i]
+    return out
 
 
 def rightmost_root_continuous(A, A1, tau: float, n_cheb: int | None = None,
@@ -830,7 +881,7 @@ def _worst_case_continuous(A, K, tau_bar, n_grid=41, n_cheb=None, refine=True, l
     if tau_bar == 0.0:
         return f(0.0), 0.0
     taus = np.linspace(0.0, tau_bar, max(int(n_grid), 2))
-    vals = np.array([f(t) for t in taus])
+    vals = np.array([r.real for r in loop.rightmost_many([float(t) for t in taus], n_cheb)])
     i = int(np.argmax(vals))
     best, best_tau = float(vals[i]), float(taus[i])
     if refine:
