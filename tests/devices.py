@@ -1,15 +1,24 @@
 """Run a test body in a fresh interpreter with n XLA CPU devices (the device count is
-fixed when JAX starts, so a sharded run needs its own process)."""
+fixed when JAX starts, so a sharded run needs its own process). The paper's Case 2 design
+comes from this process (designs.py: one per test process), pickled: the subprocess then
+pays for JAX and its runs, not again for the design."""
 
 import json
 import os
 import subprocess
 import sys
 import textwrap
+from importlib import resources
+
+import jaxsync
+
+from designs import shared_design_file
 
 PREAMBLE = """
 import json
 import numpy as np, jax
+import pickle
+import sys
 import jaxsync
 from importlib import resources
 from jaxsync.sim.network import assemble, pack
@@ -17,7 +26,9 @@ from jaxsync.sim.batch import run_batch
 assert len(jax.devices()) == {n}, jax.devices()
 with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
     s = jaxsync.load_scenario(f)
-d = jaxsync.design(s)
+with open(sys.argv[1], "rb") as fh:
+    d = pickle.load(fh)
+assert isinstance(d, jaxsync.Design)
 """
 
 
@@ -27,8 +38,10 @@ def run_on_cpu_devices(n: int, body: str, tmp_path, timeout: float = 300) -> dic
     JSON object last, which is returned."""
     script = tmp_path / f"on_{n}_devices.py"
     script.write_text(PREAMBLE.format(n=n) + textwrap.dedent(body))
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+        design_file = shared_design_file(jaxsync.load_scenario(f), tmp_path)
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}")
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                         env=env, timeout=timeout)
+    out = subprocess.run([sys.executable, str(script), str(design_file)], capture_output=True,
+                         text=True, env=env, timeout=timeout)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])

@@ -18,6 +18,7 @@ from jaxsync.sim import kernel
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import assemble, delay_table, pack
 
+from designs import shared_design
 from devices import run_on_cpu_devices
 from test_sim import discrete_scenario, paper
 
@@ -25,7 +26,7 @@ from test_sim import discrete_scenario, paper
 @pytest.fixture(scope="module")
 def case2():
     s = paper(2)
-    return s, design(s)
+    return s, shared_design(s)
 
 
 def _random_models(s, d, sizes, seed=0):
@@ -70,7 +71,7 @@ def test_kernel_builds_here():
     """The test machine has a C++ compiler: the kernel must build (else the other tests
     would compare the JAX step with itself)."""
     s = paper(2)
-    m = assemble(design(s), s.network.agents, s.network.edges, s.network.delays)
+    m = assemble(shared_design(s), s.network.agents, s.network.edges, s.network.delays)
     assert kernel.build(pack([m], 0.01).params).startswith("jaxsync_rk4_")
 
 
@@ -403,7 +404,7 @@ def test_backend_is_reported(case2, caplog):
     r = run_batch(pk, 1.0, 0.01, points=11, kernel_mode="jax")
     assert r.backend == "jax" and "'jax'" in r.backend_reason
     sd = discrete_scenario()
-    dd = design(sd)
+    dd = shared_design(sd)
     m = assemble(dd, sd.network.agents, sd.network.edges, sd.network.delays)
     caplog.clear()
     with caplog.at_level(logging.DEBUG, logger="jaxsync.sim.batch"):
@@ -416,8 +417,8 @@ def test_kernel_supports():
     """supports: forward continuous-time runs on CPU; not differentiated runs, discrete
     time, other platforms or the kernel turned off, each with its reason."""
     s = paper(2)
-    pk = pack([assemble(design(s), s.network.agents, s.network.edges, s.network.delays)],
-              0.01)
+    pk = pack([assemble(shared_design(s), s.network.agents, s.network.edges,
+                        s.network.delays)], 0.01)
     ok = kernel.Request(time="continuous", platform="cpu", mode="auto")
     assert kernel.supports(pk.layout, pk.params, ok)[0]
     for req, why in ((ok._replace(forward=False), "derivative"),
@@ -433,7 +434,7 @@ def test_generated_source_is_short_lines_and_keyed():
     at most 100 characters; the FFI handler lists every argument of kernel.FFI_ARGS in
     order; the cache key changes with any source file."""
     s = paper(2)
-    params = pack([assemble(design(s), s.network.agents, s.network.edges,
+    params = pack([assemble(shared_design(s), s.network.agents, s.network.edges,
                             s.network.delays)], 0.01).params
     src = kernel.sources(params)
     for name, text in zip(kernel.SOURCE_NAMES, src):

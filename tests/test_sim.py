@@ -17,6 +17,7 @@ from jaxsync.sim import batch as sim_batch
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import NetworkModel, assemble, pack
 
+from designs import shared_design
 from devices import run_on_cpu_devices
 from paper import DISCRETE_HEAD
 from reference import (simulate_reference_continuous, simulate_reference_discrete,
@@ -32,7 +33,7 @@ def paper(case=2):
 @pytest.fixture(scope="module")
 def case2():
     s = paper(2)
-    return s, design(s)
+    return s, shared_design(s)
 
 
 def rel_err(y, yref):
@@ -293,7 +294,7 @@ seed = 4
 
 def test_discrete_equals_numpy_recursion():
     s = discrete_scenario()
-    d = design(s)
+    d = shared_design(s)
     assert d.protocol.certified
     m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=4)
     r = run_batch(pack([m], 1.0), 400, points=401)

@@ -9,19 +9,19 @@ import json
 import numpy as np
 import pytest
 
-from jaxsync import design
 from jaxsync.models import DelayVariation, GraphSchedule
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import NetworkModel, assemble, pack
 
 from reference import simulate_reference_continuous, simulate_reference_discrete
+from designs import shared_design
 from test_sim import discrete_scenario, paper, rel_err
 
 
 @pytest.fixture(scope="module")
 def case2():
     s = paper(2)
-    return s, design(s)
+    return s, shared_design(s)
 
 
 #: a second graph on the paper's five agents (a spanning tree rooted at agent 0)
@@ -78,7 +78,7 @@ def test_discrete_variations_equal_the_exact_recursion():
     piecewise rows every 6 steps and switching graphs every 5 steps, alone and together,
     equal the reference recursion to 1e-12."""
     s = discrete_scenario()
-    d = design(s)
+    d = shared_design(s)
     net = s.network
     sine = DelayVariation("sinusoid", amplitude=1.2, period=9.0)
     nominal = np.array([1.3, 2.0, 2.6, 1.7])
