@@ -148,10 +148,14 @@ def test_arrival_weights_integrate_the_piecewise_input():
 
 @pytest.mark.parametrize("delays", [[0.1, 0.2, 0.3, 0.4, 0.5], [0.0, 0.003, 0.0071, 0.35, 0.6]])
 def test_convergence_order_at_least_4(case2, delays):
-    """Self-convergence from halved steps: log2 of successive difference ratios >= 4."""
+    """Self-convergence from halved steps: log2 of successive difference ratios >= 4.
+    (Both delay sets are packed for delays up to tau_bar = 0.6: one layout per step, so
+    the second set reuses the first's compiled programs; the unused ring-buffer slots
+    change no output, bit for bit.)"""
     s, d = case2
     m = assemble(d, s.network.agents, s.network.edges, np.array(delays), seed=0)
-    ys = [run_batch(pack([m], h), 10.0, h, points=51).y[0] for h in (0.04, 0.02, 0.01, 0.005)]
+    ys = [run_batch(pack([m], h, tau_max=s.tau_bar), 10.0, h, points=51).y[0]
+          for h in (0.04, 0.02, 0.01, 0.005)]
     diffs = [np.max(np.abs(a - b)) for a, b in zip(ys, ys[1:])]
     orders = np.log2(np.array(diffs[:-1]) / np.array(diffs[1:]))
     assert np.all(orders >= 4.0), orders
