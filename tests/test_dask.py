@@ -16,6 +16,7 @@ from jaxsync.dask_runner import CONNECT_TIMEOUT, connect
 from jaxsync.sampling import shard_keys
 from jaxsync.sampling import all_keys
 from jaxsync.study import run_study
+from designs import shared_design
 from test_shards import rows, tiny_study
 
 
@@ -24,7 +25,8 @@ def reference(tmp_path_factory):
     """The tiny study (12 samples, N = 4 and 6) run in this process."""
     tmp = tmp_path_factory.mktemp("dask")
     f = tiny_study(tmp)
-    run_study(jaxsync.load_scenario(f), tmp / "in_process", progress=False)
+    sc = jaxsync.load_scenario(f)
+    run_study(sc, tmp / "in_process", progress=False, design=shared_design(sc))
     return f, rows(tmp / "in_process"), tmp / "in_process"
 
 
@@ -59,7 +61,8 @@ def test_local_cluster_study_equals_the_in_process_study(reference, cluster, tmp
     f, want, ref_dir = reference
     out = tmp_path / "o"
     assert len(cluster.nthreads()) == 2
-    run_study(jaxsync.load_scenario(f), out, progress=False, dask=cluster)
+    sc = jaxsync.load_scenario(f)
+    run_study(sc, out, progress=False, dask=cluster, design=shared_design(sc))
     assert rows(out) == want and len(want[0]) == 12
     assert (out / "summary.json").read_text() == (ref_dir / "summary.json").read_text()
 
@@ -136,8 +139,9 @@ def test_a_worker_killed_mid_study_loses_and_duplicates_nothing(reference, clust
     # one when the first result comes back
     cluster.run(_slow_batches, 0.3)
     try:
-        run_study(jaxsync.load_scenario(f), tmp_path / "o", progress=False, batch_size=1,
-                  dask=cluster)
+        sc = jaxsync.load_scenario(f)
+        run_study(sc, tmp_path / "o", progress=False, batch_size=1, dask=cluster,
+                  design=shared_design(sc))
     finally:
         cluster.run(_slow_batches, 0.0)
     assert killed and killed[0][1]

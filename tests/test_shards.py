@@ -18,6 +18,8 @@ from jaxsync.shards import merge_studies
 from jaxsync.sampling import all_keys
 from jaxsync.study import run_study
 
+from designs import shared_design
+
 TINY = """
 [study]
 families = ["ring", "erdos_renyi"]
@@ -55,9 +57,10 @@ def studies(tmp_path_factory):
     """The tiny study whole, and as three shards."""
     tmp = tmp_path_factory.mktemp("shards")
     sc = jaxsync.load_scenario(tiny_study(tmp))
-    run_study(sc, tmp / "whole", progress=False)
+    d = shared_design(sc)       # the design run_study would compute, once for all four
+    run_study(sc, tmp / "whole", progress=False, design=d)
     for i in range(3):
-        run_study(sc, tmp / f"s{i}", progress=False, shard=(i, 3))
+        run_study(sc, tmp / f"s{i}", progress=False, shard=(i, 3), design=d)
     return tmp, sc
 
 
@@ -89,7 +92,7 @@ def test_merged_shards_equal_the_whole_study(studies, tmp_path):
 def test_merge_refuses_shards_of_different_studies(studies, tmp_path, capsys):
     tmp, _ = studies
     other = jaxsync.load_scenario(tiny_study(tmp_path, seed=4, name="other.toml"))
-    run_study(other, tmp_path / "o0", progress=False, shard=(0, 3))
+    run_study(other, tmp_path / "o0", progress=False, shard=(0, 3), design=shared_design(other))
     with pytest.raises(JaxsyncError, match="different study"):
         merge_studies(tmp_path / "m", [tmp / "s0", tmp_path / "o0"])
     assert main(["merge", str(tmp_path / "m"), str(tmp / "s0"), str(tmp_path / "o0")]) == 2

@@ -17,6 +17,8 @@ import jaxsync
 from jaxsync.sampling import all_keys, draw_network, sample_seed
 from jaxsync.study import export_csv, run_study
 
+from designs import shared_design
+
 SMALL = """
 [study]
 families = ["erdos_renyi", "star", "k_out"]
@@ -180,7 +182,8 @@ def test_every_batch_of_a_size_is_one_compiled_program_and_batching_changes_noth
     monkeypatch.setattr(batches_mod, "run_batch", counting)
     for bs in (4, 7):
         calls.clear()
-        run_study(s, tmp_path / f"by{bs}", progress=False, batch_size=bs)
+        run_study(s, tmp_path / f"by{bs}", progress=False, batch_size=bs,
+                  design=shared_design(s))
         assert len(calls) == 2 * (9 if bs == 4 else 6)
         for N in s.study.sizes:
             traced = [t for n, t in calls if n == N]
