@@ -10,3 +10,35 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, os.path.dirname(__file__))
+
+
+def pytest_configure(config):
+    """``-n`` without ``--dist``: work stealing rather than xdist's default ``load``. Each
+    worker starts with a contiguous half of the tests (a module's tests stay together, so
+    its module fixtures, designs and compiled programs are made once, not on both workers)
+    and an idle worker takes tests from the end of the other's queue."""
+    args = list(config.invocation_params.args) + config.getini("addopts")
+    if (getattr(config.option, "dist", "no") == "load"
+            and getattr(config.option, "numprocesses", None)
+            and not any(a == "-d" or a.startswith("--dist") for a in args)):
+        config.option.dist = "worksteal"
+
+
+#: the modules in the order they run. With ``-n 2`` work stealing starts each worker on one
+#: half of this list by test count: the first half is the simulations of the paper's Case 2
+#: (test_kernel to test_outputs share its design and compiled programs), the second the
+#: studies (test_dask, test_shards, test_study: one tiny study, one design) and the design
+#: code; each half ends with its many short tests, which are what an idle worker takes.
+ORDER = ["test_kernel", "test_sim", "test_variation_sim", "test_bench", "test_reference",
+         "test_reference_varying", "test_api", "test_outputs", "test_imports", "test_blas",
+         "test_graphs",
+         "test_dask", "test_shards", "test_study", "test_tune", "test_certificate", "test_cli",
+         "test_protocol", "test_compile_cache", "test_design_cache", "test_structure",
+         "test_precompensator", "test_time_varying", "test_variation", "test_edges",
+         "test_models"]
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(ORDER)}
+    # a stable sort: the tests of a module keep their order; a module not listed runs last
+    items.sort(key=lambda item: rank.get(item.path.stem, len(ORDER)))
