@@ -16,6 +16,7 @@ from jaxsync import JaxsyncError, ScenarioError, load_scenario
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import assemble, pack
 
+from designs import shared_design
 from paper import AGENTS, AT, BT, CT
 
 
@@ -25,7 +26,7 @@ def case1():
         s = load_scenario(f)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        d = jaxsync.design(s)
+        d = shared_design(s)
     return s, d
 
 

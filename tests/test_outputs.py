@@ -19,6 +19,8 @@ from jaxsync.results import save_simulation
 from jaxsync.store import SCHEMA
 from jaxsync.study import run_study
 
+from designs import shared_design
+
 SCEN = resources.files("jaxsync") / "scenarios"
 
 
@@ -109,7 +111,7 @@ def test_streamed_model_json_is_json_dumps(short_case1):
     s = load_scenario(short_case1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        d = jaxsync.design(s)
+        d = shared_design(s)
     from jaxsync.sim.network import assemble
     m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=2,
                  xhat0=np.full((3, 3), 0.25))
