@@ -196,7 +196,8 @@ tol = 1e-3
 points = 61
 delay_variation = [{ kind = "sinusoid", amplitude = 0.1, period = 2.0 }]
 """)
-    summary = run_study(load_scenario(f), tmp_path / "out", progress=False)
+    sc = load_scenario(f)
+    summary = run_study(sc, tmp_path / "out", progress=False, design=shared_design(sc))
     tv = summary["time_varying_margin"]
     assert tv == pytest.approx(0.743613, abs=1e-6) and tv > summary["tau_bar"]
     import sqlite3
