@@ -25,6 +25,7 @@ from jaxsync.sim.riccati import P_eps, gain_K
 from jaxsync import tune as tn
 from jaxsync.design import certified_set as cs
 
+from designs import shared_design
 from paper import DISCRETE_HEAD, _c
 
 A_C = np.array([[0.0, 1, 0], [0, 0, 1], [0, -1, 0]])          # the paper's target
@@ -131,7 +132,7 @@ def small_scenario(time: str, T, points: int = 21):
 def cont_problem():
     s = small_scenario("continuous", 8.0)
     return tn.build_problem(s, tn.TuneOptions(T_loss=8.0, steps=3, learning_rate=1.0,
-                                              start=(1.0, 0.01)))
+                                              start=(1.0, 0.01)), design=shared_design(s))
 
 
 @pytest.fixture(scope="module")
@@ -260,7 +261,7 @@ def test_run_tuning_contract(tmp_path):
         assert d["certified"] is True
         assert d["delay_margin"] > 0.6
         assert len(d["t_sync"]) == 2
-    auto = jaxsync.design(s).protocol
+    auto = shared_design(s).protocol       # design(s): the same key as cont_problem's
     assert data["initial"]["rho"] == pytest.approx(auto.rho)
     assert data["initial"]["eps"] == pytest.approx(auto.eps)
     assert len(data["history"]) == 3
