@@ -17,6 +17,7 @@ from jaxsync.sim import batch as sim_batch
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import NetworkModel, assemble, pack
 
+from designs import shared_design
 from devices import run_on_cpu_devices
 from paper import DISCRETE_HEAD
 from reference import (simulate_reference_continuous, simulate_reference_discrete,
@@ -32,7 +33,7 @@ def paper(case=2):
 @pytest.fixture(scope="module")
 def case2():
     s = paper(2)
-    return s, design(s)
+    return s, shared_design(s)
 
 
 def rel_err(y, yref):
@@ -147,10 +148,14 @@ def test_arrival_weights_integrate_the_piecewise_input():
 
 @pytest.mark.parametrize("delays", [[0.1, 0.2, 0.3, 0.4, 0.5], [0.0, 0.003, 0.0071, 0.35, 0.6]])
 def test_convergence_order_at_least_4(case2, delays):
-    """Self-convergence from halved steps: log2 of successive difference ratios >= 4."""
+    """Self-convergence from halved steps: log2 of successive difference ratios >= 4.
+    (Both delay sets are packed for delays up to tau_bar = 0.6: one layout per step, so
+    the second set reuses the first's compiled programs; the unused ring-buffer slots
+    change no output, bit for bit.)"""
     s, d = case2
     m = assemble(d, s.network.agents, s.network.edges, np.array(delays), seed=0)
-    ys = [run_batch(pack([m], h), 10.0, h, points=51).y[0] for h in (0.04, 0.02, 0.01, 0.005)]
+    ys = [run_batch(pack([m], h, tau_max=s.tau_bar), 10.0, h, points=51).y[0]
+          for h in (0.04, 0.02, 0.01, 0.005)]
     diffs = [np.max(np.abs(a - b)) for a, b in zip(ys, ys[1:])]
     orders = np.log2(np.array(diffs[:-1]) / np.array(diffs[1:]))
     assert np.all(orders >= 4.0), orders
@@ -293,7 +298,7 @@ seed = 4
 
 def test_discrete_equals_numpy_recursion():
     s = discrete_scenario()
-    d = design(s)
+    d = shared_design(s)
     assert d.protocol.certified
     m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=4)
     r = run_batch(pack([m], 1.0), 400, points=401)
