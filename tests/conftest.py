@@ -11,6 +11,24 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, os.path.dirname(__file__))
 
+# jaxsync's cache folder (kernels, designs, XLA programs) is one of this test session's,
+# never the user's: made when the controlling process loads this file, inherited by the
+# xdist workers (which see JAXSYNC_TEST_CACHE already set), removed at the session's end.
+# Tests of the caches themselves set folders of their own.
+if "JAXSYNC_TEST_CACHE" not in os.environ:
+    import tempfile
+    os.environ["JAXSYNC_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxsync-tests-")
+    _OWN_CACHE = True
+else:
+    _OWN_CACHE = False
+os.environ["JAXSYNC_CACHE"] = os.environ["JAXSYNC_TEST_CACHE"]
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE:
+        import shutil
+        shutil.rmtree(os.environ["JAXSYNC_TEST_CACHE"], ignore_errors=True)
+
 
 def pytest_configure(config):
     """``-n`` without ``--dist``: work stealing rather than xdist's default ``load``. Each
