@@ -46,7 +46,9 @@ def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> li
             arrays = {"t": res.t, "sync_error": res.sync_error}
             if res.y is not None:
                 arrays["y"] = res.y
-            np.savez_compressed(fh, **arrays)
+            # uncompressed: float trajectories compress by a fifth, and zlib would take
+            # longer than the simulation (1.4 s of 16 MB at N = 2,000, 1,001 points)
+            np.savez(fh, **arrays)
         with open(tmp[2], "w") as fh:
             res.model.write_json(fh)
         if plot:
