@@ -331,5 +331,19 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def entry() -> None:
+    """The ``jaxsync`` command (and ``python -m jaxsync``): :func:`main`, then the process
+    ends without the interpreter's teardown, which frees JAX's modules and backends one by
+    one (about half a second). Every file is written and closed by then; the streams and
+    log handlers are flushed here. An uncaught exception takes the normal path (its
+    traceback printed by the interpreter)."""
+    rc = main()
+    if "logging" in sys.modules:
+        sys.modules["logging"].shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()
