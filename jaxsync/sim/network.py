@@ -107,14 +107,16 @@ class NetworkModel:
                 fh.write((", " if k else "") + json.dumps(item))
             fh.write("]")
 
-        def agents():
-            for name, x0 in zip(self.types, self.x0):
-                Ac, Bc, Cc = self.type_models[name]
-                yield {"type": name, "A": Ac.tolist(), "B": Bc.tolist(), "C": Cc.tolist(),
-                       "x0": x0.tolist()}
-
-        fh.write('{"time": ' + json.dumps(self.time) + ', "agents": ')
-        lst(agents())
+        # an agent's entry as json.dumps writes the dict {type, A, B, C, x0}; the part
+        # before x0 is the same for every agent of a type, so it is encoded once per type
+        head = {name: '{"type": ' + json.dumps(name) + "".join(
+                    f', "{k}": ' + json.dumps(M.tolist()) for k, M in zip("ABC", mats))
+                for name, mats in self.type_models.items()}
+        fh.write('{"time": ' + json.dumps(self.time) + ', "agents": [')
+        for k, (name, x0) in enumerate(zip(self.types, self.x0)):
+            fh.write((", " if k else "") + head[name] + ', "x0": ' + json.dumps(x0.tolist())
+                     + "}")
+        fh.write("]")
         fh.write(', "protocol": ' + json.dumps(
             {"A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(),
              "F": self.F.tolist(), "K": self.K.tolist()}) + ', "edges": ')
