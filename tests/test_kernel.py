@@ -447,6 +447,11 @@ def test_generated_source_is_short_lines_and_keyed():
     key = kernel._key(src, "g++")
     assert kernel._key(src._replace(template=src.template + "\n"), "g++") != key
     assert kernel._key(src._replace(stages_h=src.stages_h + "\n"), "g++") != key
+    # one precision per build: float64's handler only, float32 a build of its own
+    assert "Regular64" in src.ffi_h and "Regular32" not in src.ffi_h
+    src32 = kernel.sources(params, "float32")
+    assert "Regular32" in src32.ffi_h and "Regular64" not in src32.ffi_h
+    assert kernel._key(src32, "g++") != key
 
 
 def test_batch_outputs_equal_recorded_ones(case2):

@@ -327,7 +327,8 @@ def advance(layout: Layout, stride: int, n_out: int, h: float, params: Params,
 
 
 def _backend(packed: Packed, kernel_mode: str | None, S: int, n_dev: int,
-             kernel_threads: int | None) -> tuple[kernel.KernelCall | None, str]:
+             kernel_threads: int | None, dtype: str = "float64"
+             ) -> tuple[kernel.KernelCall | None, str]:
     """What runs this batch's steps n >= 2: the compiled kernel's call (its FFI target
     and thread plan), or None for the JAX step; and why (kernel.supports, or why the
     kernel did not build), also a debug log line."""
@@ -339,7 +340,7 @@ def _backend(packed: Packed, kernel_mode: str | None, S: int, n_dev: int,
     kc = None
     if ok:
         try:
-            target = kernel.build(packed.params)
+            target = kernel.build(packed.params, dtype)
         except KernelBuildError as e:
             if m == "c":
                 raise
@@ -429,7 +430,7 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     n_chunks = K // per
     params, b, carry = prepare(packed, tol=tol, dtype=dtype, shard=shard)
     n_dev = n_devices(S, shard)
-    kc, reason = _backend(packed, kernel_mode, S, n_dev, kernel_threads)
+    kc, reason = _backend(packed, kernel_mode, S, n_dev, kernel_threads, dtype)
     ktab = None
     if kc is not None:
         ktab = _shard(_device_arrays(kernel.tables(packed.batch.delays), S, n_dev,

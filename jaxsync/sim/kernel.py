@@ -551,9 +551,11 @@ def _ffi_type(a: FfiArg) -> str:
     return f"ffi::{'Buffer' if a.role == 'in' or a.role == 'inout' else 'ResultBuffer'}<{el}>"
 
 
-def _ffi_h(nt: int) -> str:
-    """``jaxsync_ffi.h``: the FFI handlers Regular64 and Regular32 (float64, float32),
-    their arguments, bindings and comments made from :data:`FFI_ARGS`."""
+def _ffi_h(nt: int, dtype: str = "float64") -> str:
+    """``jaxsync_ffi.h``: the FFI handler of ``dtype``, Regular64 (float64) or Regular32
+    (float32), its arguments, binding and comments made from :data:`FFI_ARGS`. One
+    precision per build: both together took twice as long to compile (16 s against 7.4 s
+    for Case 2 at -O3)."""
     params, binds, chain = [], [], []
     ins = [a for a in FFI_ARGS if a.role in ("in", "inout")]
     res = [a for a in FFI_ARGS if a.role in ("inout", "out")]
@@ -597,8 +599,9 @@ def _ffi_h(nt: int) -> str:
           "template <ffi::DataType DT>",
           "static auto binding() {",
           "  return ffi::Ffi::Bind()"] + chain + ["}", ""]
-    L += ["XLA_FFI_DEFINE_HANDLER_SYMBOL(Regular64, Impl<ffi::F64>, binding<ffi::F64>());",
-          "XLA_FFI_DEFINE_HANDLER_SYMBOL(Regular32, Impl<ffi::F32>, binding<ffi::F32>());"]
+    bits, ty = _PRECISION[dtype]
+    L += [f"XLA_FFI_DEFINE_HANDLER_SYMBOL(Regular{bits}, Impl<ffi::{ty}>, "
+          f"binding<ffi::{ty}>());"]
     return _lines(L)
 
 
@@ -739,13 +742,20 @@ def template() -> str:
     return resources.files(__package__).joinpath(TEMPLATE).read_text()
 
 
-def sources(params) -> Sources:
-    """The kernel's C++ sources for one closed loop (NumPy network.Params)."""
+#: the kernel's precisions: the handler's bits (its symbol RegularBITS) and FFI type
+_PRECISION = {"float64": ("64", "F64"), "float32": ("32", "F32")}
+
+
+def sources(params, dtype: str = "float64") -> Sources:
+    """The kernel's C++ sources for one closed loop (NumPy network.Params) in one
+    precision (``float64`` or ``float32``)."""
+    if dtype not in _PRECISION:
+        raise ValueError(f"dtype {dtype!r}: the kernel is built for float64 or float32")
     n = np.shape(params.A)[0]
     q, py = np.shape(params.K)[0], np.shape(params.C)[0]
     orders = [np.asarray(a).shape[0] for a in params.Ak]
     return Sources(template=template(), model_h=_model_h(n, q, py, orders),
-                   stages_h=_stages_h(params), ffi_h=_ffi_h(len(orders)))
+                   stages_h=_stages_h(params), ffi_h=_ffi_h(len(orders), dtype))
 
 
 def _cache_dir() -> Path:
@@ -797,12 +807,14 @@ def _compile(src: Sources, cxx: str, so: Path) -> None:
         os.replace(part, so)
 
 
-def build(params) -> str:
+def build(params, dtype: str = "float64") -> str:
     """Compile (or find in the cache) and register the kernel of ``params`` (NumPy
-    network.Params); its FFI target name. :class:`~jaxsync.errors.KernelBuildError` where
-    it cannot be built (again at once for a build that failed before in this process)."""
+    network.Params) in precision ``dtype``; its FFI target name (without the precision's
+    suffix, which :func:`kernel_outputs` adds). :class:`~jaxsync.errors.KernelBuildError`
+    where it cannot be built (again at once for a build that failed before in this
+    process)."""
     import jax
-    src = sources(params)
+    src = sources(params, dtype)
     cxx = os.environ.get("CXX", "g++")
     key = _key(src, cxx)
     if key in _REGISTERED:
@@ -815,9 +827,10 @@ def build(params) -> str:
             _compile(src, cxx, so)
         lib = ctypes.cdll.LoadLibrary(str(so))
         name = f"jaxsync_rk4_{key}"
-        for suffix, sym in (("64", lib.Regular64), ("32", lib.Regular32)):
-            jax.ffi.register_ffi_target(name + "_" + suffix, jax.ffi.pycapsule(sym),
-                                        platform="cpu")
+        bits = _PRECISION[dtype][0]
+        jax.ffi.register_ffi_target(f"{name}_{bits}",
+                                    jax.ffi.pycapsule(getattr(lib, f"Regular{bits}")),
+                                    platform="cpu")
     except Exception as e:   # noqa: BLE001 (any failure is the build's: reported as one)
         _FAILED[key] = str(e)
         raise KernelBuildError(f"the compiled CPU kernel did not build: {e}") from e

@@ -5,7 +5,7 @@
 // This file is the part every closed loop shares. kernel.py generates the rest per closed
 // loop into three includes: jaxsync_model.h (the model's sizes, and the struct Args of the
 // FFI arguments, from kernel.FFI_ARGS), jaxsync_stages.h (the per-type stage loops, the
-// matrices as literals) and jaxsync_ffi.h (the FFI handlers Regular64 and Regular32, from
+// matrices as literals) and jaxsync_ffi.h (the FFI handler Regular64 or Regular32, from
 // kernel.FFI_ARGS). Layouts: per sample, structure of arrays ([component][agent]) inside
 // a call, the ring buffer buf[agent][slot] = (v, h v') agent-major.
 
