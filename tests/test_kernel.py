@@ -72,7 +72,7 @@ def test_kernel_builds_here():
     would compare the JAX step with itself)."""
     s = paper(2)
     m = assemble(shared_design(s), s.network.agents, s.network.edges, s.network.delays)
-    assert kernel.build(pack([m], 0.01).params).startswith("jaxsync_rk4_")
+    assert kernel.build(pack([m], 0.01).params).name.startswith("jaxsync_rk4_")
 
 
 def test_kernel_equals_jax_step(case2):
@@ -430,28 +430,52 @@ def test_kernel_supports():
 
 
 def test_generated_source_is_short_lines_and_keyed():
-    """The kernel's sources (template and the generated includes of Case 2) have lines of
+    """The kernel's sources (templates and the generated includes of Case 2) have lines of
     at most 100 characters; the FFI handler lists every argument of kernel.FFI_ARGS in
-    order; the cache key changes with any source file."""
+    order; the model's cache key changes with any of its files; another closed loop with
+    as many agent types has its own model library and shares the binding's."""
     s = paper(2)
     params = pack([assemble(shared_design(s), s.network.agents, s.network.edges,
                             s.network.delays)], 0.01).params
     src = kernel.sources(params)
-    for name, text in zip(kernel.SOURCE_NAMES, src):
-        assert max(len(ln) for ln in text.splitlines()) <= 100, name
+    for lib in src:
+        for name, text in lib.files:
+            assert max(len(ln) for ln in text.splitlines()) <= 100, name
+    ffi_h = src.binding.text("jaxsync_ffi.h")
     nt = len(params.Ak)
     names = [f"{a.name}{k}" if a.per_type else a.name for a in kernel.FFI_ARGS
              if a.role in ("in", "inout") for k in (range(nt) if a.per_type else [0])]
-    pos = [src.ffi_h.index(f" {nm},   //") for nm in names]
+    pos = [ffi_h.index(f" {nm},   //") for nm in names]
     assert pos == sorted(pos)
-    key = kernel._key(src, "g++")
-    assert kernel._key(src._replace(template=src.template + "\n"), "g++") != key
-    assert kernel._key(src._replace(stages_h=src.stages_h + "\n"), "g++") != key
+    assert 'Attr<std::string_view>("model")' in ffi_h
+    key = kernel._key(src.model, "g++")
+    for k, (name, text) in enumerate(src.model.files):
+        files = list(src.model.files)
+        files[k] = (name, text + "\n")
+        assert kernel._key(kernel.Sources(tuple(files)), "g++") != key, name
+    other = params._replace(Ak=(1.5 * np.asarray(params.Ak[0]),) + tuple(params.Ak[1:]))
+    src2 = kernel.sources(other)
+    assert kernel._key(src2.model, "g++") != key
+    assert src2.binding == src.binding
     # one precision per build: float64's handler only, float32 a build of its own
-    assert "Regular64" in src.ffi_h and "Regular32" not in src.ffi_h
+    assert "Regular64" in ffi_h and "Regular32" not in ffi_h
     src32 = kernel.sources(params, "float32")
-    assert "Regular32" in src32.ffi_h and "Regular64" not in src32.ffi_h
-    assert kernel._key(src32, "g++") != key
+    ffi32 = src32.binding.text("jaxsync_ffi.h")
+    assert "Regular32" in ffi32 and "Regular64" not in ffi32
+    assert kernel._key(src32.model, "g++") != key
+    assert kernel._key(src32.binding, "g++") != kernel._key(src.binding, "g++")
+
+
+def test_unregistered_model_is_refused(case2, monkeypatch):
+    """The binding runs only the models registered in this process: a call naming another
+    model fails with that reason (not a crash, not a wrong model's steps)."""
+    s, d = case2
+    pk = pack([assemble(d, s.network.agents, s.network.edges, s.network.delays)], 0.01)
+    t = kernel.build(pk.params)
+    fake = t._replace(model="0" * 16)
+    monkeypatch.setattr(kernel, "build", lambda params, dtype="float64": fake)
+    with pytest.raises(Exception, match="model 0000000000000000 is not registered"):
+        run_batch(pk, 1.0, 0.01, points=11, kernel_mode="c")
 
 
 def test_batch_outputs_equal_recorded_ones(case2):

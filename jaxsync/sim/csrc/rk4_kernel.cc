@@ -1,13 +1,16 @@
 // The compiled CPU kernel of jaxsync (jaxsync/sim/kernel.py): the RK4 steps n >= 2 of
 // integrate.rk4_step for every sample of a batch and a whole chunk of outputs, called from
-// the JAX scan through XLA's FFI (kernel.kernel_outputs).
+// the JAX scan through XLA's FFI (kernel.kernel_outputs) by way of the binding's library
+// (rk4_binding.cc), which calls jaxsync_entry below.
 //
 // This file is the part every closed loop shares. kernel.py generates the rest per closed
-// loop into three includes: jaxsync_model.h (the model's sizes, and the struct Args of the
-// FFI arguments, from kernel.FFI_ARGS), jaxsync_stages.h (the per-type stage loops, the
-// matrices as literals) and jaxsync_ffi.h (the FFI handler Regular64 or Regular32, from
-// kernel.FFI_ARGS). Layouts: per sample, structure of arrays ([component][agent]) inside
-// a call, the ring buffer buf[agent][slot] = (v, h v') agent-major.
+// loop into three includes: jaxsync_args.h (the struct Args of the FFI arguments, from
+// kernel.FFI_ARGS, shared with the binding), jaxsync_model.h (the model's sizes and
+// precision) and jaxsync_stages.h (the per-type stage loops, the matrices as literals).
+// It includes no XLA header: the binding is a library of its own, built once for all
+// closed loops with as many agent types. Layouts: per sample, structure of arrays
+// ([component][agent]) inside a call, the ring buffer buf[agent][slot] = (v, h v')
+// agent-major.
 
 #include <algorithm>
 #include <atomic>
@@ -21,60 +24,8 @@
 #include <utility>
 #include <vector>
 
-#include "xla/ffi/api/ffi.h"
-
-namespace ffi = xla::ffi;
-
-// The shape of one FFI buffer (the first four dimensions) and its element count.
-struct Dims {
-  int64_t d[4] = {0, 0, 0, 0};
-  int64_t rank = 0, count = 0;
-};
-
-template <typename B>
-static Dims dims_of(const B& b) {
-  Dims r;
-  const auto s = b.dimensions();
-  r.rank = (int64_t)s.size();
-  for (int64_t k = 0; k < r.rank && k < 4; ++k) r.d[k] = s[k];
-  r.count = (int64_t)b.element_count();
-  return r;
-}
-
-// An input buffer: its data and shape.
-template <typename P, typename B>
-static void bind_in(const P*& data, Dims& d, const B& in) {
-  data = in.typed_data();
-  d = dims_of(in);
-}
-
-// An input that is also a result (input_output_aliases): work in the result's memory,
-// the input copied there where XLA did not give both the same buffer.
-template <typename P, typename B, typename R>
-static void bind_inout(P*& data, Dims& d, const B& in, R& out) {
-  data = out->typed_data();
-  const P* i = in.typed_data();
-  if (data != i) std::memcpy(data, i, sizeof(P) * in.element_count());
-  d = dims_of(in);
-}
-
-// A result buffer: its data and shape.
-template <typename P, typename R>
-static void bind_out(P*& data, Dims& d, R& out) {
-  data = out->typed_data();
-  d = dims_of(*out);
-}
-
-// The sizes of one call, read from the arguments' shapes (entry): samples S, agents N
-// (all types, padded), ring-buffer slots L, edges E per sample, outputs nout, whether y is
-// recorded, agents per type.
-template <int NTYPES>
-struct Sizes {
-  int64_t S = 0, N = 0, L = 0, E = 0, nout = 0;
-  bool record_y = false;
-  int64_t slots[NTYPES] = {};
-};
-
+#include "rk4_shared.h"
+#include "jaxsync_args.h"
 #include "jaxsync_model.h"
 
 // Per sample: the tables and scratch every stage loop reads (Ctx), and per agent type the
@@ -449,25 +400,25 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
 // `threads` threads in teams of `team`: the teams take the samples in turn, a team's
 // threads split each sample's agents (team 1: one thread per sample).
 template <typename T>
-static ffi::Error run(Args<T>& a, int64_t n0, int64_t steps, T h, int64_t threads,
+static const char* run(Args<T>& a, int64_t n0, int64_t steps, T h, int64_t threads,
                       int64_t team) {
   const int64_t N = a.N, E = a.E, L = a.L;
   if (steps < 0 || (steps > 0 && a.nout > 0 && n0 < 2))
-    return ffi::Error::InvalidArgument("jaxsync kernel: steps 0 and 1 belong to the JAX step");
-  if (L < 2) return ffi::Error::InvalidArgument("jaxsync kernel: history buffer too short");
+    return ("jaxsync kernel: steps 0 and 1 belong to the JAX step");
+  if (L < 2) return ("jaxsync kernel: history buffer too short");
   if (threads < 1 || team < 1 || threads % team)
-    return ffi::Error::InvalidArgument("jaxsync kernel: threads must be a multiple of team");
+    return ("jaxsync kernel: threads must be a multiple of team");
   int64_t off[NT + 1]; off[0] = 0;
   for (int k = 0; k < NT; ++k) off[k + 1] = off[k] + a.slots[k];
-  if (off[NT] != N) return ffi::Error::InvalidArgument("jaxsync kernel: agent count mismatch");
+  if (off[NT] != N) return ("jaxsync kernel: agent count mismatch");
   for (int64_t i = 0; i < a.S * N * 3; ++i)        // every history read stays in the buffer
     if (a.base[i] < 1 - L || a.base[i] > -1)
-      return ffi::Error::InvalidArgument("jaxsync kernel: a delay exceeds the history buffer");
+      return ("jaxsync kernel: a delay exceeds the history buffer");
   for (int64_t s = 0; s < a.S; ++s)
     for (int64_t e = 0; e < E; ++e) {
       const int32_t sj = a.src[s * E + e], di = a.dst[s * E + e];
       if (sj < 0 || sj >= N || di < 0 || di >= N || (e && di < a.dst[s * E + e - 1]))
-        return ffi::Error::InvalidArgument("jaxsync kernel: edges not sorted by receiver");
+        return ("jaxsync kernel: edges not sorted by receiver");
     }
   int64_t nx = 0; for (int k = 0; k < NT; ++k) nx += a.slots[k] * ORD[k];
   const int64_t teams = std::max<int64_t>(1, std::min<int64_t>(threads / team, a.S));
@@ -500,13 +451,13 @@ static ffi::Error run(Args<T>& a, int64_t n0, int64_t steps, T h, int64_t thread
     Team<T> one(nx, N, 1);
     for (int64_t s = 0; s < a.S; ++s) run_sample<T>(a, s, n0, steps, h, one, 0, 1, off, nx);
   }
-  return ffi::Error::Success();
+  return nullptr;
 }
 
-// The sizes of a call from its arguments' shapes, the shapes checked, then run (the FFI
-// handlers' body: jaxsync_ffi.h binds the arguments).
+// The sizes of a call from its arguments' shapes, the shapes checked, then run; nullptr,
+// or what is wrong with the call.
 template <typename T>
-static ffi::Error entry(Args<T>& a) {
+static const char* entry(Args<T>& a) {
   a.S = a.buf_dims.d[0];
   a.N = a.buf_dims.d[1];
   a.L = a.buf_dims.d[2];
@@ -515,12 +466,14 @@ static ffi::Error entry(Args<T>& a) {
   a.record_y = a.y_dims.count > 0;
   for (int k = 0; k < NT; ++k) a.slots[k] = a.x_dims[k].d[1];
   if (a.K_dims.count != NQ * NP)
-    return ffi::Error::InvalidArgument("jaxsync kernel: K has the wrong shape");
+    return ("jaxsync kernel: K has the wrong shape");
   if (a.e_dims.d[0] != a.S || a.thr_dims.count != a.S || a.div_in_dims.count != a.S
       || a.valid_dims.count != a.S * a.N
       || (a.record_y && a.y_dims.count != a.S * a.nout * a.N * NY))
-    return ffi::Error::InvalidArgument("jaxsync kernel: output or mask shapes mismatch");
+    return ("jaxsync kernel: output or mask shapes mismatch");
   return run<T>(a, a.n[0], a.nsteps[0], (T)a.h, a.threads, a.team);
 }
 
-#include "jaxsync_ffi.h"
+// The model's entry, called by the binding's FFI handler (rk4_binding.cc) with the call's
+// arguments: nullptr on success, else the error (a static string).
+extern "C" const char* jaxsync_entry(void* a) { return entry<Real>(*static_cast<Args<Real>*>(a)); }
