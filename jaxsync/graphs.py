@@ -11,7 +11,10 @@ reaches every agent along edges ``j -> i``).
   guaranteed to contain a directed spanning tree (checked before it is returned).
 * :func:`as_edges` normalises a user graph (edge list/array or a networkx-like digraph).
 * :func:`has_spanning_tree`, :func:`unreached`, :func:`check_spanning_tree` test the
-  spanning-tree condition in O(N + E) with ``scipy.sparse.csgraph``.
+  spanning-tree condition in O(N + E) with ``scipy.sparse.csgraph`` (imported where
+  needed: a process that checks one graph and has not loaded it, such as ``jaxsync
+  simulate``, runs a depth-first search in Python instead, 3 ms at N = 2,000 against
+  0.18 s for the import).
 
 Generated edge arrays are sorted by receiver, then sender; the same ``Generator`` state
 gives the same array.
@@ -21,11 +24,10 @@ from __future__ import annotations
 
 import difflib
 import math
+import sys
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from .errors import ScenarioError
 
@@ -84,9 +86,38 @@ def _ji(edges: Any, N: int) -> tuple[np.ndarray, np.ndarray]:
     return j, i
 
 
-def _adjacency(j: np.ndarray, i: np.ndarray, N: int) -> sp.csr_matrix:
+def _adjacency(j: np.ndarray, i: np.ndarray, N: int):
     """Sparse adjacency with A[j, i] != 0 for each edge j -> i (traversal follows flow)."""
+    import scipy.sparse as sp
     return sp.csr_matrix((np.ones(len(j), np.int8), (j, i)), shape=(N, N))
+
+
+def _reaches_all(j: np.ndarray, i: np.ndarray, N: int) -> bool:
+    """Whether some agent reaches every agent, by the mother-vertex argument: a
+    depth-first search over all agents in turn; the agent that starts the last search
+    reaches all of them if any agent does, which one more search decides. O(N + E)."""
+    order = np.argsort(j, kind="stable")
+    start = np.searchsorted(j[order], np.arange(N + 1)).tolist()
+    out = i[order].tolist()
+
+    def search(u: int, seen: bytearray) -> int:
+        seen[u] = 1
+        stack, n = [u], 1
+        while stack:
+            x = stack.pop()
+            for y in out[start[x]:start[x + 1]]:
+                if not seen[y]:
+                    seen[y] = 1
+                    n += 1
+                    stack.append(y)
+        return n
+
+    seen, last = bytearray(N), 0
+    for u in range(N):
+        if not seen[u]:
+            last = u
+            search(u, seen)
+    return search(last, bytearray(N)) == N
 
 
 class _Reach:
@@ -102,6 +133,7 @@ class _Reach:
 
     def __init__(self, j: np.ndarray, i: np.ndarray, N: int):
         self.N = N
+        from scipy.sparse.csgraph import breadth_first_order, connected_components
         A = _adjacency(j, i, N)
         self.A = A
         self.ncomp, self.labels = connected_components(A, directed=True, connection="strong")
@@ -141,6 +173,7 @@ class _Reach:
 
 def _n_sources(j: np.ndarray, i: np.ndarray, N: int) -> int:
     """Number of source components of the condensation (int index arrays)."""
+    from scipy.sparse.csgraph import connected_components
     A = _adjacency(j, i, N)
     ncomp, lab = connected_components(A, directed=True, connection="strong")
     li = lab[i]
@@ -191,6 +224,8 @@ def check_spanning_tree(edges: Any, N: int | None = None, name: str = "graph") -
     component, from the best root). ``edges``: as for :func:`has_spanning_tree`."""
     edges, N = _graph(edges, N)
     j, i = _ji(edges, N)
+    if "scipy.sparse.csgraph" not in sys.modules and _reaches_all(j, i, N):
+        return
     r = _Reach(j, i, N)
     if r.ok:
         return

@@ -180,6 +180,8 @@ def test_has_spanning_tree_known(name, N, edges, expected):
     assert (bfs_root(edges, N) is not None) == expected      # the reference agrees
     assert has_spanning_tree(edges, N) == expected
     assert (len(graphs.unreached(edges, N)) == 0) == expected
+    j, i = graphs._ji(*graphs._graph(edges, N))
+    assert graphs._reaches_all(j, i, N) == expected        # check_spanning_tree's search
 
 
 def test_has_spanning_tree_and_unreached_match_brute_force():
@@ -197,6 +199,7 @@ def test_has_spanning_tree_and_unreached_match_brute_force():
         truth = best == N
         seen[truth] += 1
         assert has_spanning_tree(e, N) == truth
+        assert graphs._reaches_all(j, i, N) == truth
         u = graphs.unreached(e, N)
         assert len(u) == N - best
         # the complement of u is the reach set of some agent of largest reach
