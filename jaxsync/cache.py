@@ -6,7 +6,10 @@ One folder, ``$JAXSYNC_CACHE`` (default ``~/.cache/jaxsync``), with one subfolde
 * ``design/``   scenario designs (design/cache.py), by a hash of the design's inputs, the
   jaxsync version and the design code;
 * ``xla/``      JAX's persistent compilation cache of the simulation programs
-  (:func:`enable_compilation_cache`).
+  (:func:`enable_compilation_cache`);
+* ``programs/`` the same programs serialized under a key of what they are made from, so
+  that a warm run neither traces nor lowers them (sim/programs.py; on with the
+  compilation cache).
 
 Deleting the folder (or any subfolder) is always safe: everything in it is rebuilt on
 demand. Files are written whole or not at all (:func:`write_atomic`), so processes that
@@ -19,7 +22,7 @@ import os
 import tempfile
 from pathlib import Path
 
-KINDS = ("kernels", "design", "xla")
+KINDS = ("kernels", "design", "xla", "programs")
 
 
 def root() -> Path:
@@ -55,8 +58,9 @@ def write_atomic(path: Path, data: bytes) -> None:
 def enable_compilation_cache() -> Path | None:
     """Turn on JAX's persistent compilation cache in ``folder('xla')`` for this process
     (every compiled program is stored, however small or quick to compile, so a second
-    process skips XLA's compilation of the simulation's scan programs). Returns the folder,
-    or None when it cannot be created (then nothing is cached)."""
+    process skips XLA's compilation of the simulation's scan programs), and jaxsync's own
+    cache of those programs (sim/programs.py, which is on where JAX's cache is this one).
+    Returns the folder, or None when it cannot be created (then nothing is cached)."""
     import jax
     d = folder("xla")
     try:

@@ -1,6 +1,7 @@
-"""The simulation's compiled programs: JAX's persistent compilation cache in jaxsync's
-cache folder (on for the CLI, off with --no-cache), nothing compiled twice in a process
-for the same shapes, and a progress rate that counts the stepping only."""
+"""The simulation's compiled programs: JAX's persistent compilation cache and jaxsync's
+program cache (sim/programs.py) in jaxsync's cache folder (on for the CLI, off with
+--no-cache), nothing compiled twice in a process for the same shapes, and a progress
+rate that counts the stepping only."""
 
 import json
 import os
@@ -26,33 +27,105 @@ ev = {}
 monitoring.register_event_listener(
     lambda name, **kw: ev.__setitem__(name, ev.get(name, 0) + 1))
 from jaxsync.cli import main
+from jaxsync.sim.batch import TRACE_COUNT
 rc = main(sys.argv[1:])
-print("EVENTS " + json.dumps({k.split("/")[-1]: v for k, v in ev.items()
-                              if "compilation_cache" in k}))
+ev = {k.split("/")[-1]: v for k, v in ev.items() if "compilation_cache" in k}
+ev["chunk_traces"] = TRACE_COUNT["chunk"]
+print("EVENTS " + json.dumps(ev))
 sys.exit(rc)
 """
 
 
-def _simulate(tmp_path, cache, *extra):
+def _simulate_cmd(tmp_path, cache, out, *extra):
     f = tmp_path / "s.toml"
     f.write_text(SCEN)
     env = dict(os.environ, JAXSYNC_CACHE=str(cache), JAXSYNC_KERNEL="jax",
                JAXSYNC_CPU_DEVICES="1")
-    res = subprocess.run([sys.executable, "-c", EVENTS, "simulate", str(f), "--out",
-                          str(tmp_path / "out"), "--no-plot", "--quiet", *extra],
-                         capture_output=True, text=True, env=env, timeout=300)
+    return ([sys.executable, "-c", EVENTS, "simulate", str(f), "--out", str(tmp_path / out),
+             "--no-plot", "--quiet", *extra], env)
+
+
+def _events(res):
     assert res.returncode == 0, res.stderr
     line = [ln for ln in res.stdout.splitlines() if ln.startswith("EVENTS ")][-1]
     return json.loads(line[len("EVENTS "):])
 
 
-def test_cli_compiles_once_then_reads_jaxs_persistent_cache(tmp_path):
+def _simulate(tmp_path, cache, out="out", *extra):
+    cmd, env = _simulate_cmd(tmp_path, cache, out, *extra)
+    return _events(subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300))
+
+
+def _trajectories(path):
+    with np.load(path / "trajectories.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_cli_compiles_once_then_reads_its_program_cache(tmp_path):
+    """Two processes compile the simulation's programs into an empty cache at once and
+    leave a valid one: a third traces and compiles nothing (jaxsync's program cache, then
+    JAX's for anything else) and writes the same trajectories."""
     cache = tmp_path / "cache"
-    first = _simulate(tmp_path, cache)
-    assert first.get("cache_misses", 0) > 0 and first.get("cache_hits", 0) == 0, first
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=env)
+             for cmd, env in (_simulate_cmd(tmp_path, cache, f"out{k}") for k in (1, 2))]
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        first = _events(subprocess.CompletedProcess(p.args, p.returncode, out, err))
+        assert first.get("cache_misses", 0) > 0 and first["chunk_traces"] > 0, first
     assert any((cache / "xla").iterdir())
-    second = _simulate(tmp_path, cache)
-    assert second.get("cache_misses", 0) == 0 and second.get("cache_hits", 0) > 0, second
+    assert len(list((cache / "programs").glob("*.bin"))) >= 3   # chunk, init, outputs
+    assert not list((cache / "programs").glob("*.part"))
+    third = _simulate(tmp_path, cache, "out3")
+    assert third.get("cache_misses", 0) == 0 and third["chunk_traces"] == 0, third
+    a, b = _trajectories(tmp_path / "out1"), _trajectories(tmp_path / "out3")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_program_cache_key_changes_with_its_inputs(monkeypatch):
+    """The key of a compiled program changes with a static argument, a dynamic
+    argument's shape or dtype, the package's code and a JAX option, and only then."""
+    import jax
+    import jax.numpy as jnp
+    from jaxsync.sim import programs
+    f = jax.jit(lambda x, n: x * n, static_argnums=1)
+    x = jnp.ones(3)
+    k = programs.key(f, (x, 2), (1,))
+    assert programs.key(f, (jnp.ones(3), 2), (1,)) == k
+    others = [programs.key(f, (x, 3), (1,)), programs.key(f, (jnp.ones(4), 2), (1,)),
+              programs.key(f, (jnp.ones(3, jnp.int32), 2), (1,))]
+    with jax.numpy_rank_promotion("raise"):
+        others.append(programs.key(f, (x, 2), (1,)))
+    monkeypatch.setattr(programs, "_code_hash", lambda: "another version")
+    others.append(programs.key(f, (x, 2), (1,)))
+    assert len({k, *others}) == 1 + len(others)
+
+
+def test_corrupt_program_file_is_compiled_again_with_a_warning(tmp_path, monkeypatch):
+    """A stored program is read back as a new process would; a file that is not one is
+    reported, compiled again and stored whole."""
+    import jax
+    import jax.numpy as jnp
+    from jaxsync.sim import batch, programs  # noqa: F401 (float64, as the simulator)
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path))
+    monkeypatch.setattr(programs, "stored", lambda: True)
+    c = float(np.random.default_rng().uniform(1, 2))   # a program no cache holds yet
+    f = jax.jit(lambda x, n: jnp.sin(x) * n + c, static_argnums=1)
+    x = jnp.linspace(0.0, 1.0, 5)
+    want = np.sin(np.linspace(0.0, 1.0, 5)) * 3 + c
+    np.testing.assert_allclose(programs.compiled(f, (x, 3), (1,))(x), want, rtol=1e-12)
+    k = programs.key(f, (x, 3), (1,))
+    path = tmp_path / "programs" / f"{k}.bin"
+    assert path.exists()
+    programs._MEMO.clear()                              # as a new process
+    np.testing.assert_allclose(programs.compiled(f, (x, 3), (1,))(x), want, rtol=1e-12)
+    path.write_bytes(b"not a program")
+    programs._MEMO.clear()
+    with pytest.warns(RuntimeWarning, match="could not be read"):
+        got = programs.compiled(f, (x, 3), (1,))(x)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert path.read_bytes() != b"not a program"       # stored whole again
 
 
 def test_no_cache_leaves_jaxs_compilation_cache_off(tmp_path, monkeypatch):

@@ -23,7 +23,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ..errors import KernelBuildError
-from . import kernel
+from . import kernel, programs
 from .integrate import StepState, Stepped, at_step, discrete_step, outputs, rk4_step
 from .metrics import state_size, sync_error
 from .network import BatchArrays, Layout, Packed, Params
@@ -283,7 +283,8 @@ def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bo
     params = jax.tree_util.tree_map(lambda a: jax.device_put(np.asarray(a, fdt)),
                                     packed.params)
     b = _device_arrays(packed.batch._replace(tol=np.full(S, tol)), S, n_dev, fdt)
-    b, carry = _shard(_init_carry_jit(layout, params, b), n_dev)
+    init = programs.compiled(_init_carry_jit, (layout, params, b), static=(0,))
+    b, carry = _shard(init(params, b), n_dev)
     return Prepared(params=params, batch=b, carry=carry)
 
 
@@ -437,7 +438,8 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
                                      _float_dtype(dtype)), n_dev)
     p = params.C.shape[0]
     e0 = carry.e0
-    y0 = _outputs0(layout, params, carry.state.x)
+    y0 = programs.compiled(_outputs0, (layout, params, carry.state.x), static=(0,))(
+        params, carry.state.x)
     es = [np.asarray(e0)[:, None]]
     # y is written chunk by chunk into its final array, in each sample's agent order (no
     # list of chunks, no concatenated copy: the host holds the outputs once)
@@ -446,20 +448,20 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
         y0 = np.asarray(y0)
         y = np.full((S, K + 1, max(packed.n_agents), p), np.nan, y0.dtype)
         _put_outputs(y, 0, y0[:, None], packed)
-    # The chunk program is compiled (or found: in this process's jit cache, or JAX's
-    # persistent cache) before the first chunk, so the progress line's rate and ``wall``
-    # count the stepping only; the jitted call below then reuses this executable.
+    # The chunk program is compiled (or found: in this process, jaxsync's program cache
+    # or JAX's persistent cache; programs.py) before the first chunk, so the progress
+    # line's rate and ``wall`` count the stepping only.
     t0 = _time.perf_counter()
     if progress:
         print(f"\r{label}: compiling", end="", file=sys.stderr, flush=True)
-    _run_chunk.lower(layout, stride, per, record_y, h, params, b, carry, kc, ktab).compile()
+    chunk = programs.compiled(_run_chunk, (layout, stride, per, record_y, h, params, b,
+                                           carry, kc, ktab), static=(0, 1, 2, 3, 4, 8))
     compile_s = _time.perf_counter() - t0
     wall = 0.0
     done = 0
     for c in range(n_chunks):
         t0 = _time.perf_counter()
-        carry, rec = _run_chunk(layout, stride, per, record_y, h, params, b, carry, kc,
-                                ktab)   # an Advanced
+        carry, rec = chunk(params, b, carry, ktab)   # an Advanced
         jax.block_until_ready(carry)
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec.e))

@@ -1,0 +1,159 @@
+"""The simulation's compiled programs, kept between processes.
+
+A warm ``jaxsync simulate`` found its scan program in JAX's persistent compilation cache
+only after tracing and lowering it again (about 0.3 s of a whole process at N = 2,000:
+JAX's cache is keyed by the lowered program). This module keys a program by what it is
+made from instead, so a hit skips tracing, lowering and JAX's cache look-up and loads the
+serialized executable (``jax.experimental.serialize_executable``):
+
+* the jitted function (module and name) and its static arguments (their ``repr``: the
+  layout, stride, outputs per chunk, step, kernel call, all NamedTuples of plain values);
+* every dynamic argument's tree structure, shape, dtype, weak type and sharding;
+* the source of the jaxsync package (every ``.py`` file: a changed line is a new key),
+  the JAX and jaxlib versions, every JAX configuration value, ``XLA_FLAGS`` and the
+  devices (platform, kind, ids).
+
+Files are ``programs/<key>.bin`` in jaxsync's cache (cache.py), written whole or not at
+all; a file that cannot be read is reported with a warning and compiled again. Only a
+program XLA has just compiled is stored: one that JAX loaded from its own persistent
+cache does not serialize whole on CPU (running it after loading failed: "Function
+bitcast_bitcast_fusion.2 not found"), so it is used and not stored. The files
+are used only where JAX's persistent compilation cache is jaxsync's
+(cache.enable_compilation_cache: the CLI's default, off with ``--no-cache``;
+:func:`stored`); always, a program compiled once in a process is not compiled again for
+the same key.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import warnings
+from pathlib import Path
+from typing import Any, Callable
+
+#: the layout of the stored files; a change of it is a new key
+FORMAT = 2
+
+
+_MEMO: dict[str, Callable] = {}      # key -> the compiled program (this process)
+_jax_hits = 0                        # hits of JAX's persistent cache in this process
+_listening = False
+
+
+def _count_hit(name: str, **kwargs) -> None:
+    global _jax_hits
+    if name == "/jax/compilation_cache/cache_hits":
+        _jax_hits += 1
+
+
+def _listen() -> None:
+    """Count JAX's persistent-cache hits (jax.monitoring events), once per process."""
+    global _listening
+    if not _listening:
+        from jax import monitoring
+        monitoring.register_event_listener(_count_hit)
+        _listening = True
+
+
+def stored() -> bool:
+    """Whether compiled programs are stored in (and read from) jaxsync's cache folder
+    (``programs/``): where JAX's persistent compilation cache is jaxsync's ``xla/``."""
+    import jax
+
+    from ..cache import folder
+    return jax.config.jax_compilation_cache_dir == str(folder("xla"))
+
+
+@functools.cache
+def _code_hash() -> str:
+    """sha256 of the jaxsync package's Python source."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _leaf(x: Any) -> str:
+    """What a compiled program assumes of one dynamic argument."""
+    import jax
+    import numpy as np
+    if isinstance(x, jax.Array):
+        return f"{x.shape}|{x.dtype}|{x.aval.weak_type}|{x.sharding!r}"
+    a = np.asarray(x)
+    return f"np|{a.shape}|{a.dtype}"
+
+
+def key(fn: Any, args: tuple, static: tuple[int, ...]) -> str:
+    """The cache key of ``fn`` compiled for ``args`` (module doc)."""
+    import jax
+    import jaxlib
+    dyn = tuple(a for k, a in enumerate(args) if k not in static)
+    leaves, tree = jax.tree_util.tree_flatten(dyn)
+    parts = [str(FORMAT), f"{fn.__module__}.{getattr(fn, '__qualname__', fn.__name__)}",
+             repr(tuple(args[k] for k in static)), str(tree), *map(_leaf, leaves),
+             _code_hash(), jax.__version__, jaxlib.__version__,
+             repr(sorted(jax.config.values.items())), os.environ.get("XLA_FLAGS", ""),
+             repr([(d.platform, d.device_kind, d.id) for d in jax.devices()])]
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
+
+
+def _path(k: str) -> Path:
+    from ..cache import folder
+    return folder("programs") / f"{k}.bin"
+
+
+def _load(path: Path) -> Callable | None:
+    """The program stored at ``path``, or None (a warning) where it cannot be read."""
+    import jax
+    from jax.experimental import serialize_executable as se
+    try:
+        data, in_tree, out_tree, ids = pickle.loads(path.read_bytes())
+        by_id = {d.id: d for d in jax.devices()}
+        return se.deserialize_and_load(data, in_tree, out_tree,
+                                       execution_devices=[by_id[i] for i in ids])
+    except Exception as e:   # noqa: BLE001 (any unreadable file is compiled again)
+        warnings.warn(f"jaxsync: the cached program {path.name} could not be read "
+                      f"({type(e).__name__}: {e}); compiling it again", RuntimeWarning,
+                      stacklevel=3)
+        return None
+
+
+def _store(path: Path, exe: Any) -> None:
+    """Serialize ``exe`` to ``path`` (nothing where it cannot be: the run goes on)."""
+    from jax.experimental import serialize_executable as se
+
+    from ..cache import write_atomic
+    try:
+        data, in_tree, out_tree = se.serialize(exe)
+        # the devices it runs on, in the order of its device assignment
+        ids = [d.id for d in exe._executable._unloaded_executable.device_list]
+        write_atomic(path, pickle.dumps((data, in_tree, out_tree, ids)))
+    except Exception as e:   # noqa: BLE001 (a program that cannot be stored is compiled next time)
+        warnings.warn(f"jaxsync: the compiled program could not be stored in the cache "
+                      f"({type(e).__name__}: {e})", RuntimeWarning, stacklevel=3)
+
+
+def compiled(fn: Any, args: tuple, static: tuple[int, ...]) -> Callable:
+    """``fn.lower(*args).compile()`` (``fn`` jitted with ``static_argnums=static``), or
+    the same program from this process or the cache: call it with the dynamic arguments
+    only, in their order."""
+    k = key(fn, args, static)
+    exe = _MEMO.get(k)
+    if exe is not None:
+        return exe
+    disk = stored()
+    if disk and _path(k).exists():
+        exe = _load(_path(k))
+    if exe is None:
+        if disk:
+            _listen()
+        hits = _jax_hits
+        exe = fn.lower(*args).compile()
+        if disk and _jax_hits == hits:       # compiled here, not loaded by JAX (module doc)
+            _store(_path(k), exe)
+    _MEMO[k] = exe
+    return exe
