@@ -274,14 +274,23 @@ template <typename T> struct Team {
 // Thread `tid` of a team of `nth` runs sample s: per agent type its share of that type's
 // agents r0[k] <= r < r1[k] (contiguous, so every loop stays one vectorised loop), one
 // barrier after each RK4 stage (the next graph sum reads every agent's columns); thread 0
-// does the per-output divergence test, y and sync error between two barriers.
+// does the per-output divergence test, y and sync error between two barriers. Only the
+// sample's own agents are stepped: network.pack puts each type's real agents first in its
+// slots, and the padded ones after them (no edges, zero state, which stepping keeps at
+// zero) are held at zero in the scratch and left as they came in the results.
 template <typename T>
 static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Team<T>& tm,
                        int tid, int nth, const int64_t* off, int64_t nx) {
   const int64_t N = a.N, E = a.E, L = a.L;
-  int64_t r0[NT], r1[NT];
-  for (int k = 0; k < NT; ++k) { r0[k] = a.slots[k] * tid / nth;
-                                 r1[k] = a.slots[k] * (tid + 1) / nth; }
+  const int32_t* vs = a.valid + s * N;
+  int64_t r0[NT], r1[NT], used[NT];          // used[k]: slots up to the last real agent
+  for (int k = 0; k < NT; ++k) {
+    int64_t m = a.slots[k];
+    while (m > 0 && !vs[off[k] + m - 1]) --m;
+    used[k] = m;
+    r0[k] = m * tid / nth;
+    r1[k] = m * (tid + 1) / nth;
+  }
   tm.bar.wait();                             // the team's scratch is free
   Ptr<T> p[NT];
   int64_t xo = 0;
@@ -324,6 +333,14 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
       if (T(f + b) + ui > T(0) && (f == 0 || !(T(f - 1 + b) + ui > T(0)))) tm.from[i] = (int32_t)f;
     }
     tm.dead = a.div_in[s] != 0;
+    for (int k = 0; k < NT; ++k) {             // the padded slots: zero, never stepped
+      const int64_t M = a.slots[k];
+      for (int64_t j = 0; j < ORD[k]; ++j)
+        for (int64_t r = used[k]; r < M; ++r) p[k].x0[j * M + r] = p[k].xa[j * M + r] = T(0);
+      for (int64_t j = 0; j < 6 * NP; ++j)
+        std::fill(tm.P.data() + j * N + off[k] + used[k], tm.P.data() + j * N + off[k] + M,
+                  T(0));
+    }
   }
   Ctx<T> c{};                                // Zr is set per stage (sweep)
   c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
