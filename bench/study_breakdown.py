@@ -4,8 +4,10 @@ in jaxsync.study's namespace, nothing else changed):
 
 * design (``design_scenario`` / ``cached_design``), graph generation (``draw_network``),
   assembly (``assemble``), packing (``pack``), the simulation (``run_batch``) split into
-  compilation (JAX's own compile events: tracing, lowering, XLA compilation or a
-  persistent-cache load) and stepping (the rest of run_batch), the summary
+  compilation (``sim.programs.compiled``: a program compiled, or loaded from jaxsync's
+  program cache or JAX's persistent cache; and JAX's own compile events outside it:
+  tracing, lowering, XLA compilation or a persistent-cache load) and stepping (the rest of
+  run_batch), the summary
   (``summarise``), the plots (``plot_study``); "rest" is what is left of the wall time
   (imports, SQLite storage, the loop). Where the study overlaps steps (graphs drawn
   while a batch runs), their times add to more than the wall.
@@ -64,6 +66,7 @@ def main() -> None:
     import jaxsync.batches as batches
     import jaxsync.plots as plots
     import jaxsync.study as study
+    from jaxsync.sim import programs
 
     # time spent compiling: tracing, lowering to MLIR, XLA's compilation and persistent
     # cache reads (not "compile_time_saved", which is time not spent)
@@ -72,12 +75,28 @@ def main() -> None:
              "/jax/core/compile/backend_compile_duration",
              "/jax/compilation_cache/cache_retrieval_time_sec")
 
+    inside = [0]                 # > 0 while programs.compiled runs (its time is counted whole)
+
     def on_duration(name, secs, **kw):
         if name in spent:
-            T["compile (JAX events)"] += secs
             COUNT[name.rsplit("/", 1)[-1]] += 1
+            if not inside[0]:
+                T["compile (JAX events)"] += secs
 
     jax.monitoring.register_event_duration_secs_listener(on_duration)
+    compiled = programs.compiled
+
+    def timed_compiled(*a, **kw):
+        inside[0] += 1
+        t0 = time.perf_counter()
+        try:
+            return compiled(*a, **kw)
+        finally:
+            inside[0] -= 1
+            T["compile (JAX events)"] += time.perf_counter() - t0
+            COUNT["programs.compiled"] += 1
+
+    programs.compiled = timed_compiled
     for name in ("design_scenario", "cached_design"):
         _wrap(study, name, "design")
     _wrap(batches, "draw_network", "graph generation")
