@@ -12,7 +12,8 @@ One folder, ``$JAXSYNC_CACHE`` (default ``~/.cache/jaxsync``), with one subfolde
   compilation cache).
 
 Deleting the folder (or any subfolder) is always safe: everything in it is rebuilt on
-demand. Files are written whole or not at all (:func:`write_atomic`), so processes that
+demand (``programs/`` fills again only for programs that ``xla/`` does not hold:
+sim/programs.py). Files are written whole or not at all (:func:`write_atomic`), so processes that
 fill the same cache at once never leave a partial file.
 """
 

@@ -6,6 +6,7 @@ rate that counts the stepping only."""
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 
@@ -64,7 +65,8 @@ def _trajectories(path):
 def test_cli_compiles_once_then_reads_its_program_cache(tmp_path):
     """Two processes compile the simulation's programs into an empty cache at once and
     leave a valid one: a third traces and compiles nothing (jaxsync's program cache, then
-    JAX's for anything else) and writes the same trajectories."""
+    JAX's for anything else) and writes the same trajectories; with the program cache
+    deleted alone, a fourth runs from JAX's cache and writes them too."""
     cache = tmp_path / "cache"
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True, env=env)
@@ -78,9 +80,17 @@ def test_cli_compiles_once_then_reads_its_program_cache(tmp_path):
     assert not list((cache / "programs").glob("*.part"))
     third = _simulate(tmp_path, cache, "out3")
     assert third.get("cache_misses", 0) == 0 and third["chunk_traces"] == 0, third
-    a, b = _trajectories(tmp_path / "out1"), _trajectories(tmp_path / "out3")
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k])
+    # with programs/ deleted alone, JAX's cache holds the programs: they are traced and
+    # loaded from it, and not stored (what JAX loaded does not serialize whole: programs.py)
+    shutil.rmtree(cache / "programs")
+    fourth = _simulate(tmp_path, cache, "out4")
+    assert fourth.get("cache_hits", 0) > 0 and fourth["chunk_traces"] > 0, fourth
+    assert not list((cache / "programs").glob("*.bin"))
+    a = _trajectories(tmp_path / "out1")
+    for out in ("out3", "out4"):
+        b = _trajectories(tmp_path / out)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
 
 
 def test_program_cache_key_changes_with_its_inputs(monkeypatch):

@@ -345,6 +345,33 @@ def test_kernel_threads_option_errors(case2, monkeypatch):
     assert kernel.threads(1) == 3
 
 
+def test_padded_slots_hold_nothing_of_the_previous_sample(case2):
+    """The samples of a call share the kernel's scratch. Sample A (types a, b, b, b) whose
+    state overflows to Inf, then sample B (b, b, b: its slot 0 padded, the padded edges of
+    weight 0 running from slot 0 to its real last agent): B's run is the JAX step's and
+    its run alone, and only A diverges."""
+    import dataclasses
+    s, d = case2
+    t0, t1 = sorted(set(s.network.agents))[:2]
+    eA = np.array([[0, 1, 1.0], [1, 2, 1.0], [2, 3, 1.0], [3, 0, 1.0], [1, 0, 1.0],
+                   [2, 1, 1.0], [3, 2, 1.0]])
+    eB = np.array([[0, 1, 1.0], [1, 2, 1.0]])
+    mA = assemble(d, [t0, t1, t1, t1], eA, np.full(4, 0.5), seed=0)
+    mA = dataclasses.replace(mA, x0=tuple(1e308 * np.asarray(x) for x in mA.x0))
+    mB = assemble(d, [t1, t1, t1], eB, np.zeros(3), seed=1)
+    pk = pack([mA, mB], 0.01, tau_max=0.6)
+    assert pk.layout.type_slots[0] == 1 and pk.batch.valid[1].tolist() == [0, 1, 1, 1]
+    with np.errstate(all="ignore"):
+        a = run_batch(pk, 1.0, 0.01, points=2, kernel_mode="jax", shard=False)
+        b = run_batch(pk, 1.0, 0.01, points=2, kernel_mode="c", shard=False,
+                      kernel_threads=1)
+    alone = run_batch(pack([mB], 0.01, tau_max=0.6), 1.0, 0.01, points=2, kernel_mode="c",
+                      shard=False)
+    assert a.diverged.tolist() == [True, False] and b.diverged.tolist() == [True, False]
+    np.testing.assert_allclose(b.sync_error[1], a.sync_error[1], rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(b.sync_error[1], alone.sync_error[0], rtol=1e-10, atol=1e-14)
+
+
 def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
     """An uncertified design (rho = 1, eps = 3: delay margin 0.397) with delays up to 0.5
     diverges; the kernel does the per-output divergence test, freeze and sync error

@@ -68,6 +68,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import threading
 import warnings
 from importlib import resources
 from operator import attrgetter
@@ -81,6 +82,7 @@ from ..errors import KernelBuildError, ScenarioError
 _REGISTERED: dict[str, "Target"] = {}   # model key -> its built kernel
 _BINDINGS: dict[str, ctypes.CDLL] = {}    # binding key -> the loaded binding
 _MODELS: dict[str, ctypes.CDLL] = {}      # model key -> the loaded model library
+_BUILD_LOCK = threading.Lock()
 _FAILED: dict[str, str] = {}         # source hash -> why the build failed
 _WARNED = {"done": False}
 CALLS = {"traced": 0}                # kernel calls traced (tests check it is used)
@@ -855,6 +857,8 @@ def _compile(jobs: list[_Job], cxx: str) -> None:
     (atomically: a concurrent build never sees half of a library); RuntimeError with the
     compiler's errors if one fails."""
     import jax
+
+    from ..cache import write_atomic
     if shutil.which(cxx) is None:
         raise RuntimeError(f"no C++ compiler '{cxx}' on PATH (set CXX)")
     with tempfile.TemporaryDirectory() as tmp:
@@ -873,10 +877,7 @@ def _compile(jobs: list[_Job], cxx: str) -> None:
             if proc.returncode != 0:
                 lines = [ln for ln in err.splitlines() if "error" in ln] or [err.strip()]
                 raise RuntimeError(f"{cxx} failed: {' | '.join(lines)[:800]}")
-            job.so.parent.mkdir(parents=True, exist_ok=True)
-            part = job.so.with_suffix(f".{os.getpid()}.part")
-            shutil.copyfile(Path(tmp) / str(k) / "lib.so", part)
-            os.replace(part, job.so)
+            write_atomic(job.so, (Path(tmp) / str(k) / "lib.so").read_bytes())
 
 
 def build(params, dtype: str = "float64") -> Target:
@@ -886,6 +887,11 @@ def build(params, dtype: str = "float64") -> Target:
     model registered with the binding, the binding's handler with XLA (once per process).
     :class:`~jaxsync.errors.KernelBuildError` where it cannot be built (again at once for a
     build that failed before in this process)."""
+    with _BUILD_LOCK:              # one build at a time in a process (threads share it)
+        return _build(params, dtype)
+
+
+def _build(params, dtype: str) -> Target:
     import jax
     src = sources(params, dtype)
     cxx = os.environ.get("CXX", "g++")

@@ -17,7 +17,11 @@ Files are ``programs/<key>.bin`` in jaxsync's cache (cache.py), written whole or
 all; a file that cannot be read is reported with a warning and compiled again. Only a
 program XLA has just compiled is stored: one that JAX loaded from its own persistent
 cache does not serialize whole on CPU (running it after loading failed: "Function
-bitcast_bitcast_fusion.2 not found"), so it is used and not stored. The files
+bitcast_bitcast_fusion.2 not found"; compiling the same program again in that process,
+with JAX's cache off, gave one that failed in the same way), so it is used and not
+stored. Where JAX's cache holds a program that this cache does not (after an upgrade that
+left the program unchanged, or with ``programs/`` deleted alone), runs trace and load it
+as before; deleting ``xla/`` too lets this cache fill again. The files
 are used only where JAX's persistent compilation cache is jaxsync's
 (cache.enable_compilation_cache: the CLI's default, off with ``--no-cache``;
 :func:`stored`); always, a program compiled once in a process is not compiled again for
@@ -97,8 +101,15 @@ def key(fn: Any, args: tuple, static: tuple[int, ...]) -> str:
              repr(tuple(args[k] for k in static)), str(tree), *map(_leaf, leaves),
              _code_hash(), jax.__version__, jaxlib.__version__,
              repr(sorted(jax.config.values.items())), os.environ.get("XLA_FLAGS", ""),
-             repr([(d.platform, d.device_kind, d.id) for d in jax.devices()])]
+             repr([(d.platform, d.device_kind, d.id) for d in jax.devices()]),
+             jax.devices()[0].client.platform_version, _cpu_tag()]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
+
+
+def _cpu_tag() -> str:
+    """The CPU's feature flags (the XLA CPU executables are built for them)."""
+    from .kernel import _cpu_tag as tag
+    return tag()
 
 
 def _path(k: str) -> Path:

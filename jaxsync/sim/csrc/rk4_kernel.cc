@@ -276,8 +276,11 @@ template <typename T> struct Team {
 // barrier after each RK4 stage (the next graph sum reads every agent's columns); thread 0
 // does the per-output divergence test, y and sync error between two barriers. Only the
 // sample's own agents are stepped: network.pack puts each type's real agents first in its
-// slots, and the padded ones after them (no edges, zero state, which stepping keeps at
-// zero) are held at zero in the scratch and left as they came in the results.
+// slots and the padded ones after them (zero state, which stepping keeps at zero; the
+// padded edges, weight 0, run from slot 0 to the last slot). The padded slots' state, graph
+// columns and inputs are zeroed in the team's scratch, which held the previous sample
+// (a stale Inf there would make a weight-0 edge's term NaN), and the results keep them
+// as they came.
 template <typename T>
 static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Team<T>& tm,
                        int tid, int nth, const int64_t* off, int64_t nx) {
@@ -334,12 +337,15 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
     }
     tm.dead = a.div_in[s] != 0;
     for (int k = 0; k < NT; ++k) {             // the padded slots: zero, never stepped
-      const int64_t M = a.slots[k];
+      const int64_t M = a.slots[k], i0 = off[k] + used[k], i1 = off[k] + M;
       for (int64_t j = 0; j < ORD[k]; ++j)
         for (int64_t r = used[k]; r < M; ++r) p[k].x0[j * M + r] = p[k].xa[j * M + r] = T(0);
       for (int64_t j = 0; j < 6 * NP; ++j)
-        std::fill(tm.P.data() + j * N + off[k] + used[k], tm.P.data() + j * N + off[k] + M,
-                  T(0));
+        std::fill(tm.P.data() + j * N + i0, tm.P.data() + j * N + i1, T(0));
+      for (int64_t j = 0; j < NQ; ++j)
+        std::fill(tm.W.data() + j * N + i0, tm.W.data() + j * N + i1, T(0));
+      for (int64_t h2 = 0; h2 < 2; ++h2)     // both sets of graph columns
+        std::fill(tm.Z.data() + (h2 * N + i0) * NZP, tm.Z.data() + (h2 * N + i1) * NZP, T(0));
     }
   }
   Ctx<T> c{};                                // Zr is set per stage (sweep)
