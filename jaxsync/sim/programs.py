@@ -1,17 +1,17 @@
 """The simulation's compiled programs, kept between processes.
 
-A warm ``jaxsync simulate`` found its scan program in JAX's persistent compilation cache
-only after tracing and lowering it again (about 0.3 s of a whole process at N = 2,000:
-JAX's cache is keyed by the lowered program). This module keys a program by what it is
-made from instead, so a hit skips tracing, lowering and JAX's cache look-up and loads the
-serialized executable (``jax.experimental.serialize_executable``):
+JAX's persistent compilation cache is keyed by the lowered program, so a warm run traces
+and lowers each program before it can find it (about 0.3 s of a whole ``jaxsync
+simulate`` at N = 2,000). This module keys a program by what it is made from instead, so a
+hit skips tracing, lowering and JAX's cache look-up and loads the serialized executable
+(``jax.experimental.serialize_executable``):
 
 * the jitted function (module and name) and its static arguments (their ``repr``: the
   layout, stride, outputs per chunk, step, kernel call, all NamedTuples of plain values);
 * every dynamic argument's tree structure, shape, dtype, weak type and sharding;
 * the source of the jaxsync package (every ``.py`` file: a changed line is a new key),
-  the JAX and jaxlib versions, every JAX configuration value, ``XLA_FLAGS`` and the
-  devices (platform, kind, ids).
+  the JAX and jaxlib versions, every JAX configuration value, ``XLA_FLAGS``, the devices
+  (platform, kind, ids), the platform version and the CPU's feature flags.
 
 Files are ``programs/<key>.bin`` in jaxsync's cache (cache.py), written whole or not at
 all; a file that cannot be read is reported with a warning and compiled again. Only a
@@ -21,8 +21,8 @@ bitcast_bitcast_fusion.2 not found"; compiling the same program again in that pr
 with JAX's cache off, gave one that failed in the same way), so it is used and not
 stored. Where JAX's cache holds a program that this cache does not (after an upgrade that
 left the program unchanged, or with ``programs/`` deleted alone), runs trace and load it
-as before; deleting ``xla/`` too lets this cache fill again. The files
-are used only where JAX's persistent compilation cache is jaxsync's
+as before; deleting ``xla/`` too lets this cache fill again. The files are used only
+where JAX's persistent compilation cache is jaxsync's
 (cache.enable_compilation_cache: the CLI's default, off with ``--no-cache``;
 :func:`stored`); always, a program compiled once in a process is not compiled again for
 the same key.
