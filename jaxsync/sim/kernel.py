@@ -16,8 +16,9 @@ generated handler ``jaxsync_ffi.h``) is XLA's FFI handler: it fills the struct o
 call's arguments (``jaxsync_args.h``, shared by both) and calls the model its attribute
 ``model`` names, registered by :func:`build`. It depends only on the number of agent
 types and the precision, so it is built once for all closed loops of that kind: XLA's FFI
-templates took more than half of a build (Case 2: 7.8 s as one library at -O3; the
-model's 3.1 s at -O3, the binding's 2.6 s at -O0, compiled side by side).
+templates are more than half of what one library would take to compile (Case 2 at -O3:
+7.8 s as one library; the model's alone 3.1 s, the binding's 2.6 s at -O0, compiled side
+by side).
 The FFI arguments are one table, :data:`FFI_ARGS`, from which the C++ struct and binding,
 their comments and the Python call are all made.
 
@@ -62,6 +63,7 @@ makes a failed build an error instead of a one-time warning and the JAX step.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import platform
@@ -83,7 +85,7 @@ _REGISTERED: dict[str, "Target"] = {}   # model key -> its built kernel
 _BINDINGS: dict[str, ctypes.CDLL] = {}    # binding key -> the loaded binding
 _MODELS: dict[str, ctypes.CDLL] = {}      # model key -> the loaded model library
 _BUILD_LOCK = threading.Lock()
-_FAILED: dict[str, str] = {}         # source hash -> why the build failed
+_FAILED: dict[str, str] = {}         # model key -> why the build failed
 _WARNED = {"done": False}
 CALLS = {"traced": 0}                # kernel calls traced (tests check it is used)
 
@@ -818,7 +820,9 @@ def _cache_dir() -> Path:
     return folder("kernels")
 
 
-def _cpu_tag() -> str:
+@functools.cache
+def cpu_tag() -> str:
+    """A hash of the CPU's feature flags (what ``-march=native`` and XLA build for)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("flags"):
@@ -831,7 +835,8 @@ def _cpu_tag() -> str:
 #: g++ flags of the model's library (the steps: optimised for this CPU)
 FLAGS = ["-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread",
          "-fno-math-errno", "-w"]
-#: g++ flags of the binding's library (run once per call: built for a short build)
+#: g++ flags of the binding's library (it decodes the arguments once per call: not
+#: worth optimising, so it builds quickly)
 BINDING_FLAGS = ["-O0", "-std=c++17", "-shared", "-fPIC", "-w"]
 
 
@@ -840,7 +845,7 @@ def _key(src: Sources, cxx: str, flags: list[str] = FLAGS) -> str:
     feature flags and the JAX version (whose FFI header the binding is built against)."""
     import jax
     text = "\0".join(f"{n}\0{t}" for n, t in src.files) + " ".join(flags) + cxx \
-        + _cpu_tag() + jax.__version__
+        + cpu_tag() + jax.__version__
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -873,11 +878,14 @@ def _compile(jobs: list[_Job], cxx: str) -> None:
             procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.PIPE, text=True))
         errs = [p.communicate()[1] for p in procs]
+        failed = []
         for k, (job, proc, err) in enumerate(zip(jobs, procs, errs)):
-            if proc.returncode != 0:
-                lines = [ln for ln in err.splitlines() if "error" in ln] or [err.strip()]
-                raise RuntimeError(f"{cxx} failed: {' | '.join(lines)[:800]}")
-            write_atomic(job.so, (Path(tmp) / str(k) / "lib.so").read_bytes())
+            if proc.returncode == 0:        # kept even where the other one failed
+                write_atomic(job.so, (Path(tmp) / str(k) / "lib.so").read_bytes())
+            else:
+                failed += [ln for ln in err.splitlines() if "error" in ln] or [err.strip()]
+        if failed:
+            raise RuntimeError(f"{cxx} failed: {' | '.join(failed)[:800]}")
 
 
 def build(params, dtype: str = "float64") -> Target:

@@ -95,6 +95,8 @@ def key(fn: Any, args: tuple, static: tuple[int, ...]) -> str:
     """The cache key of ``fn`` compiled for ``args`` (module doc)."""
     import jax
     import jaxlib
+
+    from .kernel import cpu_tag
     dyn = tuple(a for k, a in enumerate(args) if k not in static)
     leaves, tree = jax.tree_util.tree_flatten(dyn)
     parts = [str(FORMAT), f"{fn.__module__}.{getattr(fn, '__qualname__', fn.__name__)}",
@@ -102,14 +104,8 @@ def key(fn: Any, args: tuple, static: tuple[int, ...]) -> str:
              _code_hash(), jax.__version__, jaxlib.__version__,
              repr(sorted(jax.config.values.items())), os.environ.get("XLA_FLAGS", ""),
              repr([(d.platform, d.device_kind, d.id) for d in jax.devices()]),
-             jax.devices()[0].client.platform_version, _cpu_tag()]
+             jax.devices()[0].client.platform_version, cpu_tag()]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
-
-
-def _cpu_tag() -> str:
-    """The CPU's feature flags (the XLA CPU executables are built for them)."""
-    from .kernel import _cpu_tag as tag
-    return tag()
 
 
 def _path(k: str) -> Path:
@@ -134,7 +130,7 @@ def _load(path: Path) -> Callable | None:
 
 
 def _store(path: Path, exe: Any) -> None:
-    """Serialize ``exe`` to ``path`` (nothing where it cannot be: the run goes on)."""
+    """Serialize ``exe`` to ``path`` (a warning where it cannot be: the run goes on)."""
     from jax.experimental import serialize_executable as se
 
     from ..cache import write_atomic

@@ -424,24 +424,24 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
 // threads split each sample's agents (team 1: one thread per sample).
 template <typename T>
 static const char* run(Args<T>& a, int64_t n0, int64_t steps, T h, int64_t threads,
-                      int64_t team) {
+                       int64_t team) {
   const int64_t N = a.N, E = a.E, L = a.L;
   if (steps < 0 || (steps > 0 && a.nout > 0 && n0 < 2))
-    return ("jaxsync kernel: steps 0 and 1 belong to the JAX step");
-  if (L < 2) return ("jaxsync kernel: history buffer too short");
+    return "jaxsync kernel: steps 0 and 1 belong to the JAX step";
+  if (L < 2) return "jaxsync kernel: history buffer too short";
   if (threads < 1 || team < 1 || threads % team)
-    return ("jaxsync kernel: threads must be a multiple of team");
+    return "jaxsync kernel: threads must be a multiple of team";
   int64_t off[NT + 1]; off[0] = 0;
   for (int k = 0; k < NT; ++k) off[k + 1] = off[k] + a.slots[k];
-  if (off[NT] != N) return ("jaxsync kernel: agent count mismatch");
+  if (off[NT] != N) return "jaxsync kernel: agent count mismatch";
   for (int64_t i = 0; i < a.S * N * 3; ++i)        // every history read stays in the buffer
     if (a.base[i] < 1 - L || a.base[i] > -1)
-      return ("jaxsync kernel: a delay exceeds the history buffer");
+      return "jaxsync kernel: a delay exceeds the history buffer";
   for (int64_t s = 0; s < a.S; ++s)
     for (int64_t e = 0; e < E; ++e) {
       const int32_t sj = a.src[s * E + e], di = a.dst[s * E + e];
       if (sj < 0 || sj >= N || di < 0 || di >= N || (e && di < a.dst[s * E + e - 1]))
-        return ("jaxsync kernel: edges not sorted by receiver");
+        return "jaxsync kernel: edges not sorted by receiver";
     }
   int64_t nx = 0; for (int k = 0; k < NT; ++k) nx += a.slots[k] * ORD[k];
   const int64_t teams = std::max<int64_t>(1, std::min<int64_t>(threads / team, a.S));
@@ -489,11 +489,11 @@ static const char* entry(Args<T>& a) {
   a.record_y = a.y_dims.count > 0;
   for (int k = 0; k < NT; ++k) a.slots[k] = a.x_dims[k].d[1];
   if (a.K_dims.count != NQ * NP)
-    return ("jaxsync kernel: K has the wrong shape");
+    return "jaxsync kernel: K has the wrong shape";
   if (a.e_dims.d[0] != a.S || a.thr_dims.count != a.S || a.div_in_dims.count != a.S
       || a.valid_dims.count != a.S * a.N
       || (a.record_y && a.y_dims.count != a.S * a.nout * a.N * NY))
-    return ("jaxsync kernel: output or mask shapes mismatch");
+    return "jaxsync kernel: output or mask shapes mismatch";
   return run<T>(a, a.n[0], a.nsteps[0], (T)a.h, a.threads, a.team);
 }
 
