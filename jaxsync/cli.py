@@ -15,7 +15,7 @@ import time
 import warnings
 
 from .errors import JaxsyncError
-from .sim.kernel import cores    # no JAX import: the device count is set before JAX starts
+from .cpus import cores    # os alone: the device count is set before JAX starts
 
 
 def _cmd_design(args: argparse.Namespace) -> int:

@@ -79,7 +79,7 @@ def _worker_env(n_workers: int) -> dict:
     """The environment of local worker processes: one XLA CPU device each (the ``jaxsync``
     command makes one per core in this process, cli.cpu_devices) and the compiled kernel's
     threads (kernel.threads) shared out, so K workers do not each use every core."""
-    from .sim.kernel import cores
+    from .cpus import cores
     flags = re.sub(r"--xla_force_host_platform_device_count=\S*", "",
                    os.environ.get("XLA_FLAGS", "")).strip()
     env = {"XLA_FLAGS": flags, "JAXSYNC_CPU_DEVICES": "1"}

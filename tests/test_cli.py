@@ -187,16 +187,16 @@ from jaxsync.cli import main
 rc = main(sys.argv[1:])
 assert not any(m == "jax" or m.startswith(("jax.", "jaxlib")) for m in sys.modules), \
     sorted(m for m in sys.modules if m.startswith("jax"))
-for m in ("scipy.optimize", "scipy.linalg", "slycot"):
+for m in ("scipy.optimize", "scipy.linalg", "slycot", "jaxsync.sim.kernel"):
     print(m, "imported:", m in sys.modules)
 sys.exit(rc)
 """
 
 
 def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
-    """``design`` and every command refusing its input finish without importing JAX (a bad
-    scenario is refused before the simulator is loaded); a design read from the cache
-    imports neither SciPy's linear algebra nor SLICOT."""
+    """``design`` and every command refusing its input finish without importing JAX or the
+    kernel builder (a bad scenario is refused before the simulator is loaded); a design
+    read from the cache imports neither SciPy's linear algebra nor SLICOT."""
     monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path / "cache"))
     def run_no_jax(*args):
         return subprocess.run([sys.executable, "-c", NO_JAX, *map(str, args)],
@@ -206,6 +206,7 @@ def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
         res = run_no_jax("design", f, "--no-cache")
         assert res.returncode == 0, res.stderr
         assert "scipy.optimize imported: False" in res.stdout   # its own minimisers
+        assert "jaxsync.sim.kernel imported: False" in res.stdout   # nor the kernel builder
         res = run_no_jax("design", f)          # fills the design cache
         assert res.returncode == 0, res.stderr
         res = run_no_jax("design", f)          # reads it: no SciPy, no SLICOT

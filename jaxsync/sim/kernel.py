@@ -79,6 +79,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..cpus import cores
 from ..errors import KernelBuildError, ScenarioError
 
 _REGISTERED: dict[str, "Target"] = {}   # model key -> its built kernel
@@ -109,14 +110,6 @@ BLK = 128
 
 #: the width the generated C++ is folded to (:func:`_fold`)
 WIDTH = 100
-
-
-def cores() -> int:
-    """CPU cores this process may run on (its affinity set where the OS tells it)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:           # not on Linux
-        return os.cpu_count() or 1
 
 
 def threads(n_dev: int = 1, explicit: int | None = None) -> int:
