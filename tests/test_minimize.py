@@ -76,6 +76,42 @@ def test_nelder_mead_is_scipys(case):
     assert got.fun == ref.fun
 
 
+@pytest.mark.parametrize("case", range(len(CASES_2D)))
+def test_nelder_mead_with_bounds_visits_scipys_points(case):
+    """With ``above`` (a cheap value that shows f(x) > t, here t + 1e-9 past t, else
+    f(x) itself, as the design's search answers with one or two of its nine delays) the
+    points asked about, the answer and the number of evaluations are SciPy's, while f
+    itself is evaluated only at the points the comparisons needed exactly."""
+    fn, x0, bounds, simplex, opts = CASES_2D[case]
+    f_ref, seen_ref = _recording(fn)
+    extra = {} if simplex is None else {"initial_simplex": np.array(simplex, float)}
+    ref = minimize(f_ref, np.array(x0, float), method="Nelder-Mead", bounds=bounds,
+                   options={**opts, **extra})
+    asked, exact = [], []
+
+    def f(x):
+        asked.append(np.array(x, float))
+        exact.append(True)
+        return fn(x)
+
+    def above(x, t):
+        v = fn(x)
+        if v > t:
+            asked.append(np.array(x, float))
+            exact.append(False)
+            return t + 1e-9 * (1.0 + abs(t)) if math.isfinite(t) else v
+        return f(x)
+
+    got = nelder_mead(f, np.array(x0, float), bounds,
+                      initial_simplex=None if simplex is None else np.array(simplex, float),
+                      above=above, **opts)
+    assert len(asked) == len(seen_ref) == got.nfev == ref.nfev
+    assert all(np.array_equal(a, b) for a, b in zip(asked, seen_ref))
+    assert np.array_equal(got.x, ref.x) and got.fun == ref.fun
+    if case in (0, 1, 2):      # trial points dropped past a strict margin: bounds decide
+        assert 0 < exact.count(False) < len(exact)
+
+
 def _bumpy(t):
     return float(math.cos(3 * t) + 0.1 * t * t)
 

@@ -31,13 +31,20 @@ class _TooManyCalls(Exception):
 
 
 def nelder_mead(f: Callable[[np.ndarray], float], x0, bounds, initial_simplex=None,
-                xatol: float = 1e-4, fatol: float = 1e-4, maxfev: int | None = None
-                ) -> Minimum:
+                xatol: float = 1e-4, fatol: float = 1e-4, maxfev: int | None = None,
+                above: Callable[[np.ndarray, float], float] | None = None) -> Minimum:
     """Minimise f over the box ``bounds`` (a (lo, hi) pair per coordinate) by Nelder-Mead
     with the standard coefficients (reflection 1, expansion 2, contraction 1/2, shrink 1/2),
     every trial point clipped to the box. Stops when the simplex is within ``xatol`` of its
     best vertex in every coordinate and its values within ``fatol`` of the best value, or
-    after ``maxfev`` evaluations (default 200 per coordinate)."""
+    after ``maxfev`` evaluations (default 200 per coordinate).
+
+    ``above(x, t)``, where given, is asked instead of f for the trial points that are
+    dropped when f(x) > t (the reflection against the worst vertex, the expansion against
+    the reflection, either contraction against the point it must beat). It returns f(x),
+    or a cheaper value v > t that proves f(x) > t. Such a v only decides that comparison,
+    never enters the simplex, and counts as an evaluation, so the points visited and the
+    answer are those of f alone."""
     x0 = np.asarray(np.atleast_1d(x0), dtype=float).flatten()
     lb = np.array([b[0] for b in bounds], dtype=float)
     ub = np.array([b[1] for b in bounds], dtype=float)
@@ -72,6 +79,15 @@ def nelder_mead(f: Callable[[np.ndarray], float], x0, bounds, initial_simplex=No
         calls[0] += 1
         return float(f(np.copy(x)))
 
+    def func_above(x, t):
+        """f(x), or a value > t that shows f(x) > t (``above``)."""
+        if above is None:
+            return func(x)
+        if calls[0] >= maxfun:
+            raise _TooManyCalls
+        calls[0] += 1
+        return float(above(np.copy(x), float(t)))
+
     try:
         for k in range(N + 1):
             fsim[k] = func(sim[k])
@@ -89,10 +105,10 @@ def nelder_mead(f: Callable[[np.ndarray], float], x0, bounds, initial_simplex=No
                 break
             xbar = np.add.reduce(sim[:-1], 0) / N
             xr = np.clip((1 + rho) * xbar - rho * sim[-1], lb, ub)       # reflection
-            fxr = func(xr)
+            fxr = func_above(xr, fsim[-1])
             if fxr < fsim[0]:
                 xe = np.clip((1 + rho * chi) * xbar - rho * chi * sim[-1], lb, ub)  # expansion
-                fxe = func(xe)
+                fxe = func_above(xe, fxr)
                 if fxe < fxr:
                     sim[-1], fsim[-1] = xe, fxe
                 else:
@@ -103,14 +119,14 @@ def nelder_mead(f: Callable[[np.ndarray], float], x0, bounds, initial_simplex=No
                 shrink = False
                 if fxr < fsim[-1]:                                       # outside contraction
                     xc = np.clip((1 + psi * rho) * xbar - psi * rho * sim[-1], lb, ub)
-                    fxc = func(xc)
+                    fxc = func_above(xc, fxr)
                     if fxc <= fxr:
                         sim[-1], fsim[-1] = xc, fxc
                     else:
                         shrink = True
                 else:                                                    # inside contraction
                     xcc = np.clip((1 - psi) * xbar + psi * sim[-1], lb, ub)
-                    fxcc = func(xcc)
+                    fxcc = func_above(xcc, fsim[-1])
                     if fxcc < fsim[-1]:
                         sim[-1], fsim[-1] = xcc, fxcc
                     else:

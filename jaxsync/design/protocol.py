@@ -359,12 +359,12 @@ class _SearchObjective:
         self.values[key] = float(val)
         return float(val)
 
-    def at_least(self, lr, le, best: float) -> float:
-        """phi(lr, le), or, when the point cannot beat ``best``, a lower bound of it that is
-        >= best. Continuous time, once some candidate is feasible (best < 0.5; infeasible
-        values are >= 1): the rates at tau = 0 and at tau_bar are two of the nine the value
-        is the maximum of, so either one >= best settles it without the margin and the
-        other seven delays."""
+    def at_least(self, lr, le, best: float, strict: bool = False) -> float:
+        """phi(lr, le), or, when the point cannot beat ``best``, a value >= best (> best
+        with ``strict``) that shows phi(lr, le) >= best (> best). Continuous time, once
+        some candidate is feasible (best < 0.5; infeasible values are >= 1): the rates at
+        tau = 0 and at tau_bar are two of the nine the value is the maximum of, so either
+        one at or above best settles it without the margin and the other seven delays."""
         key = self._key(lr, le)
         if key in self.values or self.time != "continuous" or not best < 0.5:
             return self(lr, le)
@@ -375,7 +375,7 @@ class _SearchObjective:
         for tau in (0.0, float(self.tau_bar)):
             with np.errstate(all="ignore"):    # a candidate far from stable may overflow
                 bound = loop.rightmost(tau).real
-            if bound >= best:
+            if bound > best or (bound == best and not strict):
                 return bound
         return self(lr, le)
 
@@ -432,7 +432,8 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
         de = le_grid[1] - le_grid[0]
         simplex = np.array([[lr0, le0], [lr0 + 0.5 * dr, le0], [lr0, le0 + 0.5 * de]])
         res = nelder_mead(lambda x: phi(x[0], x[1]), np.array([lr0, le0]), [lr_b, le_b],
-                          initial_simplex=simplex, xatol=1e-3, fatol=1e-5, maxfev=120)
+                          initial_simplex=simplex, xatol=1e-3, fatol=1e-5, maxfev=120,
+                          above=lambda x, t: phi.at_least(x[0], x[1], t, strict=True))
         if res.fun < vals[i, j]:
             lr0, le0 = float(res.x[0]), float(res.x[1])
     elif rho is None:
