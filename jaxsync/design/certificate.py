@@ -361,6 +361,19 @@ def _bivariate_det(A, K) -> np.ndarray:
     return (np.fft.fft2(D) / (n + 1) ** 2).real
 
 
+def _circle_values(G, wscale, tau: int, r: float, th) -> np.ndarray:
+    """c^n g(r e^{j theta}, e^{-j tau theta} r^-tau) at the angles ``th`` (see
+    :func:`_roots_outside`; ``wscale`` carries c^n r^-tau b for the w^b terms)."""
+    n = G.shape[0] - 1
+    zp = np.ones((th.size, n + 1), complex)               # z^a, a = 0..n
+    wp = np.ones((th.size, n + 1), complex)               # w^b, w = e^{-j tau theta}
+    z, w = r * np.exp(1j * th), np.exp(-1j * (tau * th % _TWO_PI))
+    for k in range(1, n + 1):
+        zp[:, k] = zp[:, k - 1] * z
+        wp[:, k] = wp[:, k - 1] * w
+    return np.einsum("ma,ab,mb->m", zp, G * wscale[None, :], wp)
+
+
 def _roots_outside(G, r_K: int, tau: int, r: float, max_samples: int = 0) -> int | None:
     """Number of roots of det(z^{tau+1} I - z^tau A + K) with |z| > r (None: undecided).
 
@@ -368,14 +381,17 @@ def _roots_outside(G, r_K: int, tau: int, r: float, max_samples: int = 0) -> int
     g(z, z^{-tau}) (``G`` from :func:`_bivariate_det`), so the roots inside |z| < r number
     n tau + W, W the winding number of f(r e^{j theta}) over theta in [0, 2 pi), and n - W
     lie outside. f is a trigonometric polynomial in theta of degrees -r_K tau .. n
-    (r_K = rank K); it is sampled at M = 8 (n + r_K tau) + 64 points and M is doubled
-    (three times at most, or up to ``max_samples``) until every phase step is below
-    pi / 2: a simple root at distance d from the circle needs M of about 2 pi r / d. The
-    test bounds isolated roots only: a tight cluster between two samples can lose part of
-    its turns (two double roots just outside were counted as 2 of 4; a cluster counted as
-    none has not been seen). f is scaled by the positive constant min(1, r^tau)^n, which leaves W unchanged and
-    keeps r^{-tau} from overflowing. A sample with |f| below 1e-12 of the largest means a
-    root on the circle to rounding: undecided.
+    (r_K = rank K); it is sampled at M = 8 (n + r_K tau) + 64 equally spaced points, and
+    every interval whose phase step is not below pi / 2 is halved (its midpoint sampled)
+    until every step is below pi / 2; undecided where an interval would have to be
+    shorter than 2 pi / M_max, M_max = max(8 M, ``max_samples``). A simple root at
+    distance d from the circle needs intervals of about d / r near it, so the cost is M
+    plus a few samples per halving there. The test bounds isolated roots only: a tight
+    cluster inside one interval can lose part of its turns (two double roots just
+    outside were counted as 2 of 4 by an equally spaced sampling; a cluster counted as
+    none has not been seen). f is scaled by the positive constant min(1, r^tau)^n, which
+    leaves W unchanged and keeps r^{-tau} from overflowing. A sample with |f| below 1e-12
+    of the largest means a root on the circle to rounding: undecided.
     """
     n = G.shape[0] - 1
     # c^n g(z, r^-tau e^{-j tau theta}) with c = min(1, r^tau): the w^b term gets the
@@ -383,25 +399,24 @@ def _roots_outside(G, r_K: int, tau: int, r: float, max_samples: int = 0) -> int
     b = np.arange(n + 1)
     wscale = r ** (tau * (n - b)) if r < 1.0 else r ** (-tau * b.astype(float))
     M = 8 * (n + r_K * tau) + 64
-    M_max = max(8 * M, max_samples)
+    min_width = _TWO_PI / max(8 * M, max_samples)
+    th = (_TWO_PI / M) * np.arange(M)
+    F = _circle_values(G, wscale, tau, r, th)
     while True:
-        th = (_TWO_PI / M) * np.arange(M)
-        zp = np.ones((M, n + 1), complex)                 # z^a, a = 0..n
-        wp = np.ones((M, n + 1), complex)                 # w^b, w = e^{-j tau theta}
-        z, w = r * np.exp(1j * th), np.exp(-1j * (tau * th % _TWO_PI))
-        for k in range(1, n + 1):
-            zp[:, k] = zp[:, k - 1] * z
-            wp[:, k] = wp[:, k - 1] * w
-        F = np.einsum("ma,ab,mb->m", zp, G * wscale[None, :], wp)
         mag = np.abs(F)
         if not np.all(np.isfinite(mag)) or mag.min() <= 1e-12 * mag.max():
             return None
         step = np.angle(np.roll(F, -1) / F)
-        if np.max(np.abs(step)) < 0.5 * math.pi:
+        bad = np.flatnonzero(np.abs(step) >= 0.5 * math.pi)
+        if bad.size == 0:
             return n - int(round(step.sum() / _TWO_PI))
-        if 2 * M > M_max:
+        right = np.append(th[1:], _TWO_PI)                # each interval's right end
+        width = right[bad] - th[bad]
+        if np.min(width) < 2.0 * min_width * (1.0 - 1e-9):
             return None
-        M *= 2
+        mid = th[bad] + 0.5 * width
+        th = np.insert(th, bad + 1, mid)
+        F = np.insert(F, bad + 1, _circle_values(G, wscale, tau, r, mid))
 
 
 def _newton_discrete(G, tau: int, z: complex, iters: int = 60) -> complex | None:
@@ -551,16 +566,15 @@ class _DiscreteLoop:
         roots down to about 1e-5 r from the circle and solve for the roots nearer than that
         (:meth:`_near_circle`; the stability tests of the margin and the certified set),
         else to about 1e-4 (the running maximum of :meth:`worst`); undecided beyond, which
-        counts as outside."""
+        counts as outside. Where the sampling cannot decide, liftings up to size
+        _EIG_FALLBACK are decided by their eigenvalues."""
         if self.r == 0 or self._size(tau) <= _EIG_TEST:
             return self._eig_radius(tau) < r
-        out = _roots_outside(self.G, self.r, tau, r)
+        out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES if fine else 0)
         if out is None and self._size(tau) <= _EIG_FALLBACK:
             return self._eig_radius(tau) < r
         if out is None and fine:
-            out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES)
-            if out is None:
-                return self._near_circle(tau, r) is True
+            return self._near_circle(tau, r) is True
         return out == 0
 
     def all_inside(self, tau_bar: int, r: float) -> bool:
