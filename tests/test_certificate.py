@@ -62,8 +62,10 @@ def paper_loop(rho, eps):
 
 
 
-def simulate_dde_log_growth(A, K, tau, n_delays, M=32, seed=0):
+def simulate_dde_log_growth(A, K, tau, n_delays, M=32, seed=0, dims=None):
     """RK4 for x' = A x - K x(t - tau), batched over systems (A: (S,n,n), K, tau: (S,)).
+    ``dims`` (S,): system s lives in the first dims[s] coordinates (A and K zero beyond,
+    where its history and state are zero too), so systems of several sizes run together.
 
     Step h = tau / M so the delayed arguments t - tau, t - tau + h/2, t - tau + h are
     the grid points and midpoints of a previous step (method of steps); midpoints are
@@ -76,6 +78,8 @@ def simulate_dde_log_growth(A, K, tau, n_delays, M=32, seed=0):
     S, n = A.shape[0], A.shape[1]
     h = (tau / M)[:, None]
     x0 = rng.standard_normal((S, n))
+    if dims is not None:
+        x0[np.arange(n)[None, :] >= np.asarray(dims)[:, None]] = 0.0
     grid = np.repeat(x0[None], M + 1, axis=0)  # ring buffer of x on the last M+1 grid points
     mids = np.repeat(x0[None], M, axis=0)      # ring buffer of the last M midpoints
     At, Kt = np.transpose(A, (0, 2, 1)), np.transpose(K, (0, 2, 1))
@@ -87,19 +91,20 @@ def simulate_dde_log_growth(A, K, tau, n_delays, M=32, seed=0):
         return np.matmul(x[:, None, :], At)[:, 0] - np.matmul(d[:, None, :], Kt)[:, 0]
 
     x = x0.copy()
+    k1 = f(x, grid[1])
     for k in range(n_delays * M):
         # grid point j lives in slot j mod (M+1), the midpoint of [j, j+1] in slot j mod M;
         # delayed points: j = k - M (slot k+1), k - M + 1 (slot k+2), midpoint k - M (slot k)
-        d0, d1 = grid[(k + 1) % (M + 1)], grid[(k + 2) % (M + 1)]
+        d1 = grid[(k + 2) % (M + 1)]
         dm = mids[k % M]
-        k1 = f(x, d0)
         k2 = f(x + 0.5 * h * k1, dm)
         k3 = f(x + 0.5 * h * k2, dm)
         k4 = f(x + h * k3, d1)
         xn = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        mids[k % M] = 0.5 * (x + xn) + h / 8.0 * (k1 - f(xn, d1))
+        fn = f(xn, d1)           # x' at t_{k+1}: the Hermite midpoint's and the next k1
+        mids[k % M] = 0.5 * (x + xn) + h / 8.0 * (k1 - fn)
         grid[(k + 1) % (M + 1)] = xn  # replaces x(t_k - tau), no longer needed
-        x = xn
+        x, k1 = xn, fn
         env = np.maximum(env, np.linalg.norm(xn, axis=1))
         if (k + 1) % M == 0:  # one delay window done
             logenv = np.log(env) + logscale
@@ -109,15 +114,19 @@ def simulate_dde_log_growth(A, K, tau, n_delays, M=32, seed=0):
             grid /= scale[None, :, None]
             mids /= scale[None, :, None]
             x = x / scale[:, None]
+            k1 = k1 / scale[:, None]
             logscale += np.log(scale)
             env = np.zeros(S)
     return logenv - first
 
 
 @functools.lru_cache(maxsize=None)
-def random_continuous_systems(count, seed):
-    """Random (A, K), n in 2..4, A - K Hurwitz (max Re < -0.05), with a finite margin by
-    the frequency sweep; K has full rank (a random normal matrix plus a positive shift)."""
+def random_continuous_systems(count, seed, margin=None):
+    """Random (A, K, margin), n in 2..4, A - K Hurwitz (max Re < -0.05), with a finite
+    margin; K has full rank (a random normal matrix plus a positive shift). ``margin``
+    (A, K) -> tau: the frequency sweep by default (the reference the Chen-Gu-Nett margin
+    is checked against), or another method where only the selection matters."""
+    margin = (lambda A, K: sweep_margin(A, np.eye(A.shape[0]), K)) if margin is None else margin
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < count:
@@ -126,7 +135,7 @@ def random_continuous_systems(count, seed):
         K = rng.standard_normal((n, n)) + rng.uniform(0.0, 2.0) * np.eye(n)
         if np.max(np.linalg.eigvals(A - K).real) >= -0.05:
             continue
-        ref = sweep_margin(A, np.eye(n), K)
+        ref = margin(A, K)
         if math.isfinite(ref):
             out.append((A, K, ref))
     return tuple(out)
@@ -227,11 +236,12 @@ def test_margin_matches_simulation_random():
     """Simulation (RK4, step tau/32, method of steps) of the random systems: growth of
     the envelope over the run is < -3 (decays by > e^3) at 0.98 of the margin and > +3 at
     1.05 of it.  Subset: systems whose rightmost roots at those delays allow a decision
-    within 1000 delays (horizon 10 / |Re s|); 42 of the 60 (at least 35 required)."""
-    systems = random_continuous_systems(60, seed=11)
+    within 1000 delays (horizon 10 / |Re s|); 42 of the 60 (at least 35 required). The
+    systems are those of the sweep test, drawn with the Chen-Gu-Nett margin in place of
+    the sweep (the two agree on them, and the simulation is the check here)."""
+    systems = random_continuous_systems(60, seed=11, margin=delay_margin_continuous)
     chosen = []
-    for A, K, ref in systems:
-        m = delay_margin_continuous(A, K)
+    for A, K, m in systems:
         r_lo = rightmost_root_continuous(A, -K, 0.98 * m).real
         r_hi = rightmost_root_continuous(A, -K, 1.05 * m).real
         assert r_lo < 0 < r_hi
@@ -239,16 +249,23 @@ def test_margin_matches_simulation_random():
         if n_del <= 1000:
             chosen.append((A, K, m, n_del))
     assert len(chosen) >= 35
-    for n in sorted({c[0].shape[0] for c in chosen}):
-        group = [c for c in chosen if c[0].shape[0] == n]
-        n_del = int(math.ceil(max(c[3] for c in group)))
-        AA = np.stack([c[0] for c in group] * 2)
-        KK = np.stack([c[1] for c in group] * 2)
-        taus = np.array([0.98 * c[2] for c in group] + [1.05 * c[2] for c in group])
-        growth = simulate_dde_log_growth(AA, KK, taus, n_del)
-        S = len(group)
-        assert np.all(growth[:S] < -3.0), growth[:S]
-        assert np.all(growth[S:] > 3.0), growth[S:]
+    # every size in one batch, padded with zeros to the largest
+    nmax = max(c[0].shape[0] for c in chosen)
+
+    def pad(M):
+        P = np.zeros((nmax, nmax))
+        P[:M.shape[0], :M.shape[1]] = M
+        return P
+
+    n_del = int(math.ceil(max(c[3] for c in chosen)))
+    AA = np.stack([pad(c[0]) for c in chosen] * 2)
+    KK = np.stack([pad(c[1]) for c in chosen] * 2)
+    taus = np.array([0.98 * c[2] for c in chosen] + [1.05 * c[2] for c in chosen])
+    dims = [c[0].shape[0] for c in chosen] * 2
+    growth = simulate_dde_log_growth(AA, KK, taus, n_del, dims=dims)
+    S = len(chosen)
+    assert np.all(growth[:S] < -3.0), growth[:S]
+    assert np.all(growth[S:] > 3.0), growth[S:]
 
 
 # ---------------------------------------------------------------------------------------
