@@ -36,14 +36,19 @@ def _model(case2, seed=3, **kw):
 
 
 def _errors(m, T, hs, points):
+    """Relative errors against the reference at each step of ``hs``: (len(hs),) for one
+    model, (len(hs), len(m)) for a list of models run as one batch."""
+    ms = m if isinstance(m, list) else [m]
     t = np.linspace(0.0, T, points)
-    yref = simulate_reference_continuous(json.loads(json.dumps(m.to_json())), T, t)
+    yref = [simulate_reference_continuous(json.loads(json.dumps(mk.to_json())), T, t)
+            for mk in ms]
     errs = []
     for h in hs:
-        r = run_batch(pack([m], h), T, h, points=points)
+        r = run_batch(pack(ms, h), T, h, points=points)
         assert np.allclose(r.t, t)
-        errs.append(rel_err(r.y[0], yref))
-    return np.array(errs)
+        errs.append([rel_err(r.y[k][:, :mk.N], yref[k]) for k, mk in enumerate(ms)])
+    errs = np.array(errs)
+    return errs if isinstance(m, list) else errs[:, 0]
 
 
 def test_sinusoidal_delays_match_the_reference_with_order_3(case2):
@@ -59,17 +64,20 @@ def test_sinusoidal_delays_match_the_reference_with_order_3(case2):
 def test_piecewise_delays_and_switching_graphs_match_the_reference(case2):
     """Piecewise delays (rows switching every 0.5, a zero delay among them), switching
     graphs (every 0.7, on the grid of dt = 0.01) and both with a sinusoid: within 1e-5 of
-    the reference at dt = 0.01 (measured 1.5e-7 to 7.1e-7 over T = 1.6). At the jumps v'
+    the reference at dt = 0.01 (measured 1.3e-7 to 7.1e-7 over T = 1.6). At the jumps v'
     jumps, which the history's Hermite cubic over the step before a jump does not see:
     order 2 at least (measured 2.0 to 2.5 from dt = 0.01 to 0.005)."""
     pv = DelayVariation("piecewise", period=0.5, delays=ROWS)
     sch = GraphSchedule(graphs=(np.asarray(case2[0].network.edges, float), G2),
                         switch_period=0.7)
     slow = DelayVariation("sinusoid", amplitude=0.05, period=1.5)
-    for kw in (dict(variation=pv), dict(schedule=sch), dict(schedule=sch, variation=slow)):
-        errs = _errors(_model(case2, **kw), 1.6, (0.01, 0.005), 17)
-        assert errs[0] < 1e-5, (kw, errs)
-        assert np.log2(errs[0] / errs[1]) >= 1.8, (kw, errs)
+    kinds = (dict(variation=pv), dict(schedule=sch), dict(schedule=sch, variation=slow))
+    # the three in one batch per step (a batch gives each sample's own run: the mixed
+    # batch test below)
+    errs = _errors([_model(case2, **kw) for kw in kinds], 1.6, (0.01, 0.005), 17)
+    for kw, e in zip(kinds, errs.T):
+        assert e[0] < 1e-5, (kw, e)
+        assert np.log2(e[0] / e[1]) >= 1.8, (kw, e)
 
 
 def test_discrete_variations_equal_the_exact_recursion():
