@@ -144,10 +144,20 @@ def _store(path: Path, exe: Any) -> None:
                       f"({type(e).__name__}: {e})", RuntimeWarning, stacklevel=3)
 
 
+def compiler_options() -> dict[str, Any]:
+    """XLA options of jaxsync's compiled programs: on CPU, XLA's classic fusion emitters
+    (``xla_cpu_use_fusion_emitters=False``) in place of its MLIR ones. They compile the
+    RK4 step's chunk program (about 150 fusions) in about half the time, and their code
+    runs the steps as fast and gives the same bits (bench/compile_options.py); on other
+    platforms, none."""
+    import jax
+    return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else {}
+
+
 def compiled(fn: Any, args: tuple, static: tuple[int, ...]) -> Callable:
-    """``fn.lower(*args).compile()`` (``fn`` jitted with ``static_argnums=static``), or
-    the same program from this process or the cache: call it with the dynamic arguments
-    only, in their order."""
+    """``fn.lower(*args).compile()`` with :func:`compiler_options` (``fn`` jitted with
+    ``static_argnums=static``), or the same program from this process or the cache: call
+    it with the dynamic arguments only, in their order."""
     k = key(fn, args, static)
     exe = _MEMO.get(k)
     if exe is not None:
@@ -159,7 +169,7 @@ def compiled(fn: Any, args: tuple, static: tuple[int, ...]) -> Callable:
         if disk:
             _listen()
         hits = _jax_hits
-        exe = fn.lower(*args).compile()
+        exe = fn.lower(*args).compile(compiler_options=compiler_options() or None)
         if disk and _jax_hits == hits:       # compiled here, not loaded by JAX (module doc)
             _store(_path(k), exe)
     _MEMO[k] = exe
