@@ -1,13 +1,14 @@
-"""XLA's classic against its MLIR fusion emitters on CPU (``xla_cpu_use_fusion_emitters``,
-sim/programs.compiler_options), for jaxsync's simulation programs, side by side in one
-process pinned to one core: the XLA compile time of each run's programs, the steps' wall
-time (``BatchResult.wall``) once compiled, and whether the trajectories are the same bits.
+"""XLA's classic against its MLIR fusion emitters on CPU (``xla_cpu_use_fusion_emitters``;
+jaxsync compiles the kernel's chunk programs with the classic ones,
+sim/programs.KERNEL_OPTIONS), for every program of a run, side by side in one process
+pinned to one core: the XLA compile time of each run's programs, the steps' wall time
+(``BatchResult.wall``) once compiled, and whether the trajectories are the same bits.
 
 One network of N agents (the paper's agent mix, bench/common.paper_mix_network), each
 backend (the compiled kernel, whose chunk program holds the JAX step of steps 0 and 1;
 the JAX step) and a time-varying case (a sinusoidal delay, JAX step). The two settings
 alternate in every repeat; each compiles afresh (jaxsync's program memo and JAX's caches
-cleared, no persistent cache).
+cleared, no persistent cache), every program with the setting's options.
 
     python bench/compile_options.py          # -> bench/results/compile_options.json
 """
@@ -45,13 +46,21 @@ def main() -> None:
     dt = 0.01
     d = paper_design()
     m = paper_mix_network(d, args.N)
-    sine = assemble(d, m.types, m.edges, m.delays, seed=0,
+    # delays of at least the amplitude, so that tau_i(t) >= 0
+    sine = assemble(d, m.types, m.edges, np.maximum(m.delays, 0.05), seed=0,
                     variation=DelayVariation("sinusoid", amplitude=0.05, period=2.0))
     cases = {"kernel": (pack([m], dt), "c"), "jax": (pack([m], dt), "jax"),
              "sinusoid_jax": (pack([sine], dt), "jax")}
     rec = {"benchmark": "compile_options", "N": args.N, "T": args.T, "dt": dt,
            "pin": args.pin, "repeats": args.repeats, "settings": SETTINGS,
            "machine": machine(), "cases": {}}
+    compiled = programs.compiled
+    setting = ["classic"]
+
+    def with_setting(fn, args, static, options=None):
+        return compiled(fn, args, static, options=dict(SETTINGS[setting[0]]) or None)
+
+    programs.compiled = with_setting
     for name, (pk, mode) in cases.items():
         comp = {s: [] for s in SETTINGS}
         wall = {s: [] for s in SETTINGS}
@@ -60,7 +69,7 @@ def main() -> None:
         for k in range(args.repeats):
             order = list(SETTINGS) if k % 2 == 0 else list(SETTINGS)[::-1]
             for s in order:
-                programs.compiler_options = lambda s=s: dict(SETTINGS[s])
+                setting[0] = s
                 programs._MEMO.clear()
                 jax.clear_caches()
                 compile_s[0] = 0.0

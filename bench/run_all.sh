@@ -38,6 +38,7 @@ taskset -c 1 $PY bench/varying_throughput.py --repeats 5   # time-varying delays
 $PY bench/memory_estimate.py                 # the memory estimate vs the measured peak RSS
 $PY bench/discrete_long_delay.py             # discrete designs, tau_bar = 50, 100, 1000, whole process
 runs $PY bench/whole_process.py              # whole design / simulate processes, cold and warm
+$PY bench/compile_options.py                 # XLA's classic vs MLIR fusion emitters: compile time, steps, bits
 # the paper study as the command runs it, its steps timed (~7 min loaded, caches empty)
 STUDY=$(mktemp -d)
 $PY bench/study_breakdown.py jaxsync/scenarios/paper_study.toml --out "$STUDY/out" --record bench/results/study_breakdown.json --label suite

@@ -251,7 +251,6 @@ def _loss_functions(A_bytes, A_shape, B_bytes, B_shape, time, layout, stride, n_
     import jax.numpy as jnp
 
     from .sim.batch import GROWTH, advance
-    from .sim.programs import compiler_options
     from .sim.riccati import gain_K
 
     A = np.frombuffer(A_bytes, float).reshape(A_shape)
@@ -275,8 +274,7 @@ def _loss_functions(A_bytes, A_shape, B_bytes, B_shape, time, layout, stride, n_
         vals, tans = jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)))(basis)
         return vals[0], tans
 
-    opts = compiler_options() or None
-    return loss, jax.jit(loss, compiler_options=opts), jax.jit(value_grad, compiler_options=opts)
+    return loss, jax.jit(loss), jax.jit(value_grad)
 
 
 def value_and_grad(prob: TuningProblem, theta):

@@ -8,6 +8,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # the tests' runs are short: XLA's optimisation passes cost more compile time than they
 # save in stepping (results agree to rounding; the benchmarks run with them)
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# and XLA's classic CPU fusion emitters, which compile a step's program in about 0.6x the
+# time of the MLIR ones (bench/compile_options.py; jaxsync compiles the kernel's programs
+# with them, sim/programs.KERNEL_OPTIONS, and the JAX step's with the MLIR ones)
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_cpu_use_fusion_emitters=false").strip()
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, os.path.dirname(__file__))
 

@@ -455,7 +455,8 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     if progress:
         print(f"\r{label}: compiling", end="", file=sys.stderr, flush=True)
     chunk = programs.compiled(_run_chunk, (layout, stride, per, record_y, h, params, b,
-                                           carry, kc, ktab), static=(0, 1, 2, 3, 4, 8))
+                                           carry, kc, ktab), static=(0, 1, 2, 3, 4, 8),
+                              options=None if kc is None else programs.KERNEL_OPTIONS)
     compile_s = _time.perf_counter() - t0
     wall = 0.0
     done = 0

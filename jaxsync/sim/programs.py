@@ -7,7 +7,8 @@ hit skips tracing, lowering and JAX's cache look-up and loads the serialized exe
 (``jax.experimental.serialize_executable``):
 
 * the jitted function (module and name) and its static arguments (their ``repr``: the
-  layout, stride, outputs per chunk, step, kernel call, all NamedTuples of plain values);
+  layout, stride, outputs per chunk, step, kernel call, all NamedTuples of plain values),
+  and the XLA options it is compiled with;
 * every dynamic argument's tree structure, shape, dtype, weak type and sharding;
 * the source of the jaxsync package (every ``.py`` file: a changed line is a new key),
   the JAX and jaxlib versions, every JAX configuration value, ``XLA_FLAGS``, the devices
@@ -91,8 +92,9 @@ def _leaf(x: Any) -> str:
     return f"np|{a.shape}|{a.dtype}"
 
 
-def key(fn: Any, args: tuple, static: tuple[int, ...]) -> str:
-    """The cache key of ``fn`` compiled for ``args`` (module doc)."""
+def key(fn: Any, args: tuple, static: tuple[int, ...],
+        options: dict[str, Any] | None = None) -> str:
+    """The cache key of ``fn`` compiled for ``args`` with XLA ``options`` (module doc)."""
     import jax
     import jaxlib
 
@@ -104,7 +106,8 @@ def key(fn: Any, args: tuple, static: tuple[int, ...]) -> str:
              _code_hash(), jax.__version__, jaxlib.__version__,
              repr(sorted(jax.config.values.items())), os.environ.get("XLA_FLAGS", ""),
              repr([(d.platform, d.device_kind, d.id) for d in jax.devices()]),
-             jax.devices()[0].client.platform_version, cpu_tag()]
+             jax.devices()[0].client.platform_version, cpu_tag(),
+             repr(sorted((options or {}).items()))]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
 
 
@@ -144,21 +147,20 @@ def _store(path: Path, exe: Any) -> None:
                       f"({type(e).__name__}: {e})", RuntimeWarning, stacklevel=3)
 
 
-def compiler_options() -> dict[str, Any]:
-    """XLA options of jaxsync's compiled programs: on CPU, XLA's classic fusion emitters
-    (``xla_cpu_use_fusion_emitters=False``) in place of its MLIR ones. They compile the
-    RK4 step's chunk program (about 150 fusions) in about half the time, and their code
-    runs the steps as fast and gives the same bits (bench/compile_options.py); on other
-    platforms, none."""
-    import jax
-    return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else {}
+#: XLA options of the programs that run the compiled kernel (CPU): XLA's classic fusion
+#: emitters in place of its MLIR ones. The kernel's chunk program holds the JAX step for
+#: steps 0 and 1 (about 150 fusions); with them it compiles in about 0.6x the time, with
+#: the same bits and the same steps (bench/compile_options.py). The JAX step's own
+#: programs keep the MLIR emitters: their code steps about 1.13x faster there.
+KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
-def compiled(fn: Any, args: tuple, static: tuple[int, ...]) -> Callable:
-    """``fn.lower(*args).compile()`` with :func:`compiler_options` (``fn`` jitted with
+def compiled(fn: Any, args: tuple, static: tuple[int, ...],
+             options: dict[str, Any] | None = None) -> Callable:
+    """``fn.lower(*args).compile(compiler_options=options)`` (``fn`` jitted with
     ``static_argnums=static``), or the same program from this process or the cache: call
     it with the dynamic arguments only, in their order."""
-    k = key(fn, args, static)
+    k = key(fn, args, static, options)
     exe = _MEMO.get(k)
     if exe is not None:
         return exe
@@ -169,7 +171,7 @@ def compiled(fn: Any, args: tuple, static: tuple[int, ...]) -> Callable:
         if disk:
             _listen()
         hits = _jax_hits
-        exe = fn.lower(*args).compile(compiler_options=compiler_options() or None)
+        exe = fn.lower(*args).compile(compiler_options=options)
         if disk and _jax_hits == hits:       # compiled here, not loaded by JAX (module doc)
             _store(_path(k), exe)
     _MEMO[k] = exe
