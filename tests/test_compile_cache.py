@@ -95,7 +95,8 @@ def test_cli_compiles_once_then_reads_its_program_cache(tmp_path):
 
 def test_program_cache_key_changes_with_its_inputs(monkeypatch):
     """The key of a compiled program changes with a static argument, a dynamic
-    argument's shape or dtype, the package's code and a JAX option, and only then."""
+    argument's shape or dtype, the XLA options it is compiled with, the package's code and
+    a JAX option, and only then."""
     import jax
     import jax.numpy as jnp
     from jaxsync.sim import programs
@@ -104,7 +105,9 @@ def test_program_cache_key_changes_with_its_inputs(monkeypatch):
     k = programs.key(f, (x, 2), (1,))
     assert programs.key(f, (jnp.ones(3), 2), (1,)) == k
     others = [programs.key(f, (x, 3), (1,)), programs.key(f, (jnp.ones(4), 2), (1,)),
-              programs.key(f, (jnp.ones(3, jnp.int32), 2), (1,))]
+              programs.key(f, (jnp.ones(3, jnp.int32), 2), (1,)),
+              programs.key(f, (x, 2), (1,), programs.KERNEL_OPTIONS)]
+    assert programs.key(f, (x, 2), (1,), {}) == k       # no options: JAX's defaults
     with jax.numpy_rank_promotion("raise"):
         others.append(programs.key(f, (x, 2), (1,)))
     monkeypatch.setattr(programs, "_code_hash", lambda: "another version")
