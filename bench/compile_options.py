@@ -1,14 +1,16 @@
 """XLA's classic against its MLIR fusion emitters on CPU (``xla_cpu_use_fusion_emitters``;
 jaxsync compiles the kernel's chunk programs with the classic ones,
-sim/programs.KERNEL_OPTIONS), for every program of a run, side by side in one process
-pinned to one core: the XLA compile time of each run's programs, the steps' wall time
-(``BatchResult.wall``) once compiled, and whether the trajectories are the same bits.
+sim/programs.KERNEL_OPTIONS), for a run's chunk program (its other programs, the initial
+carry and the first outputs, keep JAX's defaults as they do in jaxsync), side by side in
+one process pinned to one core: the XLA compile time of each run's programs, the steps'
+wall time (``BatchResult.wall``) once compiled, and whether the trajectories are the same
+bits. The kernel case's "classic" is what jaxsync runs.
 
 One network of N agents (the paper's agent mix, bench/common.paper_mix_network), each
 backend (the compiled kernel, whose chunk program holds the JAX step of steps 0 and 1;
 the JAX step) and a time-varying case (a sinusoidal delay, JAX step). The two settings
 alternate in every repeat; each compiles afresh (jaxsync's program memo and JAX's caches
-cleared, no persistent cache), every program with the setting's options.
+cleared, no persistent cache).
 
     python bench/compile_options.py          # -> bench/results/compile_options.json
 """
@@ -58,7 +60,9 @@ def main() -> None:
     setting = ["classic"]
 
     def with_setting(fn, args, static, options=None):
-        return compiled(fn, args, static, options=dict(SETTINGS[setting[0]]) or None)
+        if fn.__name__ == "_run_chunk":
+            options = dict(SETTINGS[setting[0]]) or None
+        return compiled(fn, args, static, options)
 
     programs.compiled = with_setting
     for name, (pk, mode) in cases.items():

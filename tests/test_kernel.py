@@ -418,18 +418,30 @@ def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
     np.testing.assert_array_equal(c.t_sync, a.t_sync)
 
 
-def test_backend_is_reported(case2, caplog):
+def test_backend_is_reported(case2, caplog, monkeypatch):
     """The paper's Case 2 in continuous time runs on the kernel (backend "kernel", where
     g++ is here: test_kernel_builds_here); discrete time, and the kernel turned off, run
-    the JAX step, with the reason in the result and in a debug log line."""
+    the JAX step, with the reason in the result and in a debug log line. The kernel's
+    chunk program is compiled with programs.KERNEL_OPTIONS, the JAX step's with none."""
+    from jaxsync.sim import programs
     s, d = case2
     pk = pack([assemble(d, s.network.agents, s.network.edges, s.network.delays)], 0.01)
+    chunk_options = []
+    compiled = programs.compiled
+
+    def spy(fn, args, static, options=None):
+        if fn.__name__ == "_run_chunk":
+            chunk_options.append(options)
+        return compiled(fn, args, static, options)
+
+    monkeypatch.setattr(programs, "compiled", spy)
     with caplog.at_level(logging.DEBUG, logger="jaxsync.sim.batch"):
         r = run_batch(pk, 1.0, 0.01, points=11, kernel_mode="auto")
     assert r.backend == "kernel" and "continuous time" in r.backend_reason
     assert "compiled kernel" in caplog.text
     r = run_batch(pk, 1.0, 0.01, points=11, kernel_mode="jax")
     assert r.backend == "jax" and "'jax'" in r.backend_reason
+    assert chunk_options == [programs.KERNEL_OPTIONS, None]
     sd = discrete_scenario()
     dd = shared_design(sd)
     m = assemble(dd, sd.network.agents, sd.network.edges, sd.network.delays)

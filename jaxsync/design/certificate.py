@@ -566,12 +566,15 @@ class _DiscreteLoop:
         roots down to about 1e-5 r from the circle and solve for the roots nearer than that
         (:meth:`_near_circle`; the stability tests of the margin and the certified set),
         else to about 1e-4 (the running maximum of :meth:`worst`); undecided beyond, which
-        counts as outside. Where the sampling cannot decide, liftings up to size
-        _EIG_FALLBACK are decided by their eigenvalues."""
-        if self.r == 0 or self._size(tau) <= _EIG_TEST:
+        counts as outside. Liftings up to size _EIG_FALLBACK that the default sampling
+        cannot decide are decided by their eigenvalues; larger ones are sampled finely at
+        once (the same halvings as the default sampling, continued)."""
+        size = self._size(tau)
+        if self.r == 0 or size <= _EIG_TEST:
             return self._eig_radius(tau) < r
-        out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES if fine else 0)
-        if out is None and self._size(tau) <= _EIG_FALLBACK:
+        fine_now = fine and size > _EIG_FALLBACK
+        out = _roots_outside(self.G, self.r, tau, r, _FINE_SAMPLES if fine_now else 0)
+        if out is None and size <= _EIG_FALLBACK:
             return self._eig_radius(tau) < r
         if out is None and fine:
             return self._near_circle(tau, r) is True

@@ -288,7 +288,8 @@ class _SearchObjective:
     exact margin does not clear tau_bar, and inf when the Riccati solve fails or warns.
 
     continuous: exact margin (Chen-Gu-Nett) first; if it clears tau_bar, the worst
-    rightmost real part on 9 delays in [0, tau_bar]; else 1 + (tau_bar - margin) >= 1.
+    rightmost real part on 9 delays in [0, tau_bar]; else 1 + (tau_bar - margin), which
+    is at least 1 - 1e-6 tau_bar (margin_clears' resolution).
     discrete: max spectral radius over the delays 0..16 and 17 evenly spaced ones up to
     tau_bar (all of 0..tau_bar when tau_bar <= 32), to a relative 1e-4.
 
@@ -362,9 +363,10 @@ class _SearchObjective:
     def at_least(self, lr, le, best: float, strict: bool = False) -> float:
         """phi(lr, le), or, when the point cannot beat ``best``, a value >= best (> best
         with ``strict``) that shows phi(lr, le) >= best (> best). Continuous time, once
-        some candidate is feasible (best < 0.5; infeasible values are >= 1): the rates at
-        tau = 0 and at tau_bar are two of the nine the value is the maximum of, so either
-        one at or above best settles it without the margin and the other seven delays."""
+        some candidate is feasible (best < 0.5; infeasible values are above 0.5 for any
+        tau_bar below 5e5): the rates at tau = 0 and at tau_bar are two of the nine the
+        value is the maximum of, so either one at or above best settles it without the
+        margin and the other seven delays."""
         key = self._key(lr, le)
         if key in self.values or self.time != "continuous" or not best < 0.5:
             return self(lr, le)

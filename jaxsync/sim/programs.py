@@ -149,9 +149,9 @@ def _store(path: Path, exe: Any) -> None:
 
 #: XLA options of the programs that run the compiled kernel (CPU): XLA's classic fusion
 #: emitters in place of its MLIR ones. The kernel's chunk program holds the JAX step for
-#: steps 0 and 1 (about 150 fusions); with them it compiles in about 0.6x the time, with
-#: the same bits and the same steps (bench/compile_options.py). The JAX step's own
-#: programs keep the MLIR emitters: their code steps about 1.13x faster there.
+#: steps 0 and 1 (about 150 fusions); with them a kernel run compiles in about 0.65x the
+#: time, with the same bits and the same steps (bench/compile_options.py). The JAX step's
+#: own programs keep the MLIR emitters: their code steps 1.09x to 1.19x faster there.
 KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
