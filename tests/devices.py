@@ -40,7 +40,9 @@ def run_on_cpu_devices(n: int, body: str, tmp_path, timeout: float = 300) -> dic
     script.write_text(PREAMBLE.format(n=n) + textwrap.dedent(body))
     with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
         design_file = shared_design_file(jaxsync.load_scenario(f), tmp_path)
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}")
+    # the session's XLA_FLAGS (tests/conftest.py) and the device count
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={n}"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())
     out = subprocess.run([sys.executable, str(script), str(design_file)], capture_output=True,
                          text=True, env=env, timeout=timeout)
     assert out.returncode == 0, out.stderr

@@ -79,7 +79,8 @@ def test_gpu_script_runs_unchanged_on_two_cpu_devices(tmp_path):
     import os
     import subprocess
     out = tmp_path / "gpu.json"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())   # the session's flags and 2 devices
     r = subprocess.run([sys.executable, str(BENCH / "gpu_all.py"), "--smoke", "--dtypes",
                         "float64", "--repeats", "1", "--out", str(out)],
                        capture_output=True, text=True, env=env, timeout=600)
