@@ -388,8 +388,8 @@ def _roots_outside(G, r_K: int, tau: int, r: float, max_samples: int = 0) -> int
     distance d from the circle needs intervals of about d / r near it, so the cost is M
     plus a few samples per halving there. The test bounds isolated roots only: a tight
     cluster inside one interval can lose part of its turns (two double roots just
-    outside were counted as 2 of 4 by an equally spaced sampling; a cluster counted as
-    none has not been seen). f is scaled by the positive constant min(1, r^tau)^n, which
+    outside can count as 2 of 4; a cluster counted as none has not been seen). f is
+    scaled by the positive constant min(1, r^tau)^n, which
     leaves W unchanged and keeps r^{-tau} from overflowing. A sample with |f| below 1e-12
     of the largest means a root on the circle to rounding: undecided.
     """

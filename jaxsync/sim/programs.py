@@ -151,7 +151,7 @@ def _store(path: Path, exe: Any) -> None:
 #: emitters in place of its MLIR ones. The kernel's chunk program holds the JAX step for
 #: steps 0 and 1 (about 150 fusions); with them a kernel run compiles in about 0.65x the
 #: time, with the same bits and the same steps (bench/compile_options.py). The JAX step's
-#: own programs keep the MLIR emitters: their code steps 1.09x to 1.19x faster there.
+#: own programs keep the MLIR emitters: their code steps 1.09x to 1.18x faster there.
 KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
