@@ -14,11 +14,13 @@ One folder, ``$JAXSYNC_CACHE`` (default ``~/.cache/jaxsync``), with one subfolde
 Deleting the folder (or any subfolder) is always safe: everything in it is rebuilt on
 demand (``programs/`` fills again only for programs that ``xla/`` does not hold:
 sim/programs.py). Files are written whole or not at all (:func:`write_atomic`), so processes that
-fill the same cache at once never leave a partial file.
+fill the same cache at once never leave a partial file, and a file that takes long to make
+(a kernel's build) is made by one of them while the others wait (:func:`exclusive`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -54,6 +56,26 @@ def write_atomic(path: Path, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+@contextlib.contextmanager
+def exclusive(*paths: Path):
+    """Hold an exclusive ``flock`` on a lock file beside each of ``paths`` (``.NAME.lock``,
+    taken in sorted order, so that two processes asking for overlapping sets cannot
+    deadlock): the processes that would make the same file at once take turns, and the
+    later ones find it made. Where the platform has no ``flock`` nothing is locked (the
+    files are still written atomically)."""
+    try:
+        import fcntl
+    except ImportError:          # not POSIX
+        yield
+        return
+    with contextlib.ExitStack() as stack:
+        for path in sorted(set(paths)):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fh = stack.enter_context(open(path.with_name(f".{path.name}.lock"), "a"))
+            fcntl.flock(fh, fcntl.LOCK_EX)     # released when the file is closed
+        yield
 
 
 def enable_compilation_cache() -> Path | None:

@@ -2,9 +2,12 @@
 (integrate.rk4_step, itself checked against independent DDE solves in test_sim.py): the
 same trajectories to rounding, for every kind of delay, padded batches, float32 and
 sharded batches; its history weights; which backend a run reports and why; its generated
-C++; and what happens without a compiler."""
+C++; what happens without a compiler; and processes building one kernel at once."""
 
 import logging
+import subprocess
+import sys
+import time
 import warnings
 
 import numpy as np
@@ -284,6 +287,54 @@ def test_gain_is_an_input_not_a_rebuild(case2):
     scale = np.nanmax(np.abs(a.y))
     assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * scale
     assert np.nanmax(np.abs(c.y - b.y)) > 1e-3 * scale      # K did change the run
+
+
+# holds the lock files of the libraries argv[2:] for a second, then puts argv[1]'s copies
+# of them there: a process that is building them
+_HOLD = """
+import shutil, sys, time
+from pathlib import Path
+from jaxsync.cache import exclusive
+src, dst = Path(sys.argv[1]), [Path(p) for p in sys.argv[2:]]
+with exclusive(*dst):
+    print("locked", flush=True)
+    time.sleep(1.0)
+    for p in dst:
+        shutil.copy(src / p.name, p.with_suffix(".part"))
+        p.with_suffix(".part").rename(p)
+"""
+
+
+def test_a_kernel_being_built_by_another_process_is_waited_for(case2, monkeypatch, tmp_path):
+    """Where another process holds the locks of the libraries a build needs (it is
+    building them), the build waits for it and loads its libraries: nothing compiled
+    twice, the same kernel."""
+    s, d = case2
+    params = pack([assemble(d, s.network.agents, s.network.edges, s.network.delays)],
+                  0.01).params
+    t = kernel.build(params)                         # in the session's cache
+    built = kernel._cache_dir()
+    names = [f"rk4_{t.model}.so", f"rk4_binding_{t.name.split('_')[2]}.so"]
+    assert all((built / n).exists() for n in names)
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path))          # an empty cache
+    dst = [tmp_path / "kernels" / n for n in names]
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD, str(built), *map(str, dst)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        compiled = []
+        monkeypatch.setattr(kernel, "_compile", lambda jobs, cxx: compiled.append(jobs))
+        monkeypatch.setattr(kernel, "_REGISTERED", {})      # this process has not built it
+        monkeypatch.setattr(kernel, "_FAILED", {})
+        t0 = time.perf_counter()
+        again = kernel.build(params)
+        waited = time.perf_counter() - t0
+    finally:
+        holder.wait(timeout=60)
+    assert holder.returncode == 0
+    assert compiled == [] and again == t
+    assert waited > 0.5            # it did wait for the holder's second
+    assert all(p.exists() for p in dst)
 
 
 def _threads_equal_jax_step(pk, T, threads):

@@ -894,6 +894,8 @@ def build(params, dtype: str = "float64") -> Target:
 
 def _build(params, dtype: str) -> Target:
     import jax
+
+    from ..cache import exclusive
     src = sources(params, dtype)
     cxx = os.environ.get("CXX", "g++")
     key, bkey = _key(src.model, cxx), _key(src.binding, cxx, BINDING_FLAGS)
@@ -908,7 +910,12 @@ def _build(params, dtype: str) -> Target:
         jobs = [j for j in (_Job(src.model, FLAGS, so), _Job(src.binding, BINDING_FLAGS, bso))
                 if not j.so.exists()]
         if jobs:
-            _compile(jobs, cxx)
+            # another process building the same libraries (a study's shards starting
+            # together) builds them once: this one waits, then finds them
+            with exclusive(*(j.so for j in jobs)):
+                jobs = [j for j in jobs if not j.so.exists()]
+                if jobs:
+                    _compile(jobs, cxx)
         if bkey not in _BINDINGS:
             blib = ctypes.CDLL(str(bso))
             blib.jaxsync_register.argtypes = [ctypes.c_char_p, ctypes.c_void_p]
