@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import LogFormatter  # noqa: E402
 
 from .figure_data import OutputsFigure  # noqa: E402
 from .outfiles import save_figure  # noqa: E402
@@ -92,6 +93,16 @@ def warm_up() -> None:
     plt.close(fig)
 
 
+def _margins(fig, left: float, bottom: float, top: float, right: float = 0.2,
+             wspace: float | None = None) -> None:
+    """Fixed margins in inches (room for the tick labels and axis labels, the title)
+    instead of ``tight_layout``, which draws the whole figure once more to measure it:
+    a third of a study's plotting time."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, bottom=bottom / h, right=1.0 - right / w,
+                        top=1.0 - top / h, wspace=wspace)
+
+
 def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) -> list[Path]:
     """The study figures: sync error against time (median and quartile band) per family,
     t_sync against N per family (log-log), success rate against delay scale with the
@@ -129,7 +140,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
             ax.grid(alpha=0.3, which="both")
             ax.legend(fontsize=8)
         axes[0][0].set_ylabel("sync error / initial (median, IQR)")
-        fig.tight_layout()
+        _margins(fig, left=0.75, bottom=0.55, top=0.3, wspace=0.08)
         files.append(out / "sync_error.png")
         save_figure(fig, files[-1], dpi=110)
         plt.close(fig)
@@ -145,12 +156,16 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
             ax.errorbar(N, med, yerr=err, marker="o", capsize=3, label=fam)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    # plain numbers (27, not 2.7 x 10^1) at the ticks of a t_sync range under a decade:
+    # labels of a width the fixed margins hold
+    ax.yaxis.set_major_formatter(LogFormatter())
+    ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.4)))
     ax.set_xlabel("N")
     ax.set_ylabel("t_sync (median, quartiles)")
     ax.set_title(f"t_sync against N (delay scale {ref:g})")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    _margins(fig, left=0.75, bottom=0.55, top=0.3)
     files.append(out / "t_sync_vs_N.png")
     save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
@@ -167,7 +182,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    _margins(fig, left=0.75, bottom=0.55, top=0.15)
     files.append(out / "success_vs_delay.png")
     save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
@@ -179,7 +194,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     ax.set_xlabel("t_sync")
     ax.set_ylabel("samples")
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    _margins(fig, left=0.65, bottom=0.55, top=0.15)
     files.append(out / "t_sync_hist.png")
     save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
@@ -264,7 +279,7 @@ def _finish_rates(fig, axes, path: Path) -> Path:
     """Label, lay out, save and close a row of success-rate panels."""
     axes[0][0].set_ylabel("success rate")
     axes[0][-1].legend(fontsize=7)
-    fig.tight_layout()
+    _margins(fig, left=0.75, bottom=0.55, top=0.3, wspace=0.08)
     save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
