@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import signal
 import sqlite3
 import subprocess
@@ -9,6 +10,7 @@ import sys
 import time
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -70,20 +72,35 @@ def test_sampling_is_deterministic_and_independent_of_order(tmp_path):
     assert len(seeds) == len(keys)
 
 
-def test_resume_after_kill_equals_uninterrupted(tmp_path):
-    """A study killed mid-way (SIGKILL after the first committed batches) and rerun gives
-    the same table as an uninterrupted run: rows kept, none duplicated."""
+class SmallRun(NamedTuple):
+    """The small study run uninterrupted by run_study in this process: its scenario,
+    folder and summary."""
+
+    scenario: jaxsync.Scenario
+    out: Path
+    summary: dict
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory) -> SmallRun:
+    tmp = tmp_path_factory.mktemp("small")
+    s = jaxsync.load_scenario(small_study(tmp))
+    return SmallRun(s, tmp / "o", run_study(s, tmp / "o", progress=False))
+
+
+def test_resume_after_kill_equals_uninterrupted(small_run, tmp_path):
+    """A study killed mid-way (SIGKILL after the first committed batches) and rerun by the
+    command line gives the same table as the uninterrupted run: rows kept, none
+    duplicated. (The command line on one CPU device, as this process: the same programs,
+    the same bits; on two its rows differ from this process's in the last digits.)"""
     f = small_study(tmp_path)
-    full = tmp_path / "full"
-    r = subprocess.run([sys.executable, "-m", "jaxsync", "study", str(f), "--out", str(full),
-                        "--quiet"], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    want, n_tr = table(full / "results.sqlite")
+    env = dict(os.environ, JAXSYNC_CPU_DEVICES="1")
+    want, n_tr = table(small_run.out / "results.sqlite")
     assert len(want) == 72 and n_tr == 72
     part = tmp_path / "part"
     proc = subprocess.Popen([sys.executable, "-m", "jaxsync", "study", str(f), "--out",
                              str(part), "--quiet"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.DEVNULL, env=env)
     db = part / "results.sqlite"
     t0 = time.time()
     while time.time() - t0 < 300:
@@ -100,7 +117,7 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     got_partial, _ = table(db)
     assert 8 <= len(got_partial) < 72, len(got_partial)
     r = subprocess.run([sys.executable, "-m", "jaxsync", "study", str(f), "--out", str(part),
-                        "--quiet"], capture_output=True, text=True, timeout=600)
+                        "--quiet"], capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr
     got, n_tr = table(db)
     assert n_tr == 72
@@ -112,11 +129,8 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     assert r.returncode == 2 and "different study" in r.stderr
 
 
-def test_summary_and_plots(tmp_path):
-    f = small_study(tmp_path)
-    s = jaxsync.load_scenario(f)
-    out = tmp_path / "o"
-    summary = run_study(s, out, progress=False)
+def test_summary_and_plots(small_run, tmp_path):
+    s, out, summary = small_run
     rows, _ = table(out / "results.sqlite")
     groups = {(g["family"], g["N"], g["delay_scale"]): g for g in summary["groups"]}
     assert len(groups) == 12
