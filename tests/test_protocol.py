@@ -8,6 +8,7 @@ certificate of a grid of (rho, eps) pairs for the optimality of the automatic ch
 
 import json
 import math
+import re
 import time
 import warnings
 
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
+from jaxsync.design.care import solve_care
 from jaxsync.design.certificate import certify, delay_margin_continuous, omega_max
 from jaxsync.design.protocol import (
     ProtocolDesign,
@@ -113,6 +115,32 @@ def test_low_gain_riccati_continuous(eps):
         # and it is scipy's solution
         ref = sla.solve_continuous_are(A, B, eps * np.eye(A.shape[0]), np.eye(B.shape[1]))
         assert np.allclose(P, ref, rtol=1e-10, atol=1e-14)
+
+
+def test_solve_care_is_scipys_solve_continuous_are_to_the_bit():
+    """solve_care, SciPy's CARE without its argument checks, on 400 random problems
+    (n = 1..5, m = 1..2, q = eps I with eps from 1e-12 to 10, unstable and skew a among
+    them): the same bits as scipy.linalg.solve_continuous_are, or the same LinAlgError
+    where SciPy finds no solution (some of them do)."""
+    rng = np.random.default_rng(12)
+    failed = 0
+    for k in range(400):
+        n, m = int(rng.integers(1, 6)), int(rng.integers(1, 3))
+        a = rng.standard_normal((n, n))
+        if k % 4 == 1:
+            a = a - a.T                      # eigenvalues on the imaginary axis
+        b = rng.standard_normal((n, m)) if k % 7 else np.zeros((n, m))
+        q, r = 10.0 ** rng.uniform(-12, 1) * np.eye(n), np.eye(m)
+        try:
+            want = sla.solve_continuous_are(a, b, q, r)
+        except np.linalg.LinAlgError as e:
+            with pytest.raises(np.linalg.LinAlgError, match=re.escape(str(e)[:30])):
+                solve_care(a, b, q, r)
+            failed += 1
+            continue
+        got = solve_care(a, b, q, r)
+        assert got.dtype == want.dtype and np.array_equal(got, want), k
+    assert 0 < failed < 100
 
 
 @pytest.mark.parametrize("eps", [1.0, 0.1, 1e-3, 1e-6])

@@ -42,6 +42,7 @@ from .certificate import (
     margin_clears,
     omega_max,
 )
+from .care import solve_care
 from .minimize import bounded_scalar, nelder_mead
 from .stability import is_stable
 
@@ -101,7 +102,9 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     continuous (``arespecial-con``):  A^T P + P A - P B B^T P + eps I = 0,
     discrete   (``arespecial-dis``):  A^T P A - P - A^T P B (I + B^T P B)^{-1} B^T P A + eps I = 0,
 
-    solved by scipy.linalg.solve_continuous_are / solve_discrete_are with Q = eps I, R = I.
+    solved with Q = eps I, R = I by :func:`jaxsync.design.care.solve_care` (SciPy's
+    solve_continuous_are step by step, without its argument checks) / by
+    scipy.linalg.solve_discrete_are.
     The result is symmetrised and checked: positive definite and relative residual
     ||residual|| / (||A||-scaled ||P|| + eps) <= 1e-8, else :class:`DesignError`.  A
     :class:`NumericalWarning` is emitted when eps is so small that the solve no longer
@@ -115,9 +118,14 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     if not eps > 0.0 or not math.isfinite(eps):
         raise DesignError(f"eps must be a positive finite number, got eps = {eps!r}")
     n, m = A.shape[0], B.shape[1]
+    if A.shape != (n, n) or B.shape[0] != n:
+        raise DesignError(f"inconsistent shapes A {A.shape}, B {B.shape}: A must be square "
+                          "with as many rows as B")
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise DesignError("A and B must be finite (NaN or inf entries)")
     try:
         if time == "continuous":
-            P = sla.solve_continuous_are(A, B, eps * np.eye(n), np.eye(m))
+            P = solve_care(A, B, eps * np.eye(n), np.eye(m))
         else:
             P = sla.solve_discrete_are(A, B, eps * np.eye(n), np.eye(m))
     except (np.linalg.LinAlgError, ValueError) as exc:
