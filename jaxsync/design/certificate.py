@@ -36,6 +36,7 @@ import numpy as np
 
 from ..models import check_time
 from .minimize import bounded_scalar
+from .norms import norm2
 
 __all__ = [
     "MARGIN_RESOLUTION",
@@ -81,7 +82,7 @@ def margin_clears(margin: float, tau_bar: float) -> bool:
 def rate_tolerance(A, K) -> float:
     """The certificate's rate tolerance RATE_RESOLUTION (1 + ||A||_2 + ||K||_2): certified
     needs rate < -tolerance (continuous) or spectral radius < 1 - tolerance (discrete)."""
-    return RATE_RESOLUTION * (1.0 + float(np.linalg.norm(A, 2)) + float(np.linalg.norm(K, 2)))
+    return RATE_RESOLUTION * (1.0 + norm2(A) + norm2(K))
 
 
 def distinct(a: float, b: float, digits: int = 6) -> tuple[str, str]:
@@ -124,7 +125,7 @@ def omega_max(A, time: str, tol: float = 1e-6) -> float:
     A = _as_square(A, "A")
     check_time(time)
     lam = np.linalg.eigvals(A)
-    scale = max(1.0, float(np.linalg.norm(A, 2)))
+    scale = max(1.0, norm2(A))
     if time == "continuous":
         on_axis = np.abs(lam.real) <= tol * scale
         freqs = np.abs(lam.imag[on_axis])
@@ -211,7 +212,7 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
     R = np.block([[II, Z], [Z, M2]])
     zs = sla.eig(L, R, right=False, homogeneous_eigvals=True)
     alpha, beta = zs[0], zs[1]
-    norms = (np.linalg.norm(A0, 2), np.linalg.norm(A1, 2))
+    norms = (norm2(A0), norm2(A1))
     scale_a = norms[0] + norms[1]
     out = []
     for a, b in zip(alpha, beta):
@@ -456,7 +457,7 @@ class _DiscreteLoop:
         self.G = _bivariate_det(A, K)
         self.U, self.V = _low_rank(K)
         self.r = self.U.shape[1]
-        self.bound = max(1.0, float(np.linalg.norm(A, 2)) + float(np.linalg.norm(K, 2)))
+        self.bound = max(1.0, norm2(A) + norm2(K))
 
     def _size(self, tau: int) -> int:
         return self.A.shape[0] + self.r * tau
@@ -713,7 +714,7 @@ class _DelayLoop:
             self.U, self.V = Uf[:, :r] * sv[:r], Vt[:r].T
         self.r = r
         # frequencies of the roots of interest are of the order of rho(A) + ||A1||
-        self.scale = float(np.max(np.abs(np.linalg.eigvals(A)))) + float(np.linalg.norm(A1, 2))
+        self.scale = float(np.max(np.abs(np.linalg.eigvals(A)))) + norm2(A1)
         self._roots: dict = {}
 
     def nodes(self, tau: float) -> int:

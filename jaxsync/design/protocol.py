@@ -44,6 +44,7 @@ from .certificate import (
 )
 from .care import solve_care
 from .minimize import bounded_scalar, nelder_mead
+from .norms import norm2
 from .stability import is_stable
 
 __all__ = [
@@ -88,12 +89,12 @@ def _riccati_residual(A, B, P, eps, time):
     n = A.shape[0]
     if time == "continuous":
         R = A.T @ P + P @ A - P @ B @ B.T @ P + eps * np.eye(n)
-        scale = 2.0 * np.linalg.norm(A, 2) * np.linalg.norm(P, 2) + np.linalg.norm(P @ B, 2) ** 2
+        scale = 2.0 * norm2(A) * norm2(P) + norm2(P @ B) ** 2
     else:
         S = np.eye(B.shape[1]) + B.T @ P @ B
         R = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A) + eps * np.eye(n)
-        scale = (np.linalg.norm(A, 2) ** 2 + 1.0) * np.linalg.norm(P, 2)
-    return float(np.linalg.norm(R, 2)), float(scale + eps)
+        scale = (norm2(A) ** 2 + 1.0) * norm2(P)
+    return norm2(R), float(scale + eps)
 
 
 def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
@@ -528,7 +529,7 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None,
                               f"got tau_bar = {tau_bar!r}")
         tb = int(tb)
     lam = np.linalg.eigvals(A)
-    scale = max(1.0, float(np.linalg.norm(A, 2)))
+    scale = max(1.0, norm2(A))
     if time == "continuous" and np.max(lam.real) > 1e-6 * scale:
         raise DesignError("the target A has eigenvalues in the open right half plane "
                           f"(max Re = {np.max(lam.real):.3g}); the low-gain protocol needs "
