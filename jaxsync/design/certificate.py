@@ -214,15 +214,19 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
     alpha, beta = zs[0], zs[1]
     norms = (norm2(A0), norm2(A1))
     scale_a = norms[0] + norms[1]
-    out = []
+    units = []
     for a, b in zip(alpha, beta):
         if abs(b) <= 1e-13 * abs(a):  # infinite eigenvalue
             continue
         z = a / b
         if not np.isfinite(z) or abs(abs(z) - 1.0) > tol:
             continue
-        z = z / abs(z)
-        lam = np.linalg.eigvals(A0 + z * A1)
+        units.append(z / abs(z))
+    # the eigenvalues of every A0 + z A1 in one stacked call (each matrix's own LAPACK
+    # call, the same bits as one by one)
+    lams = np.linalg.eigvals(np.stack([A0 + z * A1 for z in units])) if units else []
+    out = []
+    for z, lam in zip(units, lams):
         for mu in lam:
             if abs(mu.real) > tol * max(1.0, scale_a) or mu.imag <= 1e-12 * max(1.0, scale_a):
                 continue
