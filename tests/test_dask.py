@@ -12,7 +12,7 @@ import pytest
 import jaxsync
 import jaxsync.dask_runner as dask_runner
 from jaxsync.cli import main
-from jaxsync.dask_runner import CONNECT_TIMEOUT, connect
+from jaxsync.dask_runner import connect
 from jaxsync.sampling import shard_keys
 from jaxsync.sampling import all_keys
 from jaxsync.study import run_study
@@ -166,17 +166,20 @@ def _slow_batches(seconds: float) -> None:
     batches.simulate_chunk = slow if seconds else real
 
 
-def test_unreachable_scheduler_is_one_line_within_the_timeout(reference, tmp_path, capsys):
+def test_unreachable_scheduler_is_one_line_within_the_timeout(reference, tmp_path, capsys,
+                                                               monkeypatch):
+    """(with a timeout of 1 s instead of CONNECT_TIMEOUT's, which the message names)"""
     f = reference[0]
+    monkeypatch.setattr(dask_runner, "CONNECT_TIMEOUT", 1.0)
     with socket.socket() as s:      # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     t0 = time.time()
     assert main(["study", str(f), "--out", str(tmp_path / "o"), "--dask",
                  f"tcp://127.0.0.1:{port}", "--quiet"]) == 2
-    assert time.time() - t0 < CONNECT_TIMEOUT + 10
+    assert time.time() - t0 < 1.0 + 10
     err = one_error_line(capsys)
-    assert "no dask scheduler answered" in err and "local:K" in err
+    assert "no dask scheduler answered" in err and "within 1 s" in err and "local:K" in err
     assert not (tmp_path / "o").exists()
 
 
