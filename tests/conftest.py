@@ -3,6 +3,10 @@ and BLAS runs single-threaded (tiny matrices; threads only contend on 2 cores)."
 
 import os
 import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import pytest
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # the tests' runs are short: XLA's optimisation passes cost more compile time than they
@@ -66,3 +70,28 @@ def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(ORDER)}
     # a stable sort: the tests of a module keep their order; a module not listed runs last
     items.sort(key=lambda item: rank.get(item.path.stem, len(ORDER)))
+
+
+class TinyStudy(NamedTuple):
+    """test_shards' tiny study (12 samples, N = 4 and 6) run whole in this process: its
+    file, scenario and folder."""
+
+    file: Path
+    scenario: object
+    out: Path
+
+
+@pytest.fixture(scope="session")
+def tiny_whole(tmp_path_factory) -> TinyStudy:
+    """The tiny study run whole once per test process: test_shards merges its shards
+    against it, test_dask runs it on a cluster against it."""
+    import jaxsync
+    from jaxsync.study import run_study
+
+    from designs import shared_design
+    from test_shards import tiny_study
+    tmp = tmp_path_factory.mktemp("tiny")
+    f = tiny_study(tmp)
+    sc = jaxsync.load_scenario(f)
+    run_study(sc, tmp / "whole", progress=False, design=shared_design(sc))
+    return TinyStudy(f, sc, tmp / "whole")

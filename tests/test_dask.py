@@ -17,17 +17,13 @@ from jaxsync.sampling import shard_keys
 from jaxsync.sampling import all_keys
 from jaxsync.study import run_study
 from designs import shared_design
-from test_shards import rows, tiny_study
+from test_shards import rows
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    """The tiny study (12 samples, N = 4 and 6) run in this process."""
-    tmp = tmp_path_factory.mktemp("dask")
-    f = tiny_study(tmp)
-    sc = jaxsync.load_scenario(f)
-    run_study(sc, tmp / "in_process", progress=False, design=shared_design(sc))
-    return f, rows(tmp / "in_process"), tmp / "in_process"
+def reference(tiny_whole):
+    """The tiny study (12 samples, N = 4 and 6) run in this process (conftest)."""
+    return tiny_whole.file, rows(tiny_whole.out), tiny_whole.out
 
 
 @pytest.fixture(scope="module")

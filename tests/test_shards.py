@@ -5,6 +5,7 @@ import json
 import sqlite3
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -52,16 +53,25 @@ def rows(out: Path):
     return s, t
 
 
+class Studies(NamedTuple):
+    """The tiny study whole (conftest.tiny_whole), its scenario and its three shards'
+    folders."""
+
+    whole: Path
+    scenario: jaxsync.Scenario
+    shards: list[Path]
+
+
 @pytest.fixture(scope="module")
-def studies(tmp_path_factory):
+def studies(tiny_whole, tmp_path_factory) -> Studies:
     """The tiny study whole, and as three shards."""
     tmp = tmp_path_factory.mktemp("shards")
-    sc = jaxsync.load_scenario(tiny_study(tmp))
-    d = shared_design(sc)       # the design run_study would compute, once for all four
-    run_study(sc, tmp / "whole", progress=False, design=d)
-    for i in range(3):
-        run_study(sc, tmp / f"s{i}", progress=False, shard=(i, 3), design=d)
-    return tmp, sc
+    sc = tiny_whole.scenario
+    d = shared_design(sc)       # the design run_study would compute, once for all
+    shards = [tmp / f"s{i}" for i in range(3)]
+    for i, out in enumerate(shards):
+        run_study(sc, out, progress=False, shard=(i, 3), design=d)
+    return Studies(tiny_whole.out, sc, shards)
 
 
 def test_shards_partition_the_keys():
@@ -73,38 +83,38 @@ def test_shards_partition_the_keys():
 
 
 def test_merged_shards_equal_the_whole_study(studies, tmp_path):
-    tmp, sc = studies
-    whole_s, whole_t = rows(tmp / "whole")
+    whole, sc, (s0, s1, s2) = studies
+    whole_s, whole_t = rows(whole)
     assert len(whole_s) == len(all_keys(sc.study)) == 12
-    shard_rows = [rows(tmp / f"s{i}")[0] for i in range(3)]
+    shard_rows = [rows(s)[0] for s in (s0, s1, s2)]
     assert sorted(len(r) for r in shard_rows) == [4, 4, 4]
-    summary = merge_studies(tmp_path / "m", [tmp / f"s{i}" for i in range(3)])
+    summary = merge_studies(tmp_path / "m", [s0, s1, s2])
     merged_s, merged_t = rows(tmp_path / "m")
     assert merged_s == whole_s and merged_t == whole_t
     assert (json.loads((tmp_path / "m" / "summary.json").read_text())
-            == json.loads((tmp / "whole" / "summary.json").read_text()) == summary)
+            == json.loads((whole / "summary.json").read_text()) == summary)
     # merging the same shard twice is harmless (identical rows); the CLI does the same
-    assert main(["merge", str(tmp_path / "m2"), str(tmp / "s0"), str(tmp / "s1"),
-                 str(tmp / "s2"), str(tmp / "s1"), "--export", "parquet"]) == 0
+    assert main(["merge", str(tmp_path / "m2"), str(s0), str(s1), str(s2), str(s1),
+                 "--export", "parquet"]) == 0
     assert rows(tmp_path / "m2")[0] == whole_s
 
 
 def test_merge_refuses_shards_of_different_studies(studies, tmp_path, capsys):
-    tmp, _ = studies
+    s0 = studies.shards[0]
     other = jaxsync.load_scenario(tiny_study(tmp_path, seed=4, name="other.toml"))
     run_study(other, tmp_path / "o0", progress=False, shard=(0, 3), design=shared_design(other))
     with pytest.raises(JaxsyncError, match="different study"):
-        merge_studies(tmp_path / "m", [tmp / "s0", tmp_path / "o0"])
-    assert main(["merge", str(tmp_path / "m"), str(tmp / "s0"), str(tmp_path / "o0")]) == 2
+        merge_studies(tmp_path / "m", [s0, tmp_path / "o0"])
+    assert main(["merge", str(tmp_path / "m"), str(s0), str(tmp_path / "o0")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: merge:") and "different study" in err[0]
     assert not (tmp_path / "m" / "results.sqlite").exists()
 
 
 def test_merge_refuses_a_folder_that_is_not_a_study(studies, tmp_path, capsys):
-    tmp, _ = studies
     (tmp_path / "empty").mkdir()
-    assert main(["merge", str(tmp_path / "m"), str(tmp / "s0"), str(tmp_path / "empty")]) == 2
+    assert main(["merge", str(tmp_path / "m"), str(studies.shards[0]),
+                 str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is not a study folder" in err[0]
 
@@ -123,8 +133,7 @@ def test_bad_shard_is_refused(bad, tmp_path, capsys):
 
 def test_dataframe_parquet_and_xarray(studies):
     import pandas as pd
-    tmp, sc = studies
-    out = tmp / "whole"
+    out, sc, _ = studies
     df = samples_frame(out)
     s, t = rows(out)
     assert len(df) == len(s) == 12
