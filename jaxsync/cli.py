@@ -122,10 +122,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
+    from .models import check_study
     from .outfiles import check_out_dir
 
     check_out_dir(args.out, files=("tuning.json",))
     scenario = _load_runnable(args.file, "tune")
+    check_study(scenario, "tune")
     _compilation_cache(args)
     from .tune import run_tuning
     with warnings.catch_warnings(record=True) as caught:
@@ -158,6 +160,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
+    from .models import check_study
     from .outfiles import STUDY_FILES, check_out_dir
     from .sampling import parse_shard
 
@@ -170,6 +173,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
         check_address(args.dask)
     check_out_dir(args.out, files=STUDY_FILES)
     scenario = _load_runnable(args.file, "study")
+    check_study(scenario, "study")
     from .plotter import Plotter
     plotter = Plotter.start()         # imports matplotlib while the study runs
     try:

@@ -450,6 +450,24 @@ def check_scenario(scenario: Any, who: str) -> "Scenario":
     return scenario
 
 
+def check_study(scenario: "Scenario", command: str) -> "StudySpec":
+    """The ``[study]`` table that ``jaxsync study`` and ``tune`` (``command``: study,
+    run_study, tune, run_tuning) sample from, or one ScenarioError line: the file has none,
+    or it names graph families that :mod:`jaxsync.graphs` does not draw. Checked by the
+    command line before it imports JAX, and by run_study and run_tuning."""
+    from .graphs import FAMILIES
+    st = scenario.study
+    if st is None:
+        cmd = command.removeprefix("run_").replace("tuning", "tune")
+        raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync {cmd}' needs "
+                            "a study file (families, sizes, samples, delay_scale)")
+    bad = [f for f in st.families if f not in FAMILIES]
+    if bad:
+        raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; use "
+                            f"some of {', '.join(FAMILIES)}")
+    return st
+
+
 def check_simulable(scenario: "Scenario", command: str) -> None:
     """Refuse, with one ScenarioError line, ``jaxsync tune`` (``command`` tune or
     run_tuning) of a scenario or study with time-varying delays or switching graphs

@@ -26,8 +26,8 @@ import numpy as np
 from .design.cache import cached_design
 from .design.scenario_design import Design, design as design_scenario
 from .errors import ScenarioError
-from .graphs import FAMILIES
-from .models import CONSTANT, Scenario, StudySpec, check_scenario, check_simulable
+from .models import (CONSTANT, Scenario, StudySpec, check_scenario, check_simulable,
+                     check_study)
 from .batches import (DrawnSample, batch_plan, draw_group, edge_count, group_layout,
                       simulate_chunk)
 from .outfiles import STUDY_FILES, check_out_dir, new_folder, write_atomic
@@ -131,14 +131,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     figures (the command line's, whose matplotlib is imported while the study runs)."""
     check_scenario(scenario, "run_study")
     check_simulable(scenario, "run_study")
-    st = scenario.study
-    if st is None:
-        raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync study' needs "
-                            f"a study file")
-    bad = [f for f in st.families if f not in FAMILIES]
-    if bad:
-        raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; use "
-                            f"some of {', '.join(FAMILIES)}")
+    st = check_study(scenario, "run_study")
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(
             batch_size, (int, np.integer)) or batch_size < 1):
         raise ScenarioError(f"batch size {batch_size!r} is not a whole number >= 1; give "

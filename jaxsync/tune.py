@@ -72,8 +72,7 @@ from .design.certified_set import certified, eps_max, gain, margin, paper_rule, 
 from .design.protocol import design_protocol
 from .design.scenario_design import Design, design as design_scenario
 from .errors import DesignError, ScenarioError
-from .graphs import FAMILIES
-from .models import Scenario, check_scenario, check_simulable
+from .models import Scenario, check_scenario, check_simulable, check_study
 from .outfiles import check_out_dir
 from .results import write_tuning
 from .sampling import draw_network, keys_from, round_up, sample_seed
@@ -158,14 +157,7 @@ def build_problem(scenario: Scenario, options: TuneOptions | None = None,
     from .sim.network import assemble, pack
 
     opts = options or TuneOptions()
-    st = scenario.study
-    if st is None:
-        raise ScenarioError(f"{scenario.source}: has no [study] table; 'jaxsync tune' needs a "
-                            "study file (families, sizes, samples, delay_scale)")
-    bad = [f for f in st.families if f not in FAMILIES]
-    if bad:
-        raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; use "
-                            f"some of {', '.join(FAMILIES)}")
+    st = check_study(scenario, "run_tuning")
     d = design or design_scenario(scenario)
     n_train = opts.n_train or st.samples
     n_val = opts.n_val or st.samples

@@ -217,6 +217,14 @@ def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
     bad.write_text("time = 'continuous'\n")
     for cmd in ("simulate", "study", "tune"):
         assert_refused(run_no_jax(cmd, bad, "--out", tmp_path / "o"), "tau_bar")
+    # a study of a graph family nobody draws; a tuning without a [study] table
+    text = (resources.files("jaxsync") / "scenarios" / "paper_study.toml").read_text()
+    typo = tmp_path / "typo.toml"
+    typo.write_text(text.replace('families = ["', 'families = ["starr", "', 1))
+    for cmd in ("study", "tune"):
+        assert_refused(run_no_jax(cmd, typo, "--out", tmp_path / "o"), "['starr']")
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case1.toml") as f:
+        assert_refused(run_no_jax("tune", f, "--out", tmp_path / "o"), "no [study] table")
     assert_refused(run_no_jax("simulate", tmp_path / "missing.toml", "--out", tmp_path / "o"),
                    "file not found")
 
