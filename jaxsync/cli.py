@@ -72,14 +72,19 @@ def _print_warnings(caught) -> None:
 
 
 def _load_runnable(path: str, command: str):
-    """The scenario at ``path`` once :func:`~jaxsync.models.check_simulable` lets
-    ``command`` run it; warnings of the loading are printed only then (a refused file gives
-    its one error line alone)."""
-    from .models import check_simulable, load_scenario
+    """The scenario at ``path`` once ``command`` can run it (a ``[network]`` to simulate,
+    a ``[study]`` to study or tune, nothing :func:`~jaxsync.models.check_simulable`
+    refuses), checked before JAX is imported; warnings of the loading are printed only
+    then (a refused file gives its one error line alone)."""
+    from .models import check_network, check_simulable, check_study, load_scenario
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         scenario = load_scenario(path)
     check_simulable(scenario, command)
+    if command == "simulate":
+        check_network(scenario, command)
+    else:
+        check_study(scenario, command)
     _print_warnings(caught)
     return scenario
 
@@ -122,12 +127,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .models import check_study
     from .outfiles import check_out_dir
 
     check_out_dir(args.out, files=("tuning.json",))
     scenario = _load_runnable(args.file, "tune")
-    check_study(scenario, "tune")
     _compilation_cache(args)
     from .tune import run_tuning
     with warnings.catch_warnings(record=True) as caught:
@@ -160,7 +163,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from .models import check_study
     from .outfiles import STUDY_FILES, check_out_dir
     from .sampling import parse_shard
 
@@ -173,7 +175,6 @@ def _cmd_study(args: argparse.Namespace) -> int:
         check_address(args.dask)
     check_out_dir(args.out, files=STUDY_FILES)
     scenario = _load_runnable(args.file, "study")
-    check_study(scenario, "study")
     from .plotter import Plotter
     plotter = Plotter.start()         # imports matplotlib while the study runs
     try:

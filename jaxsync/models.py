@@ -450,6 +450,14 @@ def check_scenario(scenario: Any, who: str) -> "Scenario":
     return scenario
 
 
+def check_network(scenario: "Scenario", command: str) -> None:
+    """One ScenarioError line where ``scenario`` has no ``[network]`` and ``[simulation]``
+    to simulate (``command``: simulate), checked before JAX is imported."""
+    if scenario.network is None or scenario.simulation is None:
+        raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; {command} "
+                            f"needs a scenario file (a [study] file goes to 'jaxsync study')")
+
+
 def check_study(scenario: "Scenario", command: str) -> "StudySpec":
     """The ``[study]`` table that ``jaxsync study`` and ``tune`` (``command``: study,
     run_study, tune, run_tuning) sample from, or one ScenarioError line: the file has none,

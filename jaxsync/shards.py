@@ -20,7 +20,6 @@ from pathlib import Path
 from .errors import JaxsyncError
 from .models import scenario_from_dict
 from .store import META_VERSION, SAMPLE_COLUMNS, SCHEMA, TRACE_COLUMNS
-from .study import write_summary
 
 __all__ = ["merge_studies"]
 
@@ -103,6 +102,9 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
                         [traces[k] for k in sorted(traces)])
     con.close()
     tmp.replace(db)
+    # imported once the shards are read and checked: study.py imports the simulator (JAX),
+    # which a refused merge does not need
+    from .study import write_summary
     con = sqlite3.connect(db)
     try:
         return write_summary(con, scenario, out, plots=plots)

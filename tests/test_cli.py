@@ -195,8 +195,10 @@ sys.exit(rc)
 
 def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
     """``design`` and every command refusing its input finish without importing JAX or the
-    kernel builder (a bad scenario is refused before the simulator is loaded); a design
-    read from the cache imports neither SciPy's linear algebra nor SLICOT."""
+    kernel builder (a bad scenario, a study file to simulate, a scenario to study or tune,
+    an unknown graph family, a folder to merge that holds no study: refused before the
+    simulator is loaded); a design read from the cache imports neither SciPy's linear
+    algebra nor SLICOT."""
     monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path / "cache"))
     def run_no_jax(*args):
         return subprocess.run([sys.executable, "-c", NO_JAX, *map(str, args)],
@@ -225,6 +227,12 @@ def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
         assert_refused(run_no_jax(cmd, typo, "--out", tmp_path / "o"), "['starr']")
     with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case1.toml") as f:
         assert_refused(run_no_jax("tune", f, "--out", tmp_path / "o"), "no [study] table")
+    # a study file to simulate; a merge of a folder that holds no study
+    assert_refused(run_no_jax("simulate", typo, "--out", tmp_path / "o"),
+                   "no [network]/[simulation]")
+    (tmp_path / "empty").mkdir()
+    assert_refused(run_no_jax("merge", tmp_path / "m", tmp_path / "empty"),
+                   "is not a study folder")
     assert_refused(run_no_jax("simulate", tmp_path / "missing.toml", "--out", tmp_path / "o"),
                    "file not found")
 

@@ -17,7 +17,7 @@ from ..design.cache import cached_design
 from ..design.certificate import distinct
 from ..design.scenario_design import Design
 from ..errors import ScenarioError
-from ..models import Scenario, check_scenario, max_delay
+from ..models import Scenario, check_network, check_scenario, max_delay
 from .batch import BatchResult, run_batch
 from .network import NetworkModel, assemble, pack
 
@@ -165,9 +165,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     ``design_cache``) and simulate ``scenario``'s [network] over [simulation];
     ``traces=False`` records only the sync error, not the outputs y (``y`` is then None)."""
     check_scenario(scenario, "simulate")
-    if scenario.network is None or scenario.simulation is None:
-        raise ScenarioError(f"{scenario.source}: has no [network]/[simulation]; simulate "
-                            f"needs a scenario file (a [study] file goes to 'jaxsync study')")
+    check_network(scenario, "simulate")
     if design is not None and not isinstance(design, Design):
         raise ScenarioError(f"simulate: design is a {type(design).__name__}; give "
                             f"jaxsync.design(scenario) or leave it out")
