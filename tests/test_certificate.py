@@ -146,6 +146,29 @@ def random_continuous_systems(count, seed, margin=None):
 # ---------------------------------------------------------------------------------------
 
 
+def test_the_margins_pencil_is_assembled_and_solved_as_with_numpy_and_scipy():
+    """The Chen-Gu-Nett pencil's pieces give the bits of the general-purpose calls they
+    stand for, on 200 random (A0, A1) of sizes 1 to 4: _kron those of np.kron, and
+    _homogeneous_eigvals those of scipy.linalg.eig(L, R, right=False,
+    homogeneous_eigvals=True)."""
+    from jaxsync.design.certificate import _homogeneous_eigvals, _kron
+    rng = np.random.default_rng(8)
+    for k in range(200):
+        n = int(rng.integers(1, 5))
+        A0, A1 = rng.standard_normal((2, n, n))
+        I = np.eye(n)
+        assert np.array_equal(_kron(A1, I), np.kron(A1, I))
+        assert np.array_equal(_kron(I, A0), np.kron(I, A0))
+        N2 = n * n
+        Z, II = np.zeros((N2, N2)), np.eye(N2)
+        L = np.block([[Z, II], [-np.kron(I, A1), -(np.kron(A0, I) + np.kron(I, A0))]])
+        R = np.block([[II, Z], [Z, np.kron(A1, I)]])
+        want = sla.eig(L, R, right=False, homogeneous_eigvals=True)
+        alpha, beta = _homogeneous_eigvals(L, R)
+        assert beta.dtype == want[1].dtype == complex
+        assert np.array_equal(alpha, want[0]) and np.array_equal(beta, want[1]), k
+
+
 def test_omega_max_continuous():
     assert omega_max(A_PAPER, "continuous") == pytest.approx(1.0, abs=1e-12)
     assert omega_max(-np.eye(3) + np.diag([1.0, 1.0], 1), "continuous") == 0.0

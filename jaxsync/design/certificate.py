@@ -183,6 +183,31 @@ def _crossing_residual(A0, A1, w, tau, norms) -> float:
     return float(smin / (abs(w) + norms[0] + norms[1]))
 
 
+def _homogeneous_eigvals(L: np.ndarray, R: np.ndarray):
+    """The rows (alpha, beta) of ``scipy.linalg.eig(L, R, right=False,
+    homogeneous_eigvals=True)`` for real L, R: SciPy's xGGEV call with its workspace query,
+    without its argument checks and array-API dispatch (the same bits; beta comes back
+    complex, as SciPy stacks it with alpha). LinAlgError where xGGEV does not converge."""
+    from numpy.linalg import LinAlgError
+    from scipy.linalg import lapack
+    ggev = lapack.dggev
+    lwork = ggev(L, R, lwork=-1)[-2][0].real.astype(np.int_)
+    alphar, alphai, beta, _, _, _, info = ggev(L, R, False, False, lwork, False, False)
+    if info < 0:
+        raise ValueError(f"illegal value in argument {-info} of internal generalized eig "
+                         "algorithm (ggev)")
+    if info > 0:
+        raise LinAlgError(f"generalized eig algorithm (ggev) did not converge (LAPACK "
+                          f"info={info})")
+    w = np.vstack((alphar + _I_F * alphai, beta))
+    return w[0], w[1]
+
+
+#: SciPy's imaginary unit of its eigenvalue assembly (single precision; the products with
+#: it are exact)
+_I_F = np.array(1j, dtype="F")
+
+
 def _crossing_candidates(A0, A1, tol: float = 1e-4):
     """All (w > 0, tau in [0, 2 pi / w)) with det(j w I - A0 - A1 e^{-j w tau}) = 0.
 
@@ -199,19 +224,21 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
     Newton-refined on det(j w I - A0 - A1 e^{-j w tau}) = 0 and kept only if the refined
     (or, failing Newton, the raw) point has a small relative residual.
     """
-    import scipy.linalg as sla
     n = A0.shape[0]
     I = np.eye(n)
-    M2 = np.kron(A1, I)
-    M1 = np.kron(A0, I) + np.kron(I, A0)
-    M0 = np.kron(I, A1)
+    M2 = _kron(A1, I)
+    M1 = _kron(A0, I) + _kron(I, A0)
+    M0 = _kron(I, A1)
     N2 = n * n
-    Z = np.zeros((N2, N2))
     II = np.eye(N2)
-    L = np.block([[Z, II], [-M0, -M1]])
-    R = np.block([[II, Z], [Z, M2]])
-    zs = sla.eig(L, R, right=False, homogeneous_eigvals=True)
-    alpha, beta = zs[0], zs[1]
+    L = np.zeros((2 * N2, 2 * N2))
+    L[:N2, N2:] = II
+    L[N2:, :N2] = -M0
+    L[N2:, N2:] = -M1
+    R = np.zeros((2 * N2, 2 * N2))
+    R[:N2, :N2] = II
+    R[N2:, N2:] = M2
+    alpha, beta = _homogeneous_eigvals(L, R)
     norms = (norm2(A0), norm2(A1))
     scale_a = norms[0] + norms[1]
     units = []
