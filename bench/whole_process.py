@@ -19,7 +19,10 @@ Each row is the median wall time of a fresh process (``python -m jaxsync ...``),
   rtol 1e-6, atol 1e-8, 100 outputs: its dense output cannot give a time behind its
   integrator, which steps past 1,001 outputs), where jitcdde is installed.
 
-Ratios are taken between medians of the same run. Writes bench/results/whole_process.json
+Ratios are taken between medians of the same run; the design's rows and the bare SciPy
+import, and Case 2's warm run and the bare JAX import, are timed interleaved round by round
+(the VM's speed drifts within minutes), and their ``_paired`` ratios are the medians of
+the rounds' own ratios (differences). Writes bench/results/whole_process.json
 (``--append``: one more run of the record there, bench/records.py).
 
     python bench/whole_process.py [--repeats 3] [--sizes 100 2000] [--horizons 10 100]
@@ -95,6 +98,36 @@ def timed(name, argv, env, repeats, before=None, rows=None, note=""):
     if rows is not None:
         rows[name] = row
     return row, out
+
+
+def interleaved(commands: dict, env, repeats, rows):
+    """``repeats`` rounds of every command of ``commands`` ({name: argv}), one fresh
+    process each, the order rotated round by round: the VM's speed drifts by up to 2x
+    within minutes, and commands timed one after the other would each see another phase.
+    Each command's row as :func:`timed`'s, with the round of every run; the last outputs.
+    """
+    names = list(commands)
+    ts = {n: [] for n in names}
+    loads = {n: [] for n in names}
+    outs = {}
+    for i in range(repeats):
+        for n in names[i % len(names):] + names[:i % len(names)]:
+            dt, outs[n] = run(commands[n], env)
+            ts[n].append(dt)
+            loads[n].append(load())
+    for n in names:
+        rows[n] = {"median_s": median(ts[n]), "runs_s": ts[n], "load": loads[n],
+                   "command": _shown(commands[n]), "note": f"interleaved with "
+                   f"{', '.join(x for x in names if x != n)}, round by round"}
+        print(f"{n:28s} {rows[n]['median_s']:7.2f} s  (runs "
+              f"{', '.join(f'{t:.2f}' for t in ts[n])}; load {loads[n][-1][0]})", flush=True)
+    return outs
+
+
+def paired(rows, a: str, b: str, minus: bool = False) -> float:
+    """The median over the rounds of an :func:`interleaved` run of a / b (or a - b)."""
+    pairs = zip(rows[a]["runs_s"], rows[b]["runs_s"])
+    return median([x - y if minus else x / y for x, y in pairs])
 
 
 def paper_scenario(N: int, T: float, path: Path, seed: int = 0) -> Path:
@@ -186,23 +219,23 @@ def main() -> None:
     jx = [py, "-m", "jaxsync"]
     R = args.repeats
 
-    timed("bare_jax", [py, "-c", "import jax; jax.numpy.ones(1) + 1"], env, R, rows=rows)
-    timed("bare_scipy", [py, "-c", "import scipy.linalg, slycot"], env, R, rows=rows)
+    bare_jax = [py, "-c", "import jax; jax.numpy.ones(1) + 1"]
 
-    # design: afresh (--no-cache), then from the cache
-    _, out = timed("design_no_cache", [*jx, "design", PAPER, "--no-cache"], env, R, rows=rows)
-    rows["design_no_cache"]["report"] = [ln.strip() for ln in out.stdout.splitlines()
-                                         if "rho =" in ln or "delay margin" in ln]
-    run([*jx, "design", PAPER], env)
-    _, out = timed("design_cached", [*jx, "design", PAPER], env, R, rows=rows)
-    rows["design_cached"]["report"] = [ln.strip() for ln in out.stdout.splitlines()
-                                       if "rho =" in ln or "delay margin" in ln]
+    # design: afresh (--no-cache) and from the cache, interleaved with the bare SciPy import
+    run([*jx, "design", PAPER], env)           # fills the design cache
+    outs = interleaved({"bare_scipy": [py, "-c", "import scipy.linalg, slycot"],
+                        "design_no_cache": [*jx, "design", PAPER, "--no-cache"],
+                        "design_cached": [*jx, "design", PAPER]}, env, R, rows)
+    for k in ("design_no_cache", "design_cached"):
+        rows[k]["report"] = [ln.strip() for ln in outs[k].stdout.splitlines()
+                             if "rho =" in ln or "delay margin" in ln]
 
-    # simulate the paper's Case 2 (N = 5, plot included)
+    # simulate the paper's Case 2 (N = 5, plot included): cold, then warm interleaved with
+    # the bare JAX import
     case2 = [*jx, "simulate", PAPER, "--out", work / "case2", "--quiet"]
     timed("simulate_case2_cold", case2, env, args.cold_repeats, before=empty_cache,
           rows=rows, note="empty $JAXSYNC_CACHE: kernel built, design and XLA compiled")
-    timed("simulate_case2_warm", case2, env, R, rows=rows)
+    interleaved({"bare_jax": bare_jax, "simulate_case2_warm": case2}, env, R, rows)
 
     for N in args.sizes:
         for T in args.horizons:
@@ -242,7 +275,13 @@ def main() -> None:
 
     ratios = {"design_no_cache_over_bare_scipy": m("design_no_cache") / m("bare_scipy"),
               "design_cached_over_bare_scipy": m("design_cached") / m("bare_scipy"),
+              "design_no_cache_over_bare_scipy_paired":
+                  paired(rows, "design_no_cache", "bare_scipy"),
+              "design_cached_over_bare_scipy_paired":
+                  paired(rows, "design_cached", "bare_scipy"),
               "simulate_case2_warm_minus_bare_jax_s": m("simulate_case2_warm") - m("bare_jax"),
+              "simulate_case2_warm_minus_bare_jax_s_paired":
+                  paired(rows, "simulate_case2_warm", "bare_jax", minus=True),
               "simulate_case2_cold_minus_bare_jax_s": m("simulate_case2_cold") - m("bare_jax")}
     for N in args.sizes:
         for T in args.horizons:
