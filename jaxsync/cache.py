@@ -21,6 +21,7 @@ fill the same cache at once never leave a partial file, and a file that takes lo
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import tempfile
 from pathlib import Path
@@ -63,18 +64,17 @@ def exclusive(*paths: Path):
     """Hold an exclusive ``flock`` on a lock file beside each of ``paths`` (``.NAME.lock``,
     taken in sorted order, so that two processes asking for overlapping sets cannot
     deadlock): the processes that would make the same file at once take turns, and the
-    later ones find it made. Where the platform has no ``flock`` nothing is locked (the
-    files are still written atomically)."""
-    try:
-        import fcntl
-    except ImportError:          # not POSIX
-        yield
-        return
+    later ones find it made. Where a lock cannot be had (a file system without ``flock``,
+    as some network file systems are; a folder that cannot be written) the block runs
+    without it: the files are still written atomically, only perhaps made twice."""
     with contextlib.ExitStack() as stack:
         for path in sorted(set(paths)):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fh = stack.enter_context(open(path.with_name(f".{path.name}.lock"), "a"))
-            fcntl.flock(fh, fcntl.LOCK_EX)     # released when the file is closed
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fh = stack.enter_context(open(path.with_name(f".{path.name}.lock"), "a"))
+                fcntl.flock(fh, fcntl.LOCK_EX)     # released when the file is closed
+            except OSError:
+                break
         yield
 
 

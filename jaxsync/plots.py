@@ -194,7 +194,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     ax.set_xlabel("t_sync")
     ax.set_ylabel("samples")
     ax.legend(fontsize=8)
-    _margins(fig, left=0.65, bottom=0.55, top=0.15)
+    _margins(fig, left=0.8, bottom=0.55, top=0.15)
     files.append(out / "t_sync_hist.png")
     save_figure(fig, files[-1], dpi=110)
     plt.close(fig)

@@ -337,6 +337,23 @@ def test_a_kernel_being_built_by_another_process_is_waited_for(case2, monkeypatc
     assert all(p.exists() for p in dst)
 
 
+def test_a_build_goes_on_unlocked_where_the_file_system_has_no_flock(monkeypatch, tmp_path):
+    """On a file system without locks (flock fails, as on some network file systems) the
+    block runs without the lock instead of failing, so the kernel still builds."""
+    import errno
+
+    from jaxsync import cache
+
+    def no_locks(fh, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(cache.fcntl, "flock", no_locks)
+    ran = []
+    with cache.exclusive(tmp_path / "k" / "a.so", tmp_path / "k" / "b.so"):
+        ran.append(True)
+    assert ran == [True]
+
+
 def _threads_equal_jax_step(pk, T, threads):
     """Run pk unsharded over [0, T] (an output every 10 steps) with the JAX step and with
     the kernel on `threads` threads; assert the kernel's outputs equal the JAX step's to

@@ -190,6 +190,8 @@ def test_riccati_failures():
         low_gain_riccati(A_PAPER, B_PAPER, 0.0, "continuous")
     with pytest.raises(DesignError):
         low_gain_riccati(np.diag([2.0, 0.5]), B, 0.1, "discrete")
+    with pytest.raises(DesignError, match="at least one column"):
+        low_gain_riccati(-np.eye(2), np.zeros((2, 0)), 0.1, "continuous")
 
 
 def test_feedback_gain_identities():

@@ -119,9 +119,9 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     if not eps > 0.0 or not math.isfinite(eps):
         raise DesignError(f"eps must be a positive finite number, got eps = {eps!r}")
     n, m = A.shape[0], B.shape[1]
-    if A.shape != (n, n) or B.shape[0] != n:
+    if A.shape != (n, n) or B.shape[0] != n or m == 0:
         raise DesignError(f"inconsistent shapes A {A.shape}, B {B.shape}: A must be square "
-                          "with as many rows as B")
+                          "with as many rows as B, and B needs at least one column")
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise DesignError("A and B must be finite (NaN or inf entries)")
     try:
