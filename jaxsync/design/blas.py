@@ -20,13 +20,18 @@ __all__ = ["one_blas_thread", "single_blas_thread"]
 
 @functools.cache
 def _controller() -> ThreadpoolController:
-    # The BLAS libraries loaded now (NumPy's, SciPy's, slycot's: all imported by the design
-    # modules); looking them up costs about 4 ms, so it is done once per process.
+    """The BLAS libraries the design computes with: NumPy's, SciPy's and slycot's (each
+    wheel brings its own OpenBLAS). SciPy and slycot are imported where they compute (a
+    cached design loads without them), so they are imported here first: a controller made
+    before would not see their libraries, which would run on all cores. Looking the
+    libraries up costs about 4 ms, so it is done once per process."""
+    import scipy.linalg  # noqa: F401
+    import slycot  # noqa: F401
     return ThreadpoolController()
 
 
 def one_blas_thread():
-    """Context manager: every BLAS library of this process on one thread inside it."""
+    """Context manager: every BLAS library of the design on one thread inside it."""
     return _controller().limit(limits=1, user_api="blas")
 
 
