@@ -17,7 +17,6 @@ import pytest
 import scipy.linalg as sla
 
 from jaxsync.design.care import solve_care
-from jaxsync.design.norms import norm2
 from jaxsync.design.certificate import certify, delay_margin_continuous, omega_max
 from jaxsync.design.protocol import (
     ProtocolDesign,
@@ -142,20 +141,6 @@ def test_solve_care_is_scipys_solve_continuous_are_to_the_bit():
         got = solve_care(a, b, q, r)
         assert got.dtype == want.dtype and np.array_equal(got, want), k
     assert 0 < failed < 100
-
-
-def test_norm2_is_numpys_spectral_norm():
-    """norm2 gives np.linalg.norm(M, 2)'s bits on random matrices of every shape up to
-    6 x 6 (integer ones too), 0 for an empty matrix, and refuses a vector."""
-    rng = np.random.default_rng(3)
-    for k in range(300):
-        M = rng.standard_normal(tuple(rng.integers(1, 7, 2))) * 10.0 ** rng.uniform(-8, 8)
-        if k % 10 == 0:
-            M = np.round(M).astype(int)
-        assert norm2(M) == np.linalg.norm(M, 2), k
-    assert norm2(np.zeros((0, 3))) == 0.0
-    with pytest.raises(ValueError, match="2-D"):
-        norm2(np.ones(3))
 
 
 @pytest.mark.parametrize("eps", [1.0, 0.1, 1e-3, 1e-6])

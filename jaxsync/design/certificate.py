@@ -35,8 +35,8 @@ import numpy as np
 # design (jaxsync simulate, study) loads without them
 
 from ..models import check_time
+from .dense import eigvals, norm2, solve, svdvals
 from .minimize import bounded_scalar
-from .norms import norm2
 
 __all__ = [
     "MARGIN_RESOLUTION",
@@ -124,7 +124,7 @@ def omega_max(A, time: str, tol: float = 1e-6) -> float:
     """
     A = _as_square(A, "A")
     check_time(time)
-    lam = np.linalg.eigvals(A)
+    lam = eigvals(A)
     scale = max(1.0, norm2(A))
     if time == "continuous":
         on_axis = np.abs(lam.real) <= tol * scale
@@ -157,13 +157,13 @@ def _crossing_newton(A0, A1, w, tau, iters: int = 8):
         Mw = 1j * eye + 1j * tau * A1 * e
         Mt = 1j * w * A1 * e
         try:
-            X = np.linalg.solve(M, np.stack([Mw, Mt], axis=0))
+            X = solve(M, np.stack([Mw, Mt], axis=0))
         except np.linalg.LinAlgError:
             return w, tau  # exactly singular: already on the crossing
         gw, gt = np.trace(X[0]), np.trace(X[1])
         J = np.array([[gw.real, gt.real], [gw.imag, gt.imag]])
         try:
-            dw, dt = np.linalg.solve(J, np.array([-1.0, 0.0]))
+            dw, dt = solve(J, np.array([-1.0, 0.0]))
         except np.linalg.LinAlgError:
             return None
         if not (np.isfinite(dw) and np.isfinite(dt)):
@@ -179,7 +179,7 @@ def _crossing_residual(A0, A1, w, tau, norms) -> float:
     ``norms`` = (||A0||, ||A1||) (2-norms)."""
     n = A0.shape[0]
     M = 1j * w * np.eye(n) - A0 - A1 * np.exp(-1j * w * tau)
-    smin = np.linalg.svd(M, compute_uv=False)[-1]
+    smin = svdvals(M)[-1]
     return float(smin / (abs(w) + norms[0] + norms[1]))
 
 
@@ -251,7 +251,7 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
         units.append(z / abs(z))
     # the eigenvalues of every A0 + z A1 in one stacked call (each matrix's own LAPACK
     # call, the same bits as one by one)
-    lams = np.linalg.eigvals(np.stack([A0 + z * A1 for z in units])) if units else []
+    lams = eigvals(np.stack([A0 + z * A1 for z in units])) if units else []
     out = []
     for z, lam in zip(units, lams):
         for mu in lam:
@@ -288,7 +288,7 @@ def delay_margin_continuous(A, K) -> float:
     """
     A = _as_square(A, "A")
     K = _as_square(K, "K")
-    if np.max(np.linalg.eigvals(A - K).real) >= 0.0:
+    if np.max(eigvals(A - K).real) >= 0.0:
         return 0.0
     cands = _crossing_candidates(A, -K)
     if not cands:
@@ -494,7 +494,7 @@ class _DiscreteLoop:
         return self.A.shape[0] + self.r * tau
 
     def _eig_radius(self, tau: int) -> float:
-        return float(np.max(np.abs(np.linalg.eigvals(
+        return float(np.max(np.abs(eigvals(
             _reduced_lifted(self.A, self.U, self.V, tau)))))
 
     def radius(self, tau: int, above: float = 0.0,
@@ -745,7 +745,7 @@ class _DelayLoop:
             self.U, self.V = Uf[:, :r] * sv[:r], Vt[:r].T
         self.r = r
         # frequencies of the roots of interest are of the order of rho(A) + ||A1||
-        self.scale = float(np.max(np.abs(np.linalg.eigvals(A)))) + norm2(A1)
+        self.scale = float(np.max(np.abs(eigvals(A)))) + norm2(A1)
         self._roots: dict = {}
 
     def nodes(self, tau: float) -> int:
@@ -803,12 +803,12 @@ class _DelayLoop:
         lams, by_size = {}, {}
         for t in taus:
             if t == 0.0:
-                lams[t] = np.linalg.eigvals(A + A1)
+                lams[t] = eigvals(A + A1)
             else:
                 by_size.setdefault(self.nodes(t) if n_cheb is None else int(n_cheb),
                                    []).append(t)
         for N, ts in by_size.items():
-            stacked = np.linalg.eigvals(np.stack([self.generator(t, N) for t in ts]))
+            stacked = eigvals(np.stack([self.generator(t, N) for t in ts]))
             lams.update(zip(ts, stacked))
         s = {t: lams[t][np.argmax(lams[t].real)] for t in taus}
         delayed = [t for t in taus if t > 0.0]
@@ -828,12 +828,12 @@ def _solve_each(M, R):
     """np.linalg.solve of every matrix of a stack; the matrices that are exactly singular
     are marked (their solutions left zero) instead of failing the whole stack."""
     try:
-        return np.linalg.solve(M, R), np.zeros(len(M), bool)
+        return solve(M, R), np.zeros(len(M), bool)
     except np.linalg.LinAlgError:
         X, singular = np.zeros_like(R), np.zeros(len(M), bool)
         for k in range(len(M)):
             try:
-                X[k] = np.linalg.solve(M[k], R[k])
+                X[k] = solve(M[k], R[k])
             except np.linalg.LinAlgError:
                 singular[k] = True
         return X, singular
@@ -998,7 +998,7 @@ def certify(A, K, tau_bar, time: str, tau_limit: int | None = None,
         tau_bar = float(tau_bar)
         if tau_bar < 0:
             raise ValueError(f"tau_bar must be >= 0, got {tau_bar}")
-        hurwitz = bool(np.max(np.linalg.eigvals(A - K).real) < 0.0)
+        hurwitz = bool(np.max(eigvals(A - K).real) < 0.0)
         margin = delay_margin_continuous(A, K)
         rate = decay_rate_continuous(A, K, tau_bar)
         if not hurwitz:

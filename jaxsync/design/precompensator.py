@@ -51,6 +51,7 @@ import numpy as np
 
 from ..errors import ScenarioError, StructureError
 from ..models import LinearSystem, Target, as_system, as_target, check_time
+from .dense import eigvals, solve
 from .protocol import observer_gain
 from .stability import all_stable
 from .structure import Structure, TargetStructure, analyse, check_agent, check_target
@@ -227,7 +228,7 @@ def stabilizing_gain(A: np.ndarray, B: np.ndarray, time: str) -> np.ndarray:
         A11, B1 = Ac[:nc, :nc], Bc[:nc, :]
         if time == "discrete":
             X = sla.solve_discrete_are(A11, B1, np.eye(nc), np.eye(m))
-            K1 = np.linalg.solve(np.eye(m) + B1.T @ X @ B1, B1.T @ X @ A11)
+            K1 = solve(np.eye(m) + B1.T @ X @ B1, B1.T @ X @ A11)
         else:
             X = sla.solve_continuous_are(A11, B1, np.eye(nc), np.eye(m))
             K1 = B1.T @ X
@@ -242,9 +243,9 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     if n == 0:
         return np.zeros(0, dtype=complex)
     if m == 0:
-        return np.linalg.eigvals(A)
+        return eigvals(A)
     Ac, Bc, nc, *_ = slycot.ab01nd(n, m, A.copy(), B.copy(), jobz="N", tol=_staircase_tol(A, B))
-    return np.linalg.eigvals(Ac[nc:, nc:]) if nc < n else np.zeros(0, dtype=complex)
+    return eigvals(Ac[nc:, nc:]) if nc < n else np.zeros(0, dtype=complex)
 
 
 def _reference_terms(P: np.ndarray, target: Target, n_q: int):
@@ -308,7 +309,7 @@ def design_precompensator(agent: LinearSystem, target: Target, time: str = "cont
                              f"numerically ill-conditioned: rescale it")
     F, G = error_dynamics(sa, A, B)
     K_eta = stabilizing_gain(F, G, time)
-    if not all_stable(np.linalg.eigvals(F - G @ K_eta), time, _STABLE_MARGIN):
+    if not all_stable(eigvals(F - G @ K_eta), time, _STABLE_MARGIN):
         raise StructureError(f"agent '{name}': the tracking-error dynamics could not be "
                              f"stabilised (internal error)")
 
@@ -338,7 +339,7 @@ def design_precompensator(agent: LinearSystem, target: Target, time: str = "cont
     if agent.full_state:
         pre = Precompensator(A_h=target.A.copy(), B_h=np.zeros((nt, q)), E_h=target.B.copy(),
                              C_h=K_xbar, D_h=K_v, G_h=Kx, observer=False)
-        internal = [np.linalg.eigvals(A + B @ Kx)]
+        internal = [eigvals(A + B @ Kx)]
     else:
         Lg = observer_gain(A, agent.Cm, time)
         A_h = np.block([[A + B @ Kx - Lg @ agent.Cm, B @ K_xbar], [np.zeros((nt, n)), target.A]])
@@ -347,7 +348,7 @@ def design_precompensator(agent: LinearSystem, target: Target, time: str = "cont
         C_h = np.hstack([Kx, K_xbar])
         pre = Precompensator(A_h=A_h, B_h=B_h, E_h=E_h, C_h=C_h, D_h=K_v,
                              G_h=np.zeros((m, q)), observer=True)
-        internal = [np.linalg.eigvals(A + B @ Kx), np.linalg.eigvals(A - Lg @ agent.Cm)]
+        internal = [eigvals(A + B @ Kx), eigvals(A - Lg @ agent.Cm)]
     stable_eigs = np.concatenate(internal)
     if not all_stable(stable_eigs, time, _STABLE_MARGIN):
         raise StructureError(f"agent '{name}': the compensated agent has modes "
@@ -355,7 +356,7 @@ def design_precompensator(agent: LinearSystem, target: Target, time: str = "cont
                              f"strictly stable (internal error)")
     Ac, Bc, Cc = compensated_from_precompensator(agent, pre)
     Oc = np.vstack([Cc @ np.linalg.matrix_power(Ac, k) for k in range(ts.n_q)])
-    to_target = np.linalg.solve(ts.observability, Oc)
+    to_target = solve(ts.observability, Oc)
     return CompensatedAgent(name=name, A=Ac, B=Bc, C=Cc, to_target=to_target,
                             precompensator=pre, structure=st, rank_reached=sa.steps,
                             stable_eigenvalues=stable_eigs, n_agent=n)

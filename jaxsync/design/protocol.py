@@ -43,8 +43,8 @@ from .certificate import (
     omega_max,
 )
 from .care import solve_care
+from .dense import cond, eigvals, norm2, solve
 from .minimize import bounded_scalar, nelder_mead
-from .norms import norm2
 from .stability import is_stable
 
 __all__ = [
@@ -92,7 +92,7 @@ def _riccati_residual(A, B, P, eps, time):
         scale = 2.0 * norm2(A) * norm2(P) + norm2(P @ B) ** 2
     else:
         S = np.eye(B.shape[1]) + B.T @ P @ B
-        R = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A) + eps * np.eye(n)
+        R = A.T @ P @ A - P - A.T @ P @ B @ solve(S, B.T @ P @ A) + eps * np.eye(n)
         scale = (norm2(A) ** 2 + 1.0) * norm2(P)
     return norm2(R), float(scale + eps)
 
@@ -149,11 +149,11 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
         raise DesignError(
             f"the low-gain Riccati solution for eps = {eps:.3g} is not positive definite "
             f"(smallest eigenvalue {lam_min:.2e}, residual {rel:.2e}); try a larger eps")
-    cond = float(np.linalg.cond(P))
-    if res > _EPS_RESOLUTION * eps or cond > _COND_WARN:
+    kappa = cond(P)
+    if res > _EPS_RESOLUTION * eps or kappa > _COND_WARN:
         warnings.warn(
             f"eps = {eps:.3g} is so small that the Riccati solve is ill-conditioned: residual "
-            f"{res:.2e} is {res / eps:.1%} of eps and cond(P) = {cond:.2e}; the gain does not "
+            f"{res:.2e} is {res / eps:.1%} of eps and cond(P) = {kappa:.2e}; the gain does not "
             "really correspond to this eps, use a larger eps", NumericalWarning, stacklevel=2)
     return P
 
@@ -169,7 +169,7 @@ def feedback_gain(A, B, P, rho: float, time: str) -> np.ndarray:
     if time == "continuous":
         return float(rho) * (B.T @ P)
     S = np.eye(B.shape[1]) + B.T @ P @ B
-    return float(rho) * np.linalg.solve(S, B.T @ P @ A)
+    return float(rho) * solve(S, B.T @ P @ A)
 
 
 def loop_matrix(B, Kv) -> np.ndarray:
@@ -207,7 +207,7 @@ def observer_gain(A, C, time: str, F=None) -> np.ndarray:
     else:
         F = np.asarray(F, dtype=float).reshape(n, p)
         given = True
-    lam = np.linalg.eigvals(A - F @ C)
+    lam = eigvals(A - F @ C)
     if not is_stable(A - F @ C, time):
         what = "Hurwitz" if time == "continuous" else "Schur"
         src = "the given F" if given else "the designed F"
@@ -528,7 +528,7 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None,
             raise DesignError(f"discrete-time tau_bar counts steps and must be an integer, "
                               f"got tau_bar = {tau_bar!r}")
         tb = int(tb)
-    lam = np.linalg.eigvals(A)
+    lam = eigvals(A)
     scale = max(1.0, norm2(A))
     if time == "continuous" and np.max(lam.real) > 1e-6 * scale:
         raise DesignError("the target A has eigenvalues in the open right half plane "

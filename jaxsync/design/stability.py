@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .dense import eigvals
+
 
 def stable_mask(lam, time: str, tol: float = 0.0) -> np.ndarray:
     """Elementwise: Re lam < -tol (continuous) or |lam| < 1 - tol (discrete)."""
@@ -41,4 +43,4 @@ def all_stable(lam, time: str, tol: float = 0.0) -> bool:
 
 def is_stable(M, time: str, tol: float = 0.0) -> bool:
     """The matrix M is Hurwitz (continuous) or Schur (discrete), with margin ``tol``."""
-    return all_stable(np.linalg.eigvals(M), time, tol)
+    return all_stable(eigvals(M), time, tol)

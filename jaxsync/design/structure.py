@@ -30,6 +30,7 @@ import numpy as np
 
 from ..errors import StructureError
 from ..models import LinearSystem, Target, as_system, as_target, check_time
+from .dense import eigvals, solve, svdvals
 from .stability import outside_closed_mask, unstable_mask
 
 # Relative tolerances. Stability margins are decided against `_STAB_TOL`: a zero at
@@ -76,9 +77,9 @@ def pbh_stabilizable(A: np.ndarray, B: np.ndarray, time: str) -> bool:
     strictly stable."""
     n = A.shape[0]
     scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
-    for lam in np.linalg.eigvals(A):
+    for lam in eigvals(A):
         if unstable_mask(lam, time, _STAB_TOL):
-            s = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+            s = svdvals(np.hstack([A - lam * np.eye(n), B]))
             if s[-1] <= _RANK_TOL * scale * 1e2:
                 return False
     return True
@@ -104,7 +105,7 @@ def normal_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
     n = A.shape[0]
     if not (np.any(B) and np.any(C)):
         return 0
-    scale = max(1.0, float(np.max(np.abs(np.linalg.eigvals(A))))) if n else 1.0
+    scale = max(1.0, float(np.max(np.abs(eigvals(A))))) if n else 1.0
     rng = np.random.default_rng(20190101)
     radii = rng.uniform(0.5, 2.0, 6)
     angles = rng.uniform(0.15, np.pi - 0.15, 6) * rng.choice([-1.0, 1.0], 6)
@@ -112,7 +113,7 @@ def normal_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
     for r, phi in zip(radii, angles):
         s = scale * r * np.exp(1j * phi)
         try:
-            G = C @ np.linalg.solve(s * np.eye(n) - A, B)
+            G = C @ solve(s * np.eye(n) - A, B)
         except np.linalg.LinAlgError:
             continue
         for axis in (1, 0):
@@ -120,7 +121,7 @@ def normal_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int:
             nrm = np.linalg.norm(G, axis=axis, keepdims=True)
             live = nrm > 1e-12 * max(float(nrm.max()), 1e-300)
             G = np.where(live, G / np.where(live, nrm, 1.0), 0.0)
-        sv = np.linalg.svd(G, compute_uv=False)
+        sv = svdvals(G)
         if sv.size and sv[0] > 0:
             best = max(best, int(np.sum(sv > _RANK_TOL * sv[0])))
     return best
@@ -272,7 +273,7 @@ def uniform_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int | None:
     for k in range(1, n + 1):
         G = M @ B
         scale = max(1.0, np.linalg.norm(M, 2) * np.linalg.norm(B, 2))
-        s = np.linalg.svd(G, compute_uv=False)
+        s = svdvals(G)
         if s[0] > _RANK_TOL * scale:
             return k if s[-1] > _RANK_TOL * scale else None
         M = M @ A
@@ -309,7 +310,7 @@ def check_target(target: Target, time: str) -> TargetStructure:
         raise StructureError(f"target: n = {n} but p n_q = {p * n_q} (uniform rank {n_q}) "
                              f"and no finite zeros were found; the target is not minimal: "
                              f"remove its uncontrollable or unobservable states")
-    eig = np.linalg.eigvals(A)
+    eig = eigvals(A)
     # eigenvalues of a Jordan block on the axis are perturbed like eps^(1/k): allow 1e-7
     bad = eig[outside_closed_mask(eig, time, tol=1e-7 * max(1.0, np.linalg.norm(A, 2)))]
     if bad.size:

@@ -84,6 +84,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .dense import eigvals
 from .minimize import bounded_scalar
 
 __all__ = [
@@ -140,7 +141,7 @@ def _check(A, B, Kv, time: str):
 
 
 def _stable(M: np.ndarray, time: str) -> bool:
-    lam = np.linalg.eigvals(M)
+    lam = eigvals(M)
     return bool(np.max(lam.real) < 0.0) if time == "continuous" \
         else bool(np.max(np.abs(lam)) < 1.0)
 
