@@ -16,7 +16,6 @@ import numpy as np
 from .design.scenario_design import Design
 from .models import Scenario, StudySpec, max_delay
 from .sampling import SampleKey, draw_network, round_up, sample_seed
-from .sim.batch import run_batch
 from .sim.network import NetworkModel, assemble, pack
 
 __all__ = ["BATCH_AGENTS", "DrawnSample", "MAX_BATCH", "batch_plan", "draw_group", "edge_count",
@@ -86,6 +85,8 @@ def simulate_chunk(st: StudySpec, chunk: list[DrawnSample], size: int, slots: tu
     batch += [batch[-1]] * (size - len(batch))     # padding rows, not stored
     pk = pack(batch, dt, tau_max=tau_max, type_slots=slots, n_edges=n_edges,
               type_names=st.agent_types)
+    from .sim.batch import run_batch    # JAX: imported by the first batch, so a study
+    # refused after its design (a size too large for memory) never imports it
     r = run_batch(pk, st.T, dt, tol=st.tol, points=points, record_y=False,
                   dtype=st.dtype, progress=False)
     rows, traces = [], []

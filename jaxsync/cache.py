@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -83,14 +84,26 @@ def enable_compilation_cache() -> Path | None:
     (every compiled program is stored, however small or quick to compile, so a second
     process skips XLA's compilation of the simulation's scan programs), and jaxsync's own
     cache of those programs (sim/programs.py, which is on where JAX's cache is this one).
-    Returns the folder, or None when it cannot be created (then nothing is cached)."""
-    import jax
+    Returns the folder, or None when it cannot be created (then nothing is cached).
+
+    Where JAX is not imported yet, its options are set as the environment variables it
+    reads them from when it is (``JAX_COMPILATION_CACHE_DIR`` and two more): the command
+    line turns the cache on before the work, and a command that then refuses its input
+    (a network too large for memory, found after the design) has not imported JAX. The
+    processes this one starts afterwards (a local Dask cluster's workers) inherit them."""
     d = folder("xla")
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError:
         return None
-    jax.config.update("jax_compilation_cache_dir", str(d))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    options = {"jax_compilation_cache_dir": str(d),
+               "jax_persistent_cache_min_compile_time_secs": 0.0,
+               "jax_persistent_cache_min_entry_size_bytes": 0}
+    if "jax" in sys.modules:
+        import jax
+        for name, value in options.items():
+            jax.config.update(name, value)
+    else:
+        for name, value in options.items():
+            os.environ[name.upper()] = str(value)
     return d

@@ -196,9 +196,9 @@ sys.exit(rc)
 def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
     """``design`` and every command refusing its input finish without importing JAX or the
     kernel builder (a bad scenario, a study file to simulate, a scenario to study or tune,
-    an unknown graph family, a folder to merge that holds no study: refused before the
-    simulator is loaded); a design read from the cache imports neither SciPy's linear
-    algebra nor SLICOT."""
+    an unknown graph family, a folder to merge that holds no study, a network or a study
+    batch too large for memory: refused before the simulator is loaded); a design read
+    from the cache imports neither SciPy's linear algebra nor SLICOT."""
     monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path / "cache"))
     def run_no_jax(*args):
         return subprocess.run([sys.executable, "-c", NO_JAX, *map(str, args)],
@@ -235,6 +235,17 @@ def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
                    "is not a study folder")
     assert_refused(run_no_jax("simulate", tmp_path / "missing.toml", "--out", tmp_path / "o"),
                    "file not found")
+    # a network and a study batch too large for memory: found after the design, which is
+    # made (and the compilation cache turned on) first, still before JAX
+    monkeypatch.setenv("JAXSYNC_MEMORY_LIMIT", "1e6")
+    with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case2.toml") as f:
+        assert_refused(run_no_jax("simulate", f, "--out", tmp_path / "o"),
+                       "N = 5 agents", "needs about")
+    study = tmp_path / "study.toml"
+    study.write_text(text)
+    assert_refused(run_no_jax("study", study, "--out", tmp_path / "o"), "N = 5 agents",
+                   "needs about")
+    assert not (tmp_path / "o").exists()
 
 
 def test_design_cache_gives_the_same_report_and_no_cache_skips_it(tmp_path, monkeypatch):

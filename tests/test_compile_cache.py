@@ -141,6 +141,48 @@ def test_corrupt_program_file_is_compiled_again_with_a_warning(tmp_path, monkeyp
     assert path.read_bytes() != b"not a program"       # stored whole again
 
 
+def test_the_command_line_turns_the_caches_on_before_jax_is_imported(tmp_path):
+    """``jaxsync simulate`` in a fresh process (JAX not imported when the command turns
+    the cache on: cache.enable_compilation_cache sets the environment variables JAX reads
+    at its import) fills JAX's cache and jaxsync's program cache, which is on only where
+    JAX's cache is jaxsync's folder."""
+    cmd, env = _simulate_cmd(tmp_path, tmp_path / "cache", "out")
+    cmd = [sys.executable, "-m", "jaxsync", *cmd[3:]]
+    env = {k: v for k, v in env.items() if not k.startswith("JAX_")}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert any((tmp_path / "cache" / "xla").iterdir())
+    assert len(list((tmp_path / "cache" / "programs").glob("*.bin"))) >= 3
+
+
+def test_enable_compilation_cache_sets_jax_options_either_way(tmp_path, monkeypatch):
+    """In this process (JAX imported) the options are set in JAX's config; in a process
+    that has not imported JAX, as environment variables, which JAX then reads."""
+    import jax
+    from jaxsync.cache import enable_compilation_cache
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path / "a"))
+    old = {n: getattr(jax.config, n) for n in (
+        "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+        "jax_persistent_cache_min_entry_size_bytes")}
+    try:
+        d = enable_compilation_cache()
+        assert jax.config.jax_compilation_cache_dir == str(d) == str(tmp_path / "a" / "xla")
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+    finally:
+        for n, v in old.items():
+            jax.config.update(n, v)
+    code = ("import sys; from jaxsync.cache import enable_compilation_cache as e; d = e(); "
+            "assert 'jax' not in sys.modules; import jax; c = jax.config; "
+            "print(c.jax_compilation_cache_dir == str(d), "
+            "c.jax_persistent_cache_min_compile_time_secs, "
+            "c.jax_persistent_cache_min_entry_size_bytes)")
+    env = dict(os.environ, JAXSYNC_CACHE=str(tmp_path / "b"))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "0.0", "0"]
+
+
 def test_no_cache_leaves_jaxs_compilation_cache_off(tmp_path, monkeypatch):
     import argparse
     import jax

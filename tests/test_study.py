@@ -197,12 +197,11 @@ def test_every_batch_of_a_size_is_one_compiled_program_and_batching_changes_noth
     """All batches of one N share a padded layout and sample count: after a size's first
     batch nothing is traced again; and the rows do not depend on how the samples were
     batched (36 samples per size: 9 x 4, and 6 x 6 where 7 were allowed, not 5 x 7 + 1)."""
-    import jaxsync.batches as batches_mod
     from jaxsync.sim import batch as sim_batch
     f = small_study(tmp_path)
     s = jaxsync.load_scenario(f)
     calls = []
-    real = batches_mod.run_batch
+    real = sim_batch.run_batch
 
     def counting(pk, *a, **kw):
         before = sim_batch.TRACE_COUNT["chunk"]
@@ -210,7 +209,7 @@ def test_every_batch_of_a_size_is_one_compiled_program_and_batching_changes_noth
         calls.append((max(pk.n_agents), sim_batch.TRACE_COUNT["chunk"] - before))
         return r
 
-    monkeypatch.setattr(batches_mod, "run_batch", counting)
+    monkeypatch.setattr(sim_batch, "run_batch", counting)   # batches imports it per batch
     for bs in (4, 7):
         calls.clear()
         run_study(s, tmp_path / f"by{bs}", progress=False, batch_size=bs,

@@ -18,7 +18,6 @@ from ..design.certificate import distinct
 from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario, check_network, check_scenario, max_delay
-from .batch import BatchResult, run_batch
 from .network import NetworkModel, assemble, pack
 
 
@@ -193,9 +192,11 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     msg = step_warning(d, model, dt)
     if msg:
         warnings.warn(msg, UserWarning, stacklevel=2)
-    res: BatchResult = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol,
-                                 points=n_points, record_y=traces,
-                                 dtype=dtype or sim.dtype, progress=progress)
+    # JAX is imported here, once the request has passed every check above (a refused
+    # request, from the command line, never imports it)
+    from .batch import run_batch
+    res = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol, points=n_points,
+                    record_y=traces, dtype=dtype or sim.dtype, progress=progress)
     return SimulationResult(model=model, design=d, t=res.t,
                             y=res.y[0] if traces else None,
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
