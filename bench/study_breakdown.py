@@ -66,7 +66,7 @@ def main() -> None:
     import jaxsync.batches as batches
     import jaxsync.plots as plots
     import jaxsync.study as study
-    from jaxsync.sim import programs
+    from jaxsync.sim import batch as sim_batch, programs
 
     # time spent compiling: tracing, lowering to MLIR, XLA's compilation and persistent
     # cache reads (not "compile_time_saved", which is time not spent)
@@ -102,7 +102,8 @@ def main() -> None:
     _wrap(batches, "draw_network", "graph generation")
     _wrap(batches, "assemble", "assembly")
     _wrap(batches, "pack", "packing")
-    _wrap(batches, "run_batch", "run_batch (compile + stepping)")
+    # batches.py imports run_batch with each batch: wrapped where it is defined
+    _wrap(sim_batch, "run_batch", "run_batch (compile + stepping)")
     _wrap(study, "summarise", "summary")
     _wrap(plots, "plot_study", "plots")
     rc = cli.main(["study", args.file, "--out", str(out), *args.extra])
