@@ -79,6 +79,11 @@ def exclusive(*paths: Path):
         yield
 
 
+#: JAX options asked for before JAX was imported (enable_compilation_cache), set in its
+#: config by apply_jax_options once it is
+_PENDING: dict = {}
+
+
 def enable_compilation_cache() -> Path | None:
     """Turn on JAX's persistent compilation cache in ``folder('xla')`` for this process
     (every compiled program is stored, however small or quick to compile, so a second
@@ -86,24 +91,31 @@ def enable_compilation_cache() -> Path | None:
     cache of those programs (sim/programs.py, which is on where JAX's cache is this one).
     Returns the folder, or None when it cannot be created (then nothing is cached).
 
-    Where JAX is not imported yet, its options are set as the environment variables it
-    reads them from when it is (``JAX_COMPILATION_CACHE_DIR`` and two more): the command
-    line turns the cache on before the work, and a command that then refuses its input
-    (a network too large for memory, found after the design) has not imported JAX. The
-    processes this one starts afterwards (a local Dask cluster's workers) inherit them."""
+    Where JAX is not imported yet, this does not import it: the options wait in this
+    module until the simulator imports JAX (:func:`apply_jax_options`), so a command that
+    turns the cache on and then refuses its input (a network too large for memory, found
+    after the design) never imports JAX. Nothing goes into the environment: the processes
+    this one starts do not inherit the setting."""
     d = folder("xla")
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError:
         return None
-    options = {"jax_compilation_cache_dir": str(d),
-               "jax_persistent_cache_min_compile_time_secs": 0.0,
-               "jax_persistent_cache_min_entry_size_bytes": 0}
+    _PENDING.update({"jax_compilation_cache_dir": str(d),
+                     "jax_persistent_cache_min_compile_time_secs": 0.0,
+                     "jax_persistent_cache_min_entry_size_bytes": 0})
     if "jax" in sys.modules:
-        import jax
-        for name, value in options.items():
-            jax.config.update(name, value)
-    else:
-        for name, value in options.items():
-            os.environ[name.upper()] = str(value)
+        apply_jax_options()
     return d
+
+
+def apply_jax_options() -> None:
+    """Set in JAX's config the options :func:`enable_compilation_cache` was asked for
+    before JAX was imported. The modules that import JAX for jaxsync's computations call
+    it right after their import (sim/batch.py, sim/riccati.py), and the Dask runner before
+    it reads them, so they are in place before anything is compiled."""
+    if _PENDING:
+        import jax
+        for name, value in _PENDING.items():
+            jax.config.update(name, value)
+        _PENDING.clear()

@@ -91,7 +91,9 @@ def _load_runnable(path: str, command: str):
 
 def _compilation_cache(args: argparse.Namespace) -> None:
     """JAX's persistent compilation cache in jaxsync's cache folder (cache.py), unless
-    ``--no-cache``; called once the input is checked, since it imports JAX."""
+    ``--no-cache``; called once the input is checked. It does not import JAX (the option
+    waits for the simulator's import of it), so a request refused later, after its design,
+    is refused without JAX too."""
     if not args.no_cache:
         from .cache import enable_compilation_cache
         enable_compilation_cache()

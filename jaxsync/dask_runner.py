@@ -221,6 +221,9 @@ def _compilation_cache_on() -> bool:
     """Whether this process uses JAX's persistent compilation cache (then the workers use
     theirs: their own ``$JAXSYNC_CACHE``, shared safely by concurrent processes)."""
     import jax
+
+    from .cache import apply_jax_options
+    apply_jax_options()          # an enable_compilation_cache of before JAX's import
     return bool(jax.config.jax_compilation_cache_dir)
 
 

@@ -1,10 +1,9 @@
 """Figures drawn by a second Python process, so that a command's plotting costs no wait.
 
-Importing matplotlib and drawing a process's first figure take about 0.7 s, a third of
-what ``import jax`` takes. ``jaxsync simulate`` and ``study`` therefore start
-:class:`Plotter` first:
-its process (``python -m jaxsync.plotter``) imports :mod:`jaxsync.plots` and draws a
-warm-up figure on another core while the command imports JAX, designs and simulates;
+Importing matplotlib and drawing a process's first figure take about 0.7 s, about what
+``import jax`` takes. ``jaxsync simulate`` and ``study`` therefore start :class:`Plotter`
+first: its process (``python -m jaxsync.plotter``) imports :mod:`jaxsync.plots` and draws
+a warm-up figure on another core while the command designs, imports JAX and simulates;
 then :meth:`Plotter.draw` sends it a plot function's name and its arguments (pickled
 over a pipe) and waits for the file. Where the process cannot be started, or fails, the
 caller draws in its own process instead (:func:`jaxsync.results.save_simulation`), so a

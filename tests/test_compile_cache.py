@@ -142,22 +142,42 @@ def test_corrupt_program_file_is_compiled_again_with_a_warning(tmp_path, monkeyp
 
 
 def test_the_command_line_turns_the_caches_on_before_jax_is_imported(tmp_path):
-    """``jaxsync simulate`` in a fresh process (JAX not imported when the command turns
-    the cache on: cache.enable_compilation_cache sets the environment variables JAX reads
-    at its import) fills JAX's cache and jaxsync's program cache, which is on only where
-    JAX's cache is jaxsync's folder."""
+    """``jaxsync simulate`` in a fresh process turns the cache on before JAX is imported
+    (the options wait in cache.py until the simulator imports JAX; that a refused command
+    never imports it is test_cli's no-JAX test): JAX's cache and jaxsync's program cache,
+    which is on only where JAX's cache is jaxsync's folder, are filled."""
     cmd, env = _simulate_cmd(tmp_path, tmp_path / "cache", "out")
     cmd = [sys.executable, "-m", "jaxsync", *cmd[3:]]
-    env = {k: v for k, v in env.items() if not k.startswith("JAX_")}
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 0, res.stderr
     assert any((tmp_path / "cache" / "xla").iterdir())
     assert len(list((tmp_path / "cache" / "programs").glob("*.bin"))) >= 3
 
 
+AFTER_IMPORT = """
+import os, subprocess, sys
+from jaxsync.cache import enable_compilation_cache
+d = enable_compilation_cache()
+assert "jax" not in sys.modules
+import jax
+before = jax.config.jax_compilation_cache_dir       # JAX alone: not set
+import jaxsync.sim.batch                            # the simulator sets it
+c = jax.config
+child = subprocess.run([sys.executable, "-c", "import jax; "
+                        "print(jax.config.jax_compilation_cache_dir)"],
+                       capture_output=True, text=True, check=True).stdout.strip()
+print(before, c.jax_compilation_cache_dir == str(d),
+      c.jax_persistent_cache_min_compile_time_secs,
+      c.jax_persistent_cache_min_entry_size_bytes,
+      any(k.startswith("JAX_") for k in os.environ), child)
+"""
+
+
 def test_enable_compilation_cache_sets_jax_options_either_way(tmp_path, monkeypatch):
-    """In this process (JAX imported) the options are set in JAX's config; in a process
-    that has not imported JAX, as environment variables, which JAX then reads."""
+    """With JAX imported (this process) the options go into JAX's config at once; before
+    it is, they wait for the simulator's import of JAX and go there, never into the
+    environment (a process started afterwards, say one run with --no-cache, has the
+    cache off)."""
     import jax
     from jaxsync.cache import enable_compilation_cache
     monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path / "a"))
@@ -171,16 +191,12 @@ def test_enable_compilation_cache_sets_jax_options_either_way(tmp_path, monkeypa
     finally:
         for n, v in old.items():
             jax.config.update(n, v)
-    code = ("import sys; from jaxsync.cache import enable_compilation_cache as e; d = e(); "
-            "assert 'jax' not in sys.modules; import jax; c = jax.config; "
-            "print(c.jax_compilation_cache_dir == str(d), "
-            "c.jax_persistent_cache_min_compile_time_secs, "
-            "c.jax_persistent_cache_min_entry_size_bytes)")
-    env = dict(os.environ, JAXSYNC_CACHE=str(tmp_path / "b"))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, timeout=120)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env["JAXSYNC_CACHE"] = str(tmp_path / "b")
+    out = subprocess.run([sys.executable, "-c", AFTER_IMPORT], capture_output=True,
+                         text=True, env=env, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["True", "0.0", "0"]
+    assert out.stdout.split() == ["None", "True", "0.0", "0", "False", "None"]
 
 
 def test_no_cache_leaves_jaxs_compilation_cache_off(tmp_path, monkeypatch):

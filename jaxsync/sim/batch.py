@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ..cache import apply_jax_options
 from ..errors import KernelBuildError
 from . import kernel, programs
 from .integrate import StepState, Stepped, at_step, discrete_step, outputs, rk4_step
@@ -29,6 +30,7 @@ from .metrics import state_size, sync_error
 from .network import BatchArrays, Layout, Packed, Params
 
 jax.config.update("jax_enable_x64", True)
+apply_jax_options()     # the compilation cache, if asked for before JAX was imported
 
 log = logging.getLogger(__name__)
 

@@ -46,9 +46,11 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
 
+from ..cache import apply_jax_options
 from ..models import check_time
 
 jax.config.update("jax_enable_x64", True)
+apply_jax_options()     # the compilation cache, if asked for before JAX was imported
 
 __all__ = ["P_eps", "gain_K", "riccati_tangent"]
 
