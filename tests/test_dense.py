@@ -30,8 +30,10 @@ def matrices(rng, count, complex_every=4):
         yield k, M
 
 
+@pytest.mark.skipif(int(np.__version__.split(".")[0]) < 2,
+                    reason="NumPy 1.x names its gufuncs otherwise: dense.py uses np.linalg")
 def test_the_gufuncs_are_there():
-    """The fast path runs on this NumPy (else every function here would be np.linalg's,
+    """The fast path runs on this NumPy 2 (else every function here would be np.linalg's,
     and these tests would compare np.linalg with itself)."""
     assert dense._GUFUNCS
 
