@@ -27,6 +27,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
 
 import jaxsync  # noqa: E402
+import records  # noqa: E402
 from jaxsync.design.scenario_design import design  # noqa: E402
 from jaxsync.sim.network import assemble  # noqa: E402
 
@@ -154,21 +155,10 @@ def errors(y, yref) -> dict:
     return {"max_abs_error": d, "rel_error": d / float(np.max(np.abs(yref)))}
 
 
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
-
-
 def machine() -> dict:
     import jax
     import scipy
-    info = {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
+    info = {"cpu": records.cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "jax": jax.__version__,
             "numpy": np.__version__, "scipy": scipy.__version__,
             "devices": [str(d) for d in jax.devices()], "load_at_start": load(),

@@ -12,8 +12,37 @@ No heavy imports (bench/whole_process.py and bench/summary.py use it without JAX
 from __future__ import annotations
 
 import json
+import platform
 import statistics
+import subprocess
 from pathlib import Path
+
+
+def cpu_model() -> str:
+    """The processor's name (``lscpu``'s model name): the VM's host changes between
+    records."""
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def versions() -> dict:
+    """The installed versions of the packages whose import a whole process waits for (a
+    bare ``import jax`` depends on ml_dtypes': pyproject.toml), read without importing
+    them."""
+    from importlib import metadata
+    out = {}
+    for d in ("jax", "jaxlib", "ml_dtypes", "numpy", "scipy", "slycot"):
+        try:
+            out[d] = metadata.version(d)
+        except metadata.PackageNotFoundError:
+            out[d] = None
+    return out
 
 
 def runs(rec) -> list:

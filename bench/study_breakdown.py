@@ -28,6 +28,9 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import records  # noqa: E402  (no JAX in it)
+
 T: dict = defaultdict(float)
 COUNT: dict = defaultdict(int)
 
@@ -113,6 +116,7 @@ def main() -> None:
     rb = T.pop("run_batch (compile + stepping)", 0.0)
     comp = T.get("compile (JAX events)", 0.0)
     rec = {"label": args.label, "wall_s": wall, "load_at_end": list(os.getloadavg()),
+           "cpu": records.cpu_model(), "versions": records.versions(),
            "seconds": {**{k: v for k, v in T.items() if k != "compile (JAX events)"},
                        "compilation (inside run_batch)": comp,
                        "stepping (run_batch less compilation)": rb - comp},

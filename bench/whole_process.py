@@ -52,30 +52,6 @@ def load() -> list[float]:
     return [round(v, 2) for v in os.getloadavg()]
 
 
-def cpu_model() -> str | None:
-    """The processor's name (Linux: /proc/cpuinfo), since the VM's host changes."""
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return None
-
-
-def versions() -> dict:
-    """The installed versions of what the bare imports load (the bare JAX import's time
-    depends on ml_dtypes': pyproject.toml), read without importing them."""
-    from importlib import metadata
-    out = {}
-    for d in ("jax", "jaxlib", "ml_dtypes", "numpy", "scipy", "slycot"):
-        try:
-            out[d] = metadata.version(d)
-        except metadata.PackageNotFoundError:
-            out[d] = None
-    return out
-
-
 def run(argv, env, check=True) -> float:
     t0 = time.perf_counter()
     r = subprocess.run(argv, env=env, capture_output=True, text=True)
@@ -239,7 +215,7 @@ def main() -> None:
     rows: dict = {}
     rec = {"machine": {"cores": os.cpu_count(), "load_at_start": load(),
                        "python": sys.version.split()[0], "bytecode": "compiled",
-                       "cpu": cpu_model(), "versions": versions()},
+                       "cpu": records.cpu_model(), "versions": records.versions()},
            "rows": rows}
     jx = [py, "-m", "jaxsync"]
     R = args.repeats
