@@ -13,7 +13,7 @@ compiled chunk (chunk_outputs = 10, stride 10 steps) and excluded. One at a time
 representative subset (--single, default 16 samples, each timed warm) extrapolated to the
 batch size. Times are whole run_batch calls (packing excluded, device transfer included), which the record says (``extrapolated_from``). The study is
 bench/study_mc.toml (2 families x 128 samples, N = 50, T = 20) through
-jaxsync.study.run_study into a temporary folder, timed whole (compile included).
+jaxsync.study.runner.run_study into a temporary folder, timed whole (compile included).
 
 Writes bench/results/montecarlo[_dev<d>][_threads<t>].json.
 """

@@ -66,9 +66,9 @@ def main() -> None:
     if problem:
         sys.exit(problem)
     import jax.monitoring
-    import jaxsync.batches as batches
-    import jaxsync.plots as plots
-    import jaxsync.study as study
+    import jaxsync.study.batches as batches
+    import jaxsync.io.plots as plots
+    import jaxsync.study.runner as study
     from jaxsync.sim import batch as sim_batch, programs
 
     # time spent compiling: tracing, lowering to MLIR, XLA's compilation and persistent

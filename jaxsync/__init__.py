@@ -50,10 +50,10 @@ def __getattr__(name):
         from .sim import api
         return getattr(api, name)
     if name in ("run_study", "export_csv"):
-        from . import study
+        from .study import runner as study
         return getattr(study, name)
     if name == "save_simulation":
-        from .results import save_simulation
+        from .io.results import save_simulation
         return save_simulation
     if name == "run_tuning":
         from . import tune

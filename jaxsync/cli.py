@@ -22,7 +22,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from .design.cache import cached_design
     from .design.scenario_design import format_report, variation_lines
     from .models import load_scenario
-    from .outfiles import check_out_file, write_text
+    from .io.outfiles import check_out_file, write_text
 
     out = check_out_file(args.json, "--json") if args.json is not None else None
     status = _StatusLine()
@@ -100,13 +100,13 @@ def _compilation_cache(args: argparse.Namespace) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .outfiles import check_out_dir, result_files
+    from .io.outfiles import check_out_dir, result_files
 
     plot = not (args.no_plot or args.no_traces)
     check_out_dir(args.out, files=result_files(plot))
     scenario = _load_runnable(args.file, "simulate")
     # the figure is drawn by a second process, which imports matplotlib meanwhile
-    from .plotter import Plotter
+    from .io.plotter import Plotter
     with contextlib.ExitStack() as stack:
         plotter = Plotter.start() if plot else None
         if plotter is not None:
@@ -118,7 +118,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             res = simulate(scenario, progress=not args.quiet, traces=not args.no_traces,
                            design_cache=not args.no_cache)
         _print_warnings(caught)
-        from .results import save_simulation
+        from .io.results import save_simulation
         files = save_simulation(res, args.out, plot=plot, plotter=plotter)
     r = res.result_json()
     print(f"{scenario.name}: N = {r['N']}, sync error {r['sync_error_initial']:.3g} -> "
@@ -129,7 +129,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .outfiles import check_out_dir
+    from .io.outfiles import check_out_dir
 
     check_out_dir(args.out, files=("tuning.json",))
     scenario = _load_runnable(args.file, "tune")
@@ -151,7 +151,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from .outfiles import check_out_dir
+    from .io.outfiles import check_out_dir
 
     check_out_dir(args.out, files=("report.md", "paper_cases.png"))
     _compilation_cache(args)
@@ -165,19 +165,19 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from .outfiles import STUDY_FILES, check_out_dir
-    from .sampling import parse_shard
+    from .io.outfiles import STUDY_FILES, check_out_dir
+    from .study.sampling import parse_shard
 
     if args.batch_size is not None and args.batch_size < 1:
         raise JaxsyncError(f"--batch-size {args.batch_size}: give a whole number >= 1 (the "
                            f"samples per compiled batch), or leave it out for the default")
     shard = parse_shard(args.shard) if args.shard is not None else None
     if args.dask is not None:
-        from .dask_runner import check_address
+        from .study.dask_runner import check_address
         check_address(args.dask)
     check_out_dir(args.out, files=STUDY_FILES)
     scenario = _load_runnable(args.file, "study")
-    from .plotter import Plotter
+    from .io.plotter import Plotter
     plotter = Plotter.start()         # imports matplotlib while the study runs
     try:
         return _run_study_command(args, scenario, shard, plotter)
@@ -188,9 +188,9 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 def _run_study_command(args: argparse.Namespace, scenario, shard, plotter) -> int:
     if args.dask is not None:
-        from .dask_runner import connect
+        from .study.dask_runner import connect
     _compilation_cache(args)
-    from .study import run_study
+    from .study.runner import run_study
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -216,15 +216,15 @@ def _run_study_command(args: argparse.Namespace, scenario, shard, plotter) -> in
 
 def _export(kind: str | None, out: str) -> None:
     if kind == "csv":
-        from .study import export_csv
+        from .study.runner import export_csv
         print(f"wrote {export_csv(out)}")
     elif kind == "parquet":
-        from .export import export_parquet
+        from .io.export import export_parquet
         print(f"wrote {export_parquet(out)}")
 
 
 def _cmd_merge(args: argparse.Namespace) -> int:
-    from .shards import merge_studies
+    from .study.shards import merge_studies
 
     summary = merge_studies(args.out, args.dirs)
     n = sum(g["samples"] for g in summary["groups"])

@@ -9,9 +9,9 @@ from pathlib import Path
 
 from .design.scenario_design import design, format_report
 from .models import load_scenario
-from .outfiles import check_out_dir, write_text
-from .plots import plot_cases
-from .results import outputs_figure, save_simulation
+from .io.outfiles import check_out_dir, write_text
+from .io.plots import plot_cases
+from .io.results import outputs_figure, save_simulation
 from .sim.api import simulate
 
 CASES = {"Case 1 (N = 3, path a21 = a32 = 1)": "paper_case1.toml",

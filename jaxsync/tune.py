@@ -73,9 +73,9 @@ from .design.protocol import design_protocol
 from .design.scenario_design import Design, design as design_scenario
 from .errors import DesignError, ScenarioError
 from .models import Scenario, check_scenario, check_simulable, check_study
-from .outfiles import check_out_dir
-from .results import write_tuning
-from .sampling import draw_network, keys_from, round_up, sample_seed
+from .io.outfiles import check_out_dir
+from .io.results import write_tuning
+from .study.sampling import draw_network, keys_from, round_up, sample_seed
 
 __all__ = ["TuneOptions", "TuningProblem", "build_problem", "loss_from_errors", "optimizer",
            "run_tuning", "tune"]

@@ -86,7 +86,7 @@ def tiny_whole(tmp_path_factory) -> TinyStudy:
     """The tiny study run whole once per test process: test_shards merges its shards
     against it, test_dask runs it on a cluster against it."""
     import jaxsync
-    from jaxsync.study import run_study
+    from jaxsync.study.runner import run_study
 
     from designs import shared_design
     from test_shards import tiny_study

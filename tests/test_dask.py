@@ -10,12 +10,12 @@ import time
 
 import pytest
 import jaxsync
-import jaxsync.dask_runner as dask_runner
+import jaxsync.study.dask_runner as dask_runner
 from jaxsync.cli import main
-from jaxsync.dask_runner import connect
-from jaxsync.sampling import shard_keys
-from jaxsync.sampling import all_keys
-from jaxsync.study import run_study
+from jaxsync.study.dask_runner import connect
+from jaxsync.study.sampling import shard_keys
+from jaxsync.study.sampling import all_keys
+from jaxsync.study.runner import run_study
 from designs import shared_design
 from test_shards import rows
 
@@ -151,7 +151,7 @@ def test_a_worker_killed_mid_study_loses_and_duplicates_nothing(reference, clust
 
 def _slow_batches(seconds: float) -> None:
     """In a worker: sleep ``seconds`` before simulating each batch (0: not slowed)."""
-    import jaxsync.batches as batches
+    import jaxsync.study.batches as batches
     real = getattr(batches.simulate_chunk, "real", batches.simulate_chunk)
 
     def slow(*args, **kwargs):

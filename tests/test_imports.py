@@ -2,8 +2,8 @@
 statement, function-local ones included):
 
 * ``jaxsync.design`` imports nothing of ``jaxsync.sim`` (the design is NumPy/SciPy only);
-* ``jaxsync.sim`` imports no plotting (neither ``jaxsync.plots`` nor matplotlib);
-* ``jaxsync.plots`` imports neither ``jaxsync.study`` nor ``jaxsync.tune`` (figures take
+* ``jaxsync.sim`` imports no plotting (neither ``jaxsync.io.plots`` nor matplotlib);
+* ``jaxsync.io.plots`` imports neither ``jaxsync.study`` nor ``jaxsync.tune`` (figures take
   arrays and tables);
 * no cycles among the modules (the package's ``__init__``, a facade of lazy re-exports,
   is not a node).
@@ -53,7 +53,8 @@ def import_graph(root: Path) -> dict[str, set[str]]:
                 # "from . import study" names a module
                 deps.update(f"{mod}.{a.name}" for a in node.names)
         top = root.name
-        graph[name] = {d if d.split(".")[0] == top else d.split(".")[0] for d in deps}
+        # a package's face naming its own modules ("from . import runner") is no self-loop
+        graph[name] = {d if d.split(".")[0] == top else d.split(".")[0] for d in deps} - {name}
     modules = set(graph)
     # keep only the names that are modules (drop "from .x import function" artefacts)
     return {m: {d for d in deps if d in modules or d.split(".")[0] != root.name}
@@ -71,9 +72,9 @@ def violations(graph: dict[str, set[str]], top: str = "jaxsync") -> list[str]:
         for d in sorted(deps):
             if _within(m, f"{top}.design") and _within(d, f"{top}.sim"):
                 bad.append(f"{m} imports {d}: design must not import sim")
-            if _within(m, f"{top}.sim") and (_within(d, f"{top}.plots") or d == "matplotlib"):
+            if _within(m, f"{top}.sim") and (_within(d, f"{top}.io.plots") or d == "matplotlib"):
                 bad.append(f"{m} imports {d}: sim must not import plotting")
-            if m == f"{top}.plots" and d in (f"{top}.study", f"{top}.tune"):
+            if m == f"{top}.io.plots" and any(_within(d, f"{top}.{p}") for p in ("study", "tune")):
                 bad.append(f"{m} imports {d}: plots must not import study or tune")
     nodes = {m: {d for d in deps if d in graph and d != top} for m, deps in graph.items()
              if m != top}
@@ -101,7 +102,7 @@ def test_the_package_keeps_the_import_direction():
 
 def test_the_checker_sees_the_graph():
     g = import_graph(PKG)
-    assert "jaxsync.sim.batch" in g["jaxsync.batches"]
+    assert "jaxsync.sim.batch" in g["jaxsync.study.batches"]
     assert "jaxsync.design.certificate" in g["jaxsync.design.protocol"]
     assert "numpy" in g["jaxsync.design.certificate"]
 
@@ -114,13 +115,13 @@ def test_a_reversed_import_fails(tmp_path):
         fh.write("\n\ndef _late():\n    from ..sim import batch  # noqa: F401\n")
     with open(root / "sim" / "metrics.py", "a") as fh:
         fh.write("\nimport matplotlib  # noqa: F401\n")
-    with open(root / "plots.py", "a") as fh:
-        fh.write("\nfrom . import tune  # noqa: F401\n")
+    with open(root / "io" / "plots.py", "a") as fh:
+        fh.write("\nfrom .. import tune  # noqa: F401\n")
     with open(root / "graphs.py", "a") as fh:
-        fh.write("\nfrom .sampling import SampleKey  # noqa: F401\n")
+        fh.write("\nfrom .study.sampling import SampleKey  # noqa: F401\n")
     bad = violations(import_graph(root))
     assert any("jaxsync.design.certificate imports jaxsync.sim.batch" in b for b in bad)
     assert any("jaxsync.sim.metrics imports matplotlib" in b for b in bad)
-    assert any("jaxsync.plots imports jaxsync.tune" in b for b in bad)
-    assert any(b.startswith("cycle:") and "jaxsync.graphs" in b and "jaxsync.sampling" in b
+    assert any("jaxsync.io.plots imports jaxsync.tune" in b for b in bad)
+    assert any(b.startswith("cycle:") and "jaxsync.graphs" in b and "jaxsync.study.sampling" in b
                for b in bad)

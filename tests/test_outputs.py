@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 import jaxsync
-import jaxsync.plots
+import jaxsync.io.plots
 from jaxsync import ScenarioError, load_scenario
 from jaxsync.cli import main
-from jaxsync.results import outputs_figure, save_simulation
-from jaxsync.store import SCHEMA
-from jaxsync.study import run_study
+from jaxsync.io.results import outputs_figure, save_simulation
+from jaxsync.study.store import SCHEMA
+from jaxsync.study.runner import run_study
 
 from designs import shared_design
 
@@ -91,7 +91,7 @@ def test_failed_save_leaves_the_previous_files(tmp_path, capsys, short_case1, mo
         Path(path).write_bytes(b"half")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(jaxsync.plots, "plot_outputs", boom)
+    monkeypatch.setattr(jaxsync.io.plots, "plot_outputs", boom)
     s = load_scenario(short_case1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -159,7 +159,7 @@ def test_corrupt_or_truncated_store_is_refused(tmp_path, capsys, small_study):
     con.close()
     raw = db.read_bytes()
     db.write_bytes(raw[:len(raw) // 2])
-    from jaxsync.store import open_store
+    from jaxsync.study.store import open_store
     with pytest.raises(ScenarioError, match="not an intact jaxsync results database"):
         open_store(db, "f")
 
@@ -168,7 +168,7 @@ def test_second_writer_is_refused_while_the_lock_is_held(tmp_path, capsys, small
     out = tmp_path / "out"
     out.mkdir()
     s = load_scenario(small_study)
-    from jaxsync.store import lock_store
+    from jaxsync.study.store import lock_store
     held = lock_store(out / "results.sqlite")      # as a first `jaxsync study` holds it
     try:
         refused(capsys, ["study", small_study, "--out", out, "--quiet"],
@@ -242,12 +242,12 @@ def _write(path: Path, text: str) -> Path:
 
 def test_outputs_plot_is_titled_and_has_one_time_label(tmp_path, short_case1, monkeypatch):
     figs = []
-    monkeypatch.setattr(jaxsync.plots, "save_figure", lambda fig, path, dpi: figs.append(fig))
+    monkeypatch.setattr(jaxsync.io.plots, "save_figure", lambda fig, path, dpi: figs.append(fig))
     s = load_scenario(short_case1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = jaxsync.simulate(s)
-    jaxsync.plots.plot_outputs(outputs_figure(res), tmp_path / "x.png")
+    jaxsync.io.plots.plot_outputs(outputs_figure(res), tmp_path / "x.png")
     top, bottom = figs[0].axes[:2]
     title = top.get_title()
     assert title.startswith("paper-case-1: N = 3, continuous time, delays up to 0.3"), title
@@ -309,7 +309,7 @@ def test_no_traces_records_the_sync_error_only(tmp_path, capsys, short_case1):
 # ----------------------------------------------------------------------------- plotter
 
 def _figure(N=4, K=301):
-    from jaxsync.figure_data import OutputsFigure
+    from jaxsync.io.figure_data import OutputsFigure
     t = np.linspace(0.0, 30.0, K)
     y = np.sin(t[:, None, None] + np.arange(N)[None, :, None]) * np.exp(-0.05 * t)[:, None, None]
     return OutputsFigure(name="fig", N=N, time="continuous", max_delay=0.5,
@@ -318,9 +318,9 @@ def _figure(N=4, K=301):
 
 
 def test_plotter_draws_the_same_file_as_this_process(tmp_path):
-    from jaxsync.plotter import Plotter
+    from jaxsync.io.plotter import Plotter
     f = _figure()
-    jaxsync.plots.plot_outputs(f, tmp_path / "here.png")
+    jaxsync.io.plots.plot_outputs(f, tmp_path / "here.png")
     p = Plotter.start()
     assert p is not None
     assert p.draw("plot_outputs", f, tmp_path / "there.png")
@@ -332,7 +332,7 @@ def test_plotter_that_cannot_draw_says_so(tmp_path):
     """A plotter that cannot draw (its process gone) answers False, so that the caller
     draws the figure itself (results.save_simulation); a closed plotter's process ends;
     an unknown function is refused."""
-    from jaxsync.plotter import Plotter
+    from jaxsync.io.plotter import Plotter
     p = Plotter.start()
     p.proc.kill()
     p.proc.wait()

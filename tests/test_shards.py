@@ -13,11 +13,11 @@ import pytest
 import jaxsync
 from jaxsync.cli import main
 from jaxsync.errors import JaxsyncError
-from jaxsync.export import export_parquet, samples_frame, traces_dataset
-from jaxsync.sampling import parse_shard, shard_keys
-from jaxsync.shards import merge_studies
-from jaxsync.sampling import all_keys
-from jaxsync.study import run_study
+from jaxsync.io.export import export_parquet, samples_frame, traces_dataset
+from jaxsync.study.sampling import parse_shard, shard_keys
+from jaxsync.study.shards import merge_studies
+from jaxsync.study.sampling import all_keys
+from jaxsync.study.runner import run_study
 
 from designs import shared_design
 

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import jaxsync
-from jaxsync.sampling import all_keys, draw_network, sample_seed
-from jaxsync.study import export_csv, run_study
+from jaxsync.study.sampling import all_keys, draw_network, sample_seed
+from jaxsync.study.runner import export_csv, run_study
 
 from designs import shared_design
 
@@ -154,8 +154,8 @@ def test_summary_and_plots(small_run, tmp_path):
     assert len(csvp.read_text().strip().splitlines()) == 73
     # the command line's plotter process draws the very same figures
     import sqlite3
-    from jaxsync.plotter import Plotter
-    from jaxsync.study import write_summary
+    from jaxsync.io.plotter import Plotter
+    from jaxsync.study.runner import write_summary
     (tmp_path / "o2").mkdir()
     con = sqlite3.connect(out / "results.sqlite")
     p = Plotter.start()
@@ -181,7 +181,7 @@ def test_unknown_family_refused(tmp_path):
 
 
 def test_batch_plan_splits_evenly():
-    from jaxsync.batches import batch_plan
+    from jaxsync.study.batches import batch_plan
     assert batch_plan(400, 500, None) == (4, 100)
     assert batch_plan(400, 5, None) == (1, 400)
     assert batch_plan(36, 9, 4) == (9, 4)
@@ -226,7 +226,7 @@ def test_every_batch_of_a_size_is_one_compiled_program_and_batching_changes_noth
 def test_a_study_without_the_new_axes_keeps_its_fingerprint():
     """The paper study's fingerprint is the one its stores carry since jaxsync 0.1.0
     (42e093806166bb8c), so those stores resume; a switch-period axis changes it."""
-    from jaxsync.study import study_fingerprint
+    from jaxsync.study.runner import study_fingerprint
     path = resources.files("jaxsync").joinpath("scenarios/paper_study.toml")
     with resources.as_file(path) as f:
         sc = jaxsync.load_scenario(f)
@@ -241,7 +241,7 @@ def test_variation_and_switch_axes_sample_within_their_bounds(tmp_path):
     graphs of the family, the first the fixed graph; the axes share the constant group's
     first graph, types and initial states (common random numbers)."""
     from jaxsync.models import tau_at
-    from jaxsync.sampling import keys_from
+    from jaxsync.study.sampling import keys_from
     f = small_study(tmp_path)
     text = f.read_text().replace(
         "batch_size = 4\n", 'batch_size = 4\ndelay_variation = [{ kind = "constant" }, '
@@ -278,7 +278,7 @@ def test_variation_and_switch_axes_sample_within_their_bounds(tmp_path):
 def test_a_store_without_the_axis_columns_is_extended_and_resumed(tmp_path):
     """A results.sqlite of the layout without the variation and switch_period columns
     gains them (with their defaults) when opened, and its rows count as done."""
-    from jaxsync.store import done_keys, open_store
+    from jaxsync.study.store import done_keys, open_store
     db = tmp_path / "old.sqlite"
     con = sqlite3.connect(db)
     con.executescript("""

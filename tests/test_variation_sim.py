@@ -188,7 +188,7 @@ def test_a_study_group_inside_the_time_varying_certificate_synchronises(tmp_path
     from importlib import resources
 
     from jaxsync import load_scenario
-    from jaxsync.study import run_study
+    from jaxsync.study.runner import run_study
     text = resources.files("jaxsync").joinpath("scenarios/paper_study.toml").read_text()
     f = tmp_path / "tv.toml"
     f.write_text(text[:text.index("[study]")] + """[study]

@@ -68,7 +68,7 @@ def plot_outputs(f: OutputsFigure, path: str | Path) -> Path:
 
 def plot_cases(figures: dict, path: str | Path) -> Path:
     """The paper's promised figure: outputs of all agents (each case), sync errors;
-    ``figures``: {title: :class:`~jaxsync.figure_data.OutputsFigure`}."""
+    ``figures``: {title: :class:`~jaxsync.io.figure_data.OutputsFigure`}."""
     n = len(figures)
     fig, axes = plt.subplots(n + 1, 1, figsize=(8, 3.2 * (n + 1)))
     for ax, (name, f) in zip(axes[:-1], figures.items()):
@@ -82,7 +82,7 @@ def plot_cases(figures: dict, path: str | Path) -> Path:
 
 def warm_up() -> None:
     """Draw and encode one small figure (fonts, text layout, the Agg renderer, PNG): what
-    the first real figure of a process would otherwise pay for (jaxsync/plotter.py)."""
+    the first real figure of a process would otherwise pay for (jaxsync/io/plotter.py)."""
     import io
     fig, ax = plt.subplots(figsize=(2, 2))
     ax.semilogy([0.0, 1.0], [1.0, 10.0], label="x")

@@ -23,15 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .design.cache import cached_design
-from .design.scenario_design import Design, design as design_scenario
-from .errors import ScenarioError
-from .models import (CONSTANT, Scenario, StudySpec, check_scenario, check_simulable,
+from ..design.cache import cached_design
+from ..design.scenario_design import Design, design as design_scenario
+from ..errors import ScenarioError
+from ..models import (CONSTANT, Scenario, StudySpec, check_scenario, check_simulable,
                      check_study)
 from .batches import (DrawnSample, batch_plan, draw_group, edge_count, group_layout,
                       simulate_chunk)
-from .outfiles import STUDY_FILES, check_out_dir, new_folder, write_atomic
-from .results import write_study_summary
+from ..io.outfiles import STUDY_FILES, check_out_dir, new_folder, write_atomic
+from ..io.results import write_study_summary
 from .sampling import SampleKey, all_keys, shard_keys
 from .store import (KEY_COLUMNS, done_keys, key_tuple, load_traces, lock_store, open_store,
                     store_chunk, study_meta)
@@ -88,7 +88,7 @@ _EDGES_PER_AGENT = 8
 
 def _check_memory(scenario: Scenario, d: Design, N: int, bs: int) -> None:
     """Refuse, before the first batch, a size whose batch does not fit in memory."""
-    from .sim.memory import check_fits, estimate
+    from ..sim.memory import check_fits, estimate
     st = scenario.study
     dt = 1.0 if scenario.discrete else st.dt
     tau_max = max(st.delay_scale) * scenario.tau_bar
@@ -124,10 +124,10 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary.
     The design is ``design``, else computed (read from the design cache, design/cache.py,
     with ``design_cache``). ``shard = (i, n)`` runs only shard i of n of the sample keys
-    (:mod:`jaxsync.shards`); its summary covers that shard, and ``jaxsync merge`` joins
+    (:mod:`jaxsync.study.shards`); its summary covers that shard, and ``jaxsync merge`` joins
     the shards. ``dask`` (a ``distributed.Client``, a scheduler address or ``'local:K'``)
-    runs the batches on a Dask cluster (:mod:`jaxsync.dask_runner`); this process still
-    writes every row. ``plotter``: a started :class:`jaxsync.plotter.Plotter` draws the
+    runs the batches on a Dask cluster (:mod:`jaxsync.study.dask_runner`); this process still
+    writes every row. ``plotter``: a started :class:`jaxsync.io.plotter.Plotter` draws the
     figures (the command line's, whose matplotlib is imported while the study runs)."""
     check_scenario(scenario, "run_study")
     check_simulable(scenario, "run_study")
@@ -151,7 +151,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
             raise
     try:
         if scenario.data is not None:
-            from . import __version__
+            from .. import __version__
             with con:
                 con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
                                 study_meta(scenario, __version__).items())

@@ -2,11 +2,11 @@
 
 Importing matplotlib and drawing a process's first figure take about 0.7 s, about what
 ``import jax`` takes. ``jaxsync simulate`` and ``study`` therefore start :class:`Plotter`
-first: its process (``python -m jaxsync.plotter``) imports :mod:`jaxsync.plots` and draws
+first: its process (``python -m jaxsync.io.plotter``) imports :mod:`jaxsync.io.plots` and draws
 a warm-up figure on another core while the command designs, imports JAX and simulates;
 then :meth:`Plotter.draw` sends it a plot function's name and its arguments (pickled
 over a pipe) and waits for the file. Where the process cannot be started, or fails, the
-caller draws in its own process instead (:func:`jaxsync.results.save_simulation`), so a
+caller draws in its own process instead (:func:`jaxsync.io.results.save_simulation`), so a
 figure's own errors (a full disk) surface there as usual. The process ends after one
 figure, or when its pipe closes (the command ended or was interrupted).
 """
@@ -19,7 +19,7 @@ import sys
 
 __all__ = ["Plotter"]
 
-#: the plot functions a plotter may be asked to call (names in jaxsync.plots)
+#: the plot functions a plotter may be asked to call (names in jaxsync.io.plots)
 DRAWABLE = ("plot_outputs", "plot_study")
 
 
@@ -32,7 +32,7 @@ class Plotter:
     @classmethod
     def start(cls) -> "Plotter | None":
         try:
-            proc = subprocess.Popen([sys.executable, "-m", "jaxsync.plotter"],
+            proc = subprocess.Popen([sys.executable, "-m", "jaxsync.io.plotter"],
                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                     stderr=subprocess.DEVNULL)
         except OSError:
@@ -40,7 +40,7 @@ class Plotter:
         return cls(proc)
 
     def draw(self, fn: str, *args) -> bool:
-        """Have the process call ``jaxsync.plots.<fn>(*args)``; whether it succeeded (the
+        """Have the process call ``jaxsync.io.plots.<fn>(*args)``; whether it succeeded (the
         process then ends). False where it did not: the caller draws it itself."""
         if fn not in DRAWABLE:
             raise ValueError(f"the plotter draws {', '.join(DRAWABLE)}, not {fn!r}")

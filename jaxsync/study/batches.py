@@ -1,6 +1,6 @@
 """One batch of a study: its padded layout, its simulation, and its rows stored.
 
-The in-process study (:mod:`jaxsync.study`) and the Dask runner (:mod:`jaxsync.dask_runner`)
+The in-process study (:mod:`jaxsync.study`) and the Dask runner (:mod:`jaxsync.study.dask_runner`)
 run the same batches through these functions: every batch of one size has the same layout
 (:func:`group_layout`) and sample count (:func:`batch_plan`), hence one compiled program;
 :func:`simulate_chunk` turns a batch into rows of the ``samples`` and ``traces`` tables and
@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .design.scenario_design import Design
-from .models import Scenario, StudySpec, max_delay
+from ..design.scenario_design import Design
+from ..models import Scenario, StudySpec, max_delay
 from .sampling import SampleKey, draw_network, round_up, sample_seed
-from .sim.network import NetworkModel, assemble, pack
+from ..sim.network import NetworkModel, assemble, pack
 
 __all__ = ["BATCH_AGENTS", "DrawnSample", "MAX_BATCH", "batch_plan", "draw_group", "edge_count",
            "group_layout", "simulate_chunk"]
@@ -33,7 +33,7 @@ class DrawnSample:
 
 
 def draw_group(scenario: Scenario, d: Design, keys: list[SampleKey]) -> list[DrawnSample]:
-    """The samples of ``keys``: seed, network (:func:`jaxsync.sampling.draw_network`) and
+    """The samples of ``keys``: seed, network (:func:`jaxsync.study.sampling.draw_network`) and
     its assembled closed loop."""
     out = []
     for k in keys:
@@ -85,7 +85,7 @@ def simulate_chunk(st: StudySpec, chunk: list[DrawnSample], size: int, slots: tu
     batch += [batch[-1]] * (size - len(batch))     # padding rows, not stored
     pk = pack(batch, dt, tau_max=tau_max, type_slots=slots, n_edges=n_edges,
               type_names=st.agent_types)
-    from .sim.batch import run_batch    # JAX: imported by the first batch, so a study
+    from ..sim.batch import run_batch    # JAX: imported by the first batch, so a study
     # refused after its design (a size too large for memory) never imports it
     r = run_batch(pk, st.T, dt, tol=st.tol, points=points, record_y=False,
                   dtype=st.dtype, progress=False)

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
-from .errors import JaxsyncError
+from ..errors import JaxsyncError
 
 #: the files a study writes into its folder besides the plots
 STUDY_FILES = ("results.sqlite", "summary.json")

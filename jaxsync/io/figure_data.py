@@ -1,5 +1,5 @@
-"""What a figure shows, as plain data: built where the results are (jaxsync/results.py),
-drawn by jaxsync/plots.py, in this process or in the plotter's (jaxsync/plotter.py), so it
+"""What a figure shows, as plain data: built where the results are (jaxsync/io/results.py),
+drawn by jaxsync/io/plots.py, in this process or in the plotter's (jaxsync/io/plotter.py), so it
 imports neither matplotlib nor JAX."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ __all__ = ["OutputsFigure"]
 
 
 class OutputsFigure(NamedTuple):
-    """What :func:`jaxsync.plots.plot_outputs` draws of one simulation: its output grid ``t`` (K,), the
+    """What :func:`jaxsync.io.plots.plot_outputs` draws of one simulation: its output grid ``t`` (K,), the
     outputs ``y`` (K, N, p), the sync error (K,), t_sync (NaN: never), and the title's
     facts (scenario name, N, time, largest delay, agent type names, outcome phrase)."""
 

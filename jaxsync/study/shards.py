@@ -1,10 +1,10 @@
 """Studies split over machines without a service: shards of the sample keys for job arrays
-(``jaxsync study FILE --out DIR --shard i/n``, the partition in :func:`jaxsync.sampling.shard_keys`)
+(``jaxsync study FILE --out DIR --shard i/n``, the partition in :func:`jaxsync.study.sampling.shard_keys`)
 and their merge (``jaxsync merge OUT DIR...``).
 
 Every sample is a pure function of its key (study seed, family, N, delay scale, index), so
 shard i of n is simply the keys of positions i, i + n, i + 2n, ... of the study's fixed key
-order (:func:`jaxsync.sampling.all_keys`): round robin, which spreads every N over all shards.
+order (:func:`jaxsync.study.sampling.all_keys`): round robin, which spreads every N over all shards.
 A shard's store records the parsed study file, its fingerprint and the jaxsync version; the
 merge checks that these agree, takes every row once (refusing two shards that hold the same
 sample with different values), and writes ``summary.json`` and the plots exactly as the
@@ -17,8 +17,8 @@ import json
 import sqlite3
 from pathlib import Path
 
-from .errors import JaxsyncError
-from .models import scenario_from_dict
+from ..errors import JaxsyncError
+from ..models import scenario_from_dict
 from .store import META_VERSION, SAMPLE_COLUMNS, SCHEMA, TRACE_COLUMNS
 
 __all__ = ["merge_studies"]
@@ -48,7 +48,7 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
 
     Refused (one line): a folder that is not a study, shards of different study files or
     jaxsync versions, the same sample in two shards with different values, ``out`` among
-    the inputs. Returns the summary (as :func:`jaxsync.study.run_study` does).
+    the inputs. Returns the summary (as :func:`jaxsync.study.runner.run_study` does).
     """
     out = Path(out)
     dirs = [Path(d) for d in dirs]
@@ -104,7 +104,7 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
     tmp.replace(db)
     # imported once the shards are read and checked: study.py imports the simulator (JAX),
     # which a refused merge does not need
-    from .study import write_summary
+    from .runner import write_summary
     con = sqlite3.connect(db)
     try:
         return write_summary(con, scenario, out, plots=plots)

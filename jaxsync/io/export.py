@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import JaxsyncError
-from .store import KEY_COLUMNS
+from ..errors import JaxsyncError
+from ..study.store import KEY_COLUMNS
 
 __all__ = ["export_parquet", "samples_frame", "traces_dataset"]
 
@@ -37,7 +37,7 @@ def _store(out: str | Path) -> Path:
 
 def samples_frame(out: str | Path):
     """The ``samples`` table of the study in ``out`` as a pandas DataFrame, one row per
-    sample in the order of :data:`~jaxsync.store.KEY_COLUMNS`; columns as in
+    sample in the order of :data:`~jaxsync.study.store.KEY_COLUMNS`; columns as in
     ARCHITECTURE.md section 2, ``converged`` and ``diverged`` as booleans."""
     pd = _need("pandas", "pandas")
     con = sqlite3.connect(f"file:{_store(out)}?mode=ro", uri=True)

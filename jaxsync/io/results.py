@@ -2,8 +2,8 @@
 section 2), for the command line and the Python API alike.
 
 Every writer is atomic: files are written under temporary names and renamed into place
-(:mod:`jaxsync.outfiles`), so a failure leaves a folder as it was. The figures come from
-:mod:`jaxsync.plots`, which receives arrays and tables only.
+(:mod:`jaxsync.io.outfiles`), so a failure leaves a folder as it was. The figures come from
+:mod:`jaxsync.io.plots`, which receives arrays and tables only.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ __all__ = ["outputs_figure", "save_simulation", "write_study_summary", "write_tu
 
 
 def outputs_figure(res):
-    """The :class:`~jaxsync.figure_data.OutputsFigure` of a
+    """The :class:`~jaxsync.io.figure_data.OutputsFigure` of a
     :class:`~jaxsync.sim.api.SimulationResult` (with traces)."""
     m = res.model
     return OutputsFigure(name=res.name, N=m.N, time=m.time, max_delay=float(np.max(m.delays)),
@@ -34,7 +34,7 @@ def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> li
     written under temporary names first and renamed once every one is written, so a
     failure leaves the folder as it was (and no folder where there was none). Without
     traces (``res.y`` None) trajectories.npz holds t and sync_error only, and there is no
-    plot. ``plotter``: a started :class:`jaxsync.plotter.Plotter` draws the figure (the
+    plot. ``plotter``: a started :class:`jaxsync.io.plotter.Plotter` draws the figure (the
     command line's, whose matplotlib is imported while the simulation runs); else it is
     drawn here."""
     plot = plot and res.y is not None
@@ -62,8 +62,8 @@ def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> li
 def write_study_summary(out: Path, summary: dict, t, traces: dict, t_sync: dict,
                         plots: bool = True, plotter=None) -> None:
     """summary.json and (``plots``) the study figures into ``out``; ``t``, ``traces`` and
-    ``t_sync`` as :func:`jaxsync.plots.plot_study` takes them; ``plotter``: a started
-    :class:`jaxsync.plotter.Plotter` draws them (else they are drawn here)."""
+    ``t_sync`` as :func:`jaxsync.io.plots.plot_study` takes them; ``plotter``: a started
+    :class:`jaxsync.io.plotter.Plotter` draws them (else they are drawn here)."""
     write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     if plots and (plotter is None
                   or not plotter.draw("plot_study", summary, t, traces, t_sync, out)):
@@ -73,7 +73,7 @@ def write_study_summary(out: Path, summary: dict, t, traces: dict, t_sync: dict,
 
 def write_tuning(out: Path, result: dict, evs: dict | None = None, bnd=None) -> None:
     """tuning.json (the JSON-safe ``result``) and, given the evaluations ``evs`` and the
-    certified boundary ``bnd``, the tuning figures (:func:`jaxsync.plots.plot_tuning`)."""
+    certified boundary ``bnd``, the tuning figures (:func:`jaxsync.io.plots.plot_tuning`)."""
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "tuning.json", json.dumps(result, indent=2, allow_nan=False) + "\n")
     if evs is not None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 from .sampling import SampleKey
 
 SCHEMA = """

@@ -2,12 +2,12 @@
 
 This process (the client) computes the design once and plans the batches as the
 in-process study does: per size N the padded layout of the whole group of samples
-(:func:`jaxsync.batches.group_layout`, from the agent types and edge counts of every sample,
-drawn here) and one sample count per batch (:func:`jaxsync.batches.batch_plan`, cut further
+(:func:`jaxsync.study.batches.group_layout`, from the agent types and edge counts of every sample,
+drawn here) and one sample count per batch (:func:`jaxsync.study.batches.batch_plan`, cut further
 so that every worker gets some batches). A task is one batch of sample keys; the worker
 draws the networks of its keys (each a pure function of its key), simulates the batch
-(:func:`jaxsync.batches.simulate_chunk`) and returns the rows; the client stores every
-finished task in one transaction (:func:`jaxsync.store.store_chunk`). It is the only
+(:func:`jaxsync.study.batches.simulate_chunk`) and returns the rows; the client stores every
+finished task in one transaction (:func:`jaxsync.study.store.store_chunk`). It is the only
 writer of ``results.sqlite``, so resuming works as without Dask.
 
 The scenario and design travel inside every task, pickled once here (a few kB); a worker
@@ -33,7 +33,7 @@ import pickle
 import re
 import uuid
 
-from .errors import JaxsyncError
+from ..errors import JaxsyncError
 
 __all__ = ["CONNECT_TIMEOUT", "check_address", "connect", "local_cluster", "run_groups"]
 
@@ -79,7 +79,7 @@ def _worker_env(n_workers: int) -> dict:
     """The environment of local worker processes: one XLA CPU device each (the ``jaxsync``
     command makes one per core in this process, cli.cpu_devices) and the compiled kernel's
     threads (kernel.threads) shared out, so K workers do not each use every core."""
-    from .cpus import cores
+    from ..cpus import cores
     flags = re.sub(r"--xla_force_host_platform_device_count=\S*", "",
                    os.environ.get("XLA_FLAGS", "")).strip()
     env = {"XLA_FLAGS": flags, "JAXSYNC_CPU_DEVICES": "1"}
@@ -146,7 +146,7 @@ def _one_line(exc: BaseException) -> str:
 
 def run_groups(dask, scenario, design, con, groups: list, bar, *, dt: float, points: int,
                tau_max: float, batch_size: int | None) -> None:
-    """Simulate the keys of ``groups`` (one list of :class:`~jaxsync.sampling.SampleKey` per
+    """Simulate the keys of ``groups`` (one list of :class:`~jaxsync.study.sampling.SampleKey` per
     size) on the cluster ``dask`` (a Client, or an address for :func:`connect`) and store
     each finished batch in ``con``, updating ``bar``."""
     if not groups:
@@ -157,7 +157,7 @@ def run_groups(dask, scenario, design, con, groups: list, bar, *, dt: float, poi
                               points=points, tau_max=tau_max, batch_size=batch_size)
     from distributed import as_completed
 
-    from . import __version__
+    from .. import __version__
     from .sampling import draw_network, sample_seed
     from .batches import batch_plan, edge_count, group_layout
     client = dask
@@ -222,7 +222,7 @@ def _compilation_cache_on() -> bool:
     theirs: their own ``$JAXSYNC_CACHE``, shared safely by concurrent processes)."""
     import jax
 
-    from .cache import apply_jax_options
+    from ..cache import apply_jax_options
     apply_jax_options()          # an enable_compilation_cache of before JAX's import
     return bool(jax.config.jax_compilation_cache_dir)
 
@@ -232,14 +232,14 @@ _PAYLOADS: dict[str, tuple] = {}      # hash -> (scenario, design), per worker p
 
 def run_task(digest: str, blob: bytes, keys: list, plan: dict, cache: bool, version: str):
     """On a worker: draw, assemble and simulate one batch of sample keys; return
-    :func:`jaxsync.batches.simulate_chunk`'s ``(rows, traces, t grid)``."""
-    from . import __version__
+    :func:`jaxsync.study.batches.simulate_chunk`'s ``(rows, traces, t grid)``."""
+    from .. import __version__
     if version != __version__:
         raise JaxsyncError(f"dask: a worker runs jaxsync {__version__}, this process "
                            f"{version}; install one version on both")
     if digest not in _PAYLOADS:
         if cache:
-            from .cache import enable_compilation_cache
+            from ..cache import enable_compilation_cache
             enable_compilation_cache()
         _PAYLOADS.clear()
         _PAYLOADS[digest] = pickle.loads(blob)

@@ -22,9 +22,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import JaxsyncError
-from .graphs import generate
-from .models import DelayVariation, GraphSchedule, Scenario, StudySpec
+from ..errors import JaxsyncError
+from ..graphs import generate
+from ..models import DelayVariation, GraphSchedule, Scenario, StudySpec
 
 __all__ = ["DrawnNetwork", "SampleKey", "all_keys", "draw_network", "keys_from", "parse_shard",
            "round_up", "sample_seed", "shard_keys", "variation_label"]

@@ -1,0 +1,21 @@
+"""Monte-Carlo studies: every sample a pure function of its key.
+
+* :mod:`.sampling`: the sample keys of a study and the network each key draws;
+* :mod:`.batches`: samples of one size grouped into padded batches and simulated;
+* :mod:`.store`: the SQLite store that a study fills batch by batch (and resumes from);
+* :mod:`.runner`: :func:`run_study`, the in-process study, and its summary;
+* :mod:`.shards`: merging the shards of a job array;
+* :mod:`.dask_runner`: the batches on a dask.distributed cluster.
+
+The names below are imported on first use, so importing :mod:`jaxsync.study.sampling`
+does not import the simulator.
+"""
+
+_RUNNER = ("run_study", "export_csv", "write_summary", "study_fingerprint")
+
+
+def __getattr__(name):
+    if name in _RUNNER:
+        from . import runner
+        return getattr(runner, name)
+    raise AttributeError(f"module 'jaxsync.study' has no attribute {name!r}")
