@@ -112,8 +112,9 @@ def test_any_changed_input_misses(cache_dir, count, monkeypatch):
 
 
 def test_code_hash_covers_the_design_sources(tmp_path, monkeypatch):
-    """code_hash reads every jaxsync/design/*.py and models.py: a copy of the package with
-    one changed comment in protocol.py hashes differently."""
+    """code_hash reads every module below jaxsync/design/ and jaxsync/models/: a copy of the
+    package with one changed comment in protocol.py, then in the models' time.py, hashes
+    differently."""
     import shutil
     import jaxsync
     src = Path(jaxsync.__file__).parent
@@ -124,7 +125,7 @@ def test_code_hash_covers_the_design_sources(tmp_path, monkeypatch):
     run = lambda: subprocess.run([sys.executable, "-c", code, str(dst.parent)],  # noqa: E731
                                  capture_output=True, text=True, check=True).stdout.strip()
     h0 = run()
-    for f in ("design/protocol.py", "models.py"):
+    for f in ("design/protocol.py", "models/time.py"):
         p = dst / f
         p.write_text(p.read_text() + "\n# changed\n")
         h1 = run()

@@ -4,7 +4,7 @@ A scenario's design (precompensators, protocol, certificate: scenario_design.des
 depends only on ``time``, ``tau_bar``, the target, the agent types (names, order and
 matrices), the ``[design]`` overrides, and the code that computes it. :func:`design_key`
 hashes exactly those: every matrix by its exact bytes, the jaxsync version, and the source
-of ``jaxsync/design/*.py`` and ``jaxsync/models.py`` (so no code change, released or not,
+of ``jaxsync/design/`` and ``jaxsync/models/`` (so no code change, released or not,
 can give a stale hit). Re-running a scenario with another network or a study with other
 graphs then skips the design.
 
@@ -37,11 +37,12 @@ FORMAT = 1
 
 @functools.cache
 def code_hash() -> str:
-    """sha256 of the design code's source (``jaxsync/design/*.py``, ``jaxsync/models.py``)."""
-    here = Path(__file__).resolve().parent
+    """sha256 of the design code's source (every ``.py`` below ``jaxsync/design/`` and
+    ``jaxsync/models/``)."""
+    pkg = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for f in sorted(here.glob("*.py")) + [here.parent / "models.py"]:
-        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    for f in sorted([*pkg.glob("design/**/*.py"), *pkg.glob("models/**/*.py")]):
+        h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
 
 

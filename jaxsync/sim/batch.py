@@ -25,7 +25,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ..cache import apply_jax_options
 from ..errors import KernelBuildError
 from . import kernel, programs
-from .integrate import StepState, Stepped, at_step, discrete_step, outputs, rk4_step
+from .integrate import StepState, Stepped, discrete_step, outputs, rk4_step
+from .schedules import at_step
 from .metrics import state_size, sync_error
 from .network import BatchArrays, Layout, Packed, Params
 

@@ -467,7 +467,7 @@ def stage_lookup(xp, r):
     interval [n+b, n+b+1] holding t_n + c h - tau, b <= -1: never one the step has not
     written) and ``u`` (the local coordinate, in [0, 2): above 1 the last interval's Hermite
     cubic is extrapolated). ``xp`` is numpy (packing constant delays) or jax.numpy (a step of
-    time-varying ones, integrate.step_delays): one definition for both."""
+    time-varying ones, schedules.step_delays): one definition for both."""
     snap = xp.abs(r - xp.round(r)) < 1e-9 * xp.maximum(1.0, r)
     r = xp.where(snap, xp.round(r), r)
     q = xp.asarray(STAGES, r.dtype) - r

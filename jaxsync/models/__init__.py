@@ -20,9 +20,8 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from .errors import ScenarioError
-
-TIMES = ("continuous", "discrete")
+from ..errors import ScenarioError
+from .time import Time, check_time
 
 # Known keys per table: anything else is a typo worth refusing (a silently ignored
 # `tau_bar` misspelling would certify the wrong thing).
@@ -312,7 +311,7 @@ class Scenario:
 
     @property
     def discrete(self) -> bool:
-        return self.time == "discrete"
+        return self.time.discrete
 
 
 # --------------------------------------------------------------------------- helpers
@@ -463,7 +462,7 @@ def check_study(scenario: "Scenario", command: str) -> "StudySpec":
     run_study, tune, run_tuning) sample from, or one ScenarioError line: the file has none,
     or it names graph families that :mod:`jaxsync.graphs` does not draw. Checked by the
     command line before it imports JAX, and by run_study and run_tuning."""
-    from .graphs import FAMILIES
+    from ..graphs import FAMILIES
     st = scenario.study
     if st is None:
         cmd = command.removeprefix("run_").replace("tuning", "tune")
@@ -500,15 +499,6 @@ def check_simulable(scenario: "Scenario", command: str) -> None:
             f"{scenario.source}: {' and '.join(used)} is not supported by {command} yet "
             f"(the tuner trains on constant delays and fixed graphs; jaxsync simulate and "
             f"study run them); remove it to {command} with constant delays and a fixed graph")
-
-
-def check_time(time: Any) -> str:
-    """``time`` as one of :data:`TIMES`, else a ScenarioError (with the closest name)."""
-    if isinstance(time, str) and time in TIMES:
-        return time
-    close = difflib.get_close_matches(str(time), TIMES, n=1)
-    hint = f"did you mean '{close[0]}'?" if close else "use 'continuous' or 'discrete'"
-    raise ScenarioError(f"time = {time!r} is not known; {hint}")
 
 
 def _is_transfer_function(model: Any) -> bool:
@@ -558,7 +548,7 @@ def as_system(model: Any, *, name: str = "agent", time: str | None = None) -> Li
         dt = getattr(model, "dt", 0)
         if time is not None:
             is_discrete = dt not in (0, None)
-            if is_discrete != (time == "discrete"):
+            if is_discrete != check_time(time).discrete:
                 raise _fail("<model>", where, f"is a {'discrete' if is_discrete else 'continuous'}"
                             f"-time StateSpace but the scenario is {time}",
                             "convert it (e.g. control.c2d) or change 'time'")
@@ -630,11 +620,14 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -
             raise _fail(src, "top level", f"is missing the {what} '{key}'",
                         f"add {'[' + key + ']' if what == 'table' else key + ' = ...'}"
                         " (see ARCHITECTURE.md section 2)")
-    time = data["time"]
-    if time not in TIMES:
-        raise _fail(src, "top level", f"time = {time!r} is not known",
+    try:
+        time = Time(data["time"]) if isinstance(data["time"], str) else None
+    except ValueError:
+        time = None
+    if time is None:
+        raise _fail(src, "top level", f"time = {data['time']!r} is not known",
                     "use time = \"continuous\" or time = \"discrete\"")
-    discrete = time == "discrete"
+    discrete = time.discrete
     tau_bar = _number(src, "top level", "tau_bar", data["tau_bar"], nonneg=True,
                       integer=discrete)
     if discrete:
@@ -829,7 +822,7 @@ def _graph_schedule(src: str, where: str, raw: Any, period: Any, N: int,
     a directed spanning tree is allowed, with a warning (outside the theory)."""
     import warnings
 
-    from .graphs import unreached
+    from ..graphs import unreached
     raw = _list(src, where, "graphs", raw)
     graphs = tuple(_edge_list(src, where, f"graphs[{g}]", e, N) for g, e in enumerate(raw))
     for g, e in enumerate(graphs):
