@@ -1,0 +1,193 @@
+"""The shape of the repository, measured from its source: what a newcomer relies on when
+adding something.
+
+* the time domain is a type: at most a handful of comparisons against the strings
+  "discrete" / "continuous" (the file parser's) in the package;
+* no module over 700 lines, at most 12 modules at the package's top level;
+* no C++ control flow in Python strings (it lives in ``jaxsync/sim/csrc/``);
+* every file path a document or docstring names exists in the repository, and nothing
+  cites a document the repository does not contain;
+* no line longer than the line length set in ``pyproject.toml``.
+
+Each checker also runs on a small counter-example, to show it can fail.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import tomllib
+from pathlib import Path
+
+import jaxsync
+
+PKG = Path(jaxsync.__file__).parent
+REPO = PKG.parent
+TIME_STRINGS = ("discrete", "continuous")
+MAX_TIME_COMPARES = 6
+MAX_LINES = 700
+MAX_TOP_LEVEL = 12
+
+
+def _py_files(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def time_string_compares(source: str) -> int:
+    """Comparisons (==, !=, in, ...) with a literal "discrete" or "continuous" operand,
+    also inside a literal tuple, list or set operand."""
+    n = 0
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.Compare):
+            continue
+        for op in [node.left, *node.comparators]:
+            elts = op.elts if isinstance(op, (ast.Tuple, ast.List, ast.Set)) else [op]
+            n += sum(isinstance(e, ast.Constant) and e.value in TIME_STRINGS for e in elts)
+    return n
+
+
+def cpp_in_strings(source: str) -> list[str]:
+    """The Python string literals (docstrings and the literal parts of f-strings, which
+    the parser gives as constants too) holding C++ control flow: a ``for (`` loop head or
+    a ``#pragma``."""
+    return [node.value[:60] for node in ast.walk(ast.parse(source))
+            if isinstance(node, ast.Constant) and isinstance(node.value, str)
+            and ("for (" in node.value or "#pragma" in node.value)]
+
+
+def test_the_time_domain_is_a_type_not_a_string():
+    counts = {str(p.relative_to(REPO)): time_string_compares(p.read_text())
+              for p in _py_files(PKG)}
+    counts = {k: v for k, v in counts.items() if v}
+    assert sum(counts.values()) <= MAX_TIME_COMPARES, counts
+
+
+def test_the_compare_counter_sees_string_tests():
+    src = ('if time == "discrete":\n    pass\nx = t in ("continuous", "discrete")\n'
+           'y = "continuous" != mode\n')
+    assert time_string_compares(src) == 4
+
+
+def test_modules_are_small_and_the_top_level_is_lean():
+    big = {str(p.relative_to(REPO)): n for p in _py_files(PKG)
+           if (n := len(p.read_text().splitlines())) > MAX_LINES}
+    assert big == {}
+    top = sorted(p.name for p in PKG.glob("*.py"))
+    assert len(top) <= MAX_TOP_LEVEL, top
+
+
+def test_no_cpp_control_flow_in_python_strings():
+    found = {str(p.relative_to(REPO)): s for p in _py_files(PKG)
+             if (s := cpp_in_strings(p.read_text()))}
+    assert found == {}
+
+
+def test_the_cpp_checker_sees_generated_loops():
+    src = 'def f(n):\n    return f"for (int i = 0; i < {n}; ++i)" + "#pragma GCC ivdep"\n'
+    assert len(cpp_in_strings(src)) == 2
+
+
+# --------------------------------------------------------------------------- references
+
+#: file names a text may cite, relative to the repository (or to the text's folder)
+_PATH = re.compile(r"(?<![\w./-])((?:[\w.-]+/)*[\w-]+\.(?:py|md|toml|cc|h|sh|json|cff))\b")
+_FOREIGN = re.compile(r"MATH\.md|ARCHITECTURE\.md|\.\./shared|shared/design|shared/seed")
+_GENERATED = ("bench/results/", "studies/")
+
+
+def _texts() -> list[Path]:
+    out = _py_files(PKG) + _py_files(REPO / "tests") + _py_files(REPO / "bench")
+    out += _py_files(REPO / "scripts")
+    out += sorted(REPO.glob("*.md")) + sorted((REPO / "docs").rglob("*.md"))
+    out += sorted((REPO / "bench").glob("*.md")) + sorted((REPO / "studies").rglob("*.md"))
+    out += sorted((PKG / "sim" / "csrc").glob("*"))
+    # this file's own counter-examples name files that do not exist on purpose
+    return [p for p in out if p.is_file() and p.name != "test_house.py"]
+
+
+#: the folders a cited path may start with (the repository's and the package's own)
+_FOLDERS = {"jaxsync", "tests", "bench", "docs", "scripts", "studies", "design", "sim", "study",
+            "io", "models", "tune", "kernel", "certificate", "csrc"}
+
+
+def _cited(name: str) -> bool:
+    """Whether ``name`` reads as a citation of a repository file: a path below one of
+    :data:`_FOLDERS`, a bare module name (``batch.py``) or a capitalised document
+    (``BENCHMARKS.md``); bare data names (``result.json``, ``out.toml``) name files a
+    command writes or a user gives, not the repository's."""
+    if "/" in name:
+        return name.split("/")[0] in _FOLDERS
+    return name.endswith(".py") or (name.endswith(".md") and name[0].isupper())
+
+
+def _resolves(name: str, where: Path, names: set[str], stems: set[str]) -> bool:
+    """A cited path exists relative to the repository, to the citing file's folder, or
+    below jaxsync/ (docstrings name modules as ``sim/batch.py``); a bare file name
+    exists somewhere in the repository."""
+    if (REPO / name).exists() or (where.parent / name).exists() or (PKG / name).exists():
+        return True
+    if "/" not in name:
+        return name in stems
+    return any(n.endswith("/" + name) for n in names)
+
+
+def _rel(f: Path) -> str:
+    return str(f.relative_to(REPO)) if f.is_relative_to(REPO) else f.name
+
+
+def broken_references(files: list[Path]) -> list[str]:
+    names = {str(p.relative_to(REPO)) for p in REPO.rglob("*")
+             if ".git" not in p.parts and ".venv" not in p.parts}
+    stems = {Path(n).name for n in names}
+    bad = []
+    for f in files:
+        text = f.read_text(errors="replace")
+        for k, line in enumerate(text.splitlines(), 1):
+            if _FOREIGN.search(line):
+                bad.append(f"{_rel(f)}:{k}: cites a document outside the "
+                           f"repository: {line.strip()[:80]}")
+            for m in _PATH.finditer(line):
+                name = m.group(1)
+                if name.startswith(_GENERATED) or not _cited(name):
+                    continue
+                if not _resolves(name, f, names, stems):
+                    bad.append(f"{_rel(f)}:{k}: {name} does not exist")
+    return bad
+
+
+def test_every_cited_file_exists_in_the_repository():
+    assert broken_references(_texts()) == []
+
+
+def test_the_reference_checker_sees_a_missing_file(tmp_path):
+    f = tmp_path / "note.md"
+    f.write_text("See MATH.md section 5 and docs/nowhere.md; jaxsync/models/time.py is real.\n")
+    bad = broken_references([f])
+    assert any("outside the repository" in b for b in bad)
+    assert any("docs/nowhere.md does not exist" in b for b in bad)
+    assert not any("time.py does not exist" in b for b in bad)
+
+
+# --------------------------------------------------------------------------- line length
+
+def line_length() -> int:
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())
+    return cfg["tool"]["ruff"]["line-length"]
+
+
+def long_lines(files: list[Path], limit: int) -> list[str]:
+    return [f"{_rel(f)}:{k}: {len(line)} characters"
+            for f in files for k, line in enumerate(f.read_text().splitlines(), 1)
+            if len(line) > limit]
+
+
+def test_no_line_over_the_configured_length():
+    files = (_py_files(PKG) + _py_files(REPO / "tests") + _py_files(REPO / "bench")
+             + _py_files(REPO / "scripts"))
+    assert long_lines(files, line_length()) == []
+
+
+def test_the_line_checker_sees_a_long_line(tmp_path):
+    g = tmp_path / "long.py"
+    g.write_text("x = 1\n" + "y = '" + "a" * line_length() + "'\n")
+    assert long_lines([g], line_length()) == [f"long.py:2: {line_length() + 6} characters"]
