@@ -57,7 +57,8 @@ def build_model(args) -> tuple[NetworkModel, str]:
         net = s.network
         return (assemble(jaxsync.design(s), net.agents, net.edges, net.delays,
                          seed=s.simulation.seed), args.scenario)
-    return paper_model(args.N, seed=args.seed), f"paper_mix_network(N={args.N}, seed={args.seed})"
+    return (paper_model(args.N, seed=args.seed),
+            f"paper_mix_network(N={args.N}, seed={args.seed})")
 
 
 # --------------------------------------------------------------------------- contenders
@@ -68,7 +69,8 @@ def jaxsync_point(m, T, dt, t_out, yref, dtype, repeats, kernel_mode=None):
     pk = pack([m], dt)
     points = len(t_out)
     t0 = time.perf_counter()
-    r = run_batch(pk, T, dt, points=points, record_y=True, dtype=dtype, kernel_mode=kernel_mode)
+    r = run_batch(pk, T, dt, points=points, record_y=True, dtype=dtype,
+                  kernel_mode=kernel_mode)
     first = time.perf_counter() - t0
     walls, loads = [], []
     for _ in range(repeats):
@@ -158,7 +160,8 @@ def scipy_mos_point(model_json, T, t_out, yref, rtol, horizon):
            "atol": rtol / 100, "horizon": Th, "wall_s": wall, "load": load()}
     if Th < T:
         rec.update(extrapolated=True, wall_s_extrapolated=wall * T / Th,
-                   note=f"ran to t = {Th:g} only; wall time x {T / Th:g}; error on [0, {Th:g}]")
+                   note=f"ran to t = {Th:g} only; wall time x {T / Th:g}; "
+                        f"error on [0, {Th:g}]")
     rec.update(errors(y, yref[sel]))
     return rec
 
@@ -256,7 +259,8 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="a model.json")
     ap.add_argument("--dt", type=float, nargs="+", default=[0.02, 0.01, 0.005])
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--jitcdde-rtol", type=float, nargs="+", default=[1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8])
+    ap.add_argument("--jitcdde-rtol", type=float, nargs="+",
+                    default=[1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8])
     ap.add_argument("--jitcdde-budget", type=float, default=900.0,
                     help="seconds for jitcdde's compile and solves together")
     ap.add_argument("--jitcdde-omp", action="store_true", help="compile jitcdde with OpenMP")
@@ -292,7 +296,8 @@ def main() -> None:
         # the check of the jaxsync-fine reference used where this one is too slow
         yfine, info = fine_reference(m, T, t_out)
         rec["reference"]["jaxsync_fine_check"] = {
-            "solver": info["solver"], "estimated_max_abs_error": info["estimated_max_abs_error"],
+            "solver": info["solver"],
+            "estimated_max_abs_error": info["estimated_max_abs_error"],
             **errors(yfine, yref)}
     rec["reference"]["max_abs_y"] = float(np.max(np.abs(yref)))
     print(f"N = {m.N}, T = {T}: reference {rec['reference']}", flush=True)
@@ -382,8 +387,10 @@ def main() -> None:
         if c.get("contender", "").startswith("scipy_method"):
             w = c.get("wall_s_extrapolated", c["wall_s"])
             summary.setdefault("scipy_method_of_steps", []).append(
-                {"rtol": c["rtol"], "wall_s_over_T": w, "extrapolated": bool(c.get("extrapolated")),
-                 "max_abs_error": c["max_abs_error"], "speedup_jaxsync_over_it": w / jx["wall_median_s"]})
+                {"rtol": c["rtol"], "wall_s_over_T": w,
+                 "extrapolated": bool(c.get("extrapolated")),
+                 "max_abs_error": c["max_abs_error"],
+                 "speedup_jaxsync_over_it": w / jx["wall_median_s"]})
     rec["summary"] = summary
     tag = f"N{m.N}_T{T:g}" if not (args.model or args.scenario) else \
         f"{Path(args.model or args.scenario).stem}_T{T:g}"

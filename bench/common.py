@@ -50,7 +50,8 @@ def ensure_one_core(cpu: int) -> None:
     done: a per-core measurement whose dense-matmul roof is that core's alone. Call before
     importing jax."""
     if cpu not in os.sched_getaffinity(0):
-        sys.exit(f"--pin {cpu}: this process may run on CPUs {sorted(os.sched_getaffinity(0))}")
+        sys.exit(f"--pin {cpu}: this process may run on CPUs "
+                 f"{sorted(os.sched_getaffinity(0))}")
     if os.environ.get("JAXSYNC_BENCH_CPU") != str(cpu):
         os.sched_setaffinity(0, {cpu})
         env = dict(os.environ, JAXSYNC_BENCH_CPU=str(cpu), OPENBLAS_NUM_THREADS="1",
@@ -158,7 +159,8 @@ def errors(y, yref) -> dict:
 def machine() -> dict:
     import jax
     import scipy
-    info = {"cpu": records.cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
+    info = {"cpu": records.cpu_model(), "cores": os.cpu_count(),
+            "platform": platform.platform(),
             "python": platform.python_version(), "jax": jax.__version__,
             "numpy": np.__version__, "scipy": scipy.__version__,
             "devices": [str(d) for d in jax.devices()], "load_at_start": load(),

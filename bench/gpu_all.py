@@ -73,7 +73,8 @@ def matmul(dtype, n_dense, rows_thin):
     a = jax.random.normal(key, (n_dense, n_dense), dtype)
     f = jax.jit(lambda x, y: x @ y)
     t = time_median(lambda: f(a, a).block_until_ready())
-    out.append({"what": f"dense {n_dense}^2", "dtype": dtype, "gflops": 2 * n_dense ** 3 / t / 1e9})
+    out.append({"what": f"dense {n_dense}^2", "dtype": dtype,
+                "gflops": 2 * n_dense ** 3 / t / 1e9})
     x = jax.random.normal(key, (rows_thin, 8), dtype)
     M = jnp.asarray(np.linalg.qr(np.random.default_rng(0).standard_normal((8, 8)))[0], dtype)
     reps = 100
@@ -143,8 +144,9 @@ def main() -> None:
                      samples_T20_per_s=B * steps_N / r["wall_median_s"] / 2000,
                      peak_device_mem_mb=peak_mem_mb(devs[0]), load=load())
             rec["batch"].append(r)
-            print(f"batch {B:>6} x N = 50 {dtype}: {r['agent_steps_per_s']:.3g} agent-steps/s, "
-                  f"{r['samples_T20_per_s']:.3g} samples (T = 20) per s", flush=True)
+            print(f"batch {B:>6} x N = 50 {dtype}: {r['agent_steps_per_s']:.3g} "
+                  f"agent-steps/s, {r['samples_T20_per_s']:.3g} samples (T = 20) per s",
+                  flush=True)
 
     # 4. several devices: sharded against one device
     if len(devs) > 1:

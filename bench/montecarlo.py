@@ -11,7 +11,8 @@ The batch and the one-at-a-time runs use one fixed layout (agent slots, padded e
 tau_max = 0.6), so each compiles once; compile is done on a short horizon with the same
 compiled chunk (chunk_outputs = 10, stride 10 steps) and excluded. One at a time: a
 representative subset (--single, default 16 samples, each timed warm) extrapolated to the
-batch size. Times are whole run_batch calls (packing excluded, device transfer included), which the record says (``extrapolated_from``). The study is
+batch size. Times are whole run_batch calls (packing excluded, device transfer
+included), which the record says (``extrapolated_from``). The study is
 bench/study_mc.toml (2 families x 128 samples, N = 50, T = 20) through
 jaxsync.study.runner.run_study into a temporary folder, timed whole (compile included).
 
@@ -101,7 +102,8 @@ def main() -> None:
                             "extrapolated_total_s": per * B, "samples_per_s": 1.0 / per}
     rec["speedup_batch_over_one_at_a_time"] = per * B / rec["batch"]["wall_s"]
     print(f"one at a time: {per:.3g} s per sample ({k} timed), extrapolated {per * B:.3g} s "
-          f"for {B}: batch speed-up {rec['speedup_batch_over_one_at_a_time']:.1f}x", flush=True)
+          f"for {B}: batch speed-up {rec['speedup_batch_over_one_at_a_time']:.1f}x",
+          flush=True)
 
     # ---- a whole study
     if args.study:

@@ -56,7 +56,8 @@ def accuracy(path: Path) -> Path:
                       label="jitcdde (rtol " + ", ".join(f"{p['rtol']:.0e}" for p in pts)
                       + f"; + {c.get('compile_s', float('nan')):.0f} s compile)")
         elif name.startswith("numpy"):
-            ax.loglog([c["wall_s"]], [c["max_abs_error"]], "D", label="NumPy RK4 loop, dt 0.01")
+            ax.loglog([c["wall_s"]], [c["max_abs_error"]], "D",
+                      label="NumPy RK4 loop, dt 0.01")
         elif name.startswith("scipy") and "wall_s" in c:
             lab = f"SciPy method of steps (DOP853, rtol {c['rtol']:.0e})"
             if c.get("extrapolated"):
@@ -101,7 +102,8 @@ def scaling() -> list[Path]:
             lab = ("NumPy RK4 loop" if kind == "numpy" else
                    f"jaxsync {dtype}" + (" (JAX step alone)" if km == "jax" else "")
                    + (f", kernel on {th} threads" if th > 1 else ""))
-            axs[0].loglog([p["N"] for p in s], [p["agent_steps_per_s"] for p in s], st, label=lab)
+            axs[0].loglog([p["N"] for p in s], [p["agent_steps_per_s"] for p in s], st,
+                          label=lab)
             if kind == "jax":
                 axs[1].semilogx([p["N"] for p in s], [p["compile_s_est"] for p in s], st,
                                 label=lab)
@@ -120,8 +122,10 @@ def scaling() -> list[Path]:
     batch = [p for p in pts if p["sweep"] == "batch"]
     if batch:
         fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-        for dtype, dev, st in (("float64", 1, "o-"), ("float32", 1, "s-"), ("float64", 2, "^-")):
-            s = sorted([p for p in batch if p["dtype"] == dtype and p.get("devices", 1) == dev],
+        for dtype, dev, st in (("float64", 1, "o-"), ("float32", 1, "s-"),
+                               ("float64", 2, "^-")):
+            s = sorted([p for p in batch
+                        if p["dtype"] == dtype and p.get("devices", 1) == dev],
                        key=lambda p: p["batch"])
             if not s:
                 continue
@@ -155,9 +159,10 @@ def roofline() -> list[Path]:
         if dense:
             for lev, ls in (("L2", "-"), ("DRAM", ":")):
                 if lev in bws:
-                    ax.loglog(x, np.minimum(dense[0]["gflops"], bws[lev] * x), color=colors[dtype],
-                              lw=1, ls=ls, label=f"roof: {dense[0]['what'].split()[0]} dense matmul {dtype} "
-                              f"{dense[0]['gflops']:.0f} GFLOP/s, {lev} triad "
+                    ax.loglog(x, np.minimum(dense[0]["gflops"], bws[lev] * x),
+                              color=colors[dtype], lw=1, ls=ls,
+                              label=f"roof: {dense[0]['what'].split()[0]} dense matmul "
+                              f"{dtype} {dense[0]['gflops']:.0f} GFLOP/s, {lev} triad "
                               f"{bws[lev]:.0f} GB/s")
         for r in rec["matmul"]:
             if r["what"].startswith("jax thin") and r["dtype"] == dtype:
@@ -174,7 +179,8 @@ def roofline() -> list[Path]:
                           mfc=colors[dtype] if kern else "none",
                           label=f"jaxsync {'kernel' if kern else 'JAX'} N = {p['N']} x "
                                 f"{p.get('devices', 1)} dev {dtype}: {p['gflops_model']:.2f} "
-                                f"GFLOP/s ({100 * p['fraction_of_dense_matmul']:.1f}% of dense)")
+                                f"GFLOP/s ({100 * p['fraction_of_dense_matmul']:.1f}% of "
+                                "dense)")
     ax.set_xlabel("arithmetic intensity [FLOP / byte] (XLA cost analysis of one RK4 step; "
                   "x: thin matmuls, compulsory bytes)", fontsize=8)
     ax.set_ylabel("GFLOP/s (model FLOPs x measured rate)")

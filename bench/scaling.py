@@ -94,8 +94,9 @@ def worker(spec: dict) -> dict:
 def run_point(spec: dict, timeout: float) -> dict:
     env = dict(os.environ)
     if spec.get("devices", 1) > 1:
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
-                            f" --xla_force_host_platform_device_count={spec['devices']}").strip()
+        env["XLA_FLAGS"] = (
+            env.get("XLA_FLAGS", "")
+            + f" --xla_force_host_platform_device_count={spec['devices']}").strip()
     t0 = time.perf_counter()
     try:
         p = subprocess.run([sys.executable, __file__, "--worker", json.dumps(spec)],
@@ -136,7 +137,8 @@ def main() -> None:
     args = ap.parse_args()
     full = {"sizes": [10, 30, 100, 300, 1000, 3000, 10000, 30000, 100000],
             "float32_sizes": [10, 100, 1000, 10000, 100000],
-            "numpy_sizes": [10, 100, 1000, 10000, 100000], "batches": [1, 4, 16, 64, 256, 1024]}
+            "numpy_sizes": [10, 100, 1000, 10000, 100000],
+            "batches": [1, 4, 16, 64, 256, 1024]}
     lean = {"sizes": [10, 100, 1000, 10000, 100000], "float32_sizes": [100, 10000, 100000],
             "numpy_sizes": [100, 1000, 100000], "batches": [1, 16, 256, 1024]}
     for k, v in (full if args.full else lean).items():
@@ -152,7 +154,8 @@ def main() -> None:
     if args.part in ("size", "all"):
         for N in args.sizes:
             specs.append({"sweep": "size", "kind": "jax", "dtype": "float64", "N": N})
-        for N in [N for N in args.sizes if N >= 10000]:   # one network, its agents on 2 threads
+        # one network, its agents on 2 threads
+        for N in [N for N in args.sizes if N >= 10000]:
             specs.append({"sweep": "size", "kind": "jax", "dtype": "float64", "N": N,
                           "threads": 2})
         for N in args.sizes:        # the same without the compiled kernel (the JAX step)

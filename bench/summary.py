@@ -49,8 +49,8 @@ def accuracy(name):
     s = rec["summary"]
     jx = s["jaxsync_float64_dt0.01"]
     w0 = jx["wall_s"]
-    rows = ["| contender | settings | wall [s] | compile [s] | max abs error | wall / jaxsync f64 "
-            "dt 0.01 | load (1 min) |", "|---|---|---|---|---|---|---|"]
+    rows = ["| contender | settings | wall [s] | compile [s] | max abs error | "
+            "wall / jaxsync f64 dt 0.01 | load (1 min) |", "|---|---|---|---|---|---|---|"]
     for c in rec["contenders"]:
         n = c.get("contender", "")
         if n == "jaxsync":
@@ -68,18 +68,19 @@ def accuracy(name):
             for p in sorted(c["points"], key=lambda p: -p["rtol"]):
                 rows.append(f"| jitcdde | rtol {p['rtol']:.0e}, atol {p['atol']:.0e} | "
                             f"{g(p['wall_s'])} | {g(c.get('compile_s'), '.2g')} | "
-                            f"{g(p['max_abs_error'], '.2e')} | {g(p['wall_s'] / w0, '.3g')}x | "
-                            f"{p['load'][0]} |")
+                            f"{g(p['max_abs_error'], '.2e')} | "
+                            f"{g(p['wall_s'] / w0, '.3g')}x | {p['load'][0]} |")
             if c.get("stopped"):
                 rows.append(f"| jitcdde | {c['stopped']} | | | | | |")
         elif n.startswith("numpy"):
-            rows.append(f"| NumPy RK4 loop | dt = 0.01 (same algorithm) | {g(c['wall_s'])} | - | "
+            rows.append(f"| NumPy RK4 loop | dt = 0.01 (same algorithm) | "
+                        f"{g(c['wall_s'])} | - | "
                         f"{g(c['max_abs_error'], '.2e')} | {g(c['wall_s'] / w0, '.3g')}x | "
                         f"{c['load'][0]} |")
         elif n.startswith("scipy"):
             w = c.get("wall_s_extrapolated", c["wall_s"])
-            ex = f" (ran to t = {c['horizon']:g}: {g(c['wall_s'])} s, x {rec['T'] / c['horizon']:g})" \
-                if c.get("extrapolated") else ""
+            ex = (f" (ran to t = {c['horizon']:g}: {g(c['wall_s'])} s, "
+                  f"x {rec['T'] / c['horizon']:g})" if c.get("extrapolated") else "")
             err = g(c["max_abs_error"], ".2e") + (f" on [0, {c['horizon']:g}]"
                                                   if c.get("extrapolated") else "")
             rows.append(f"| SciPy method of steps | DOP853 rtol {c['rtol']:.0e}{ex} | "
@@ -95,7 +96,8 @@ def accuracy(name):
                 f"{rec['edges']} edges, T = {rec['T']:g}, error over {rec['output_times']} "
                 f"output times.")
     # one line per jaxsync step (records before by_dt: dt = 0.01 only, from the summary)
-    by_dt = s.get("by_dt") or {"0.01": {"wall_s": w0, "max_abs_error": jx["max_abs_error"], **s}}
+    by_dt = s.get("by_dt") or {
+        "0.01": {"wall_s": w0, "max_abs_error": jx["max_abs_error"], **s}}
     rows += [_matched_line(dt, b) for dt, b in by_dt.items()]
     if "jax_step_alone_dt0.01" in s:
         rows.append("Without the compiled kernel: " + _matched_line(
@@ -128,9 +130,11 @@ def scaling():
     out += ["| N | jaxsync f64 agent-steps/s | kernel on 2 threads | JAX step alone f64 | "
             "jaxsync f32 | NumPy RK4 | "
             "f64 / NumPy | compile f64 [s] | compile f32 [s] | peak RSS f64 [MB] | "
-            "NumPy peak RSS [MB] | load |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "NumPy peak RSS [MB] | load |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for N in Ns:
-        a, b, c = find("jax", "float64", N), find("jax", "float32", N), find("numpy", "float64", N)
+        a, b = find("jax", "float64", N), find("jax", "float32", N)
+        c = find("numpy", "float64", N)
         j = find("jax", "float64", N, "jax")
         t2 = find("jax", "float64", N, threads=2)
         ratio = a["agent_steps_per_s"] / c["agent_steps_per_s"] if a and c else None
@@ -139,7 +143,8 @@ def scaling():
                    f"{g(j and j['agent_steps_per_s'])} | "
                    f"{g(b and b['agent_steps_per_s'])} | {g(c and c['agent_steps_per_s'])} | "
                    f"{g(ratio, '.3g')} | {g(a and a['compile_s_est'], '.2g')} | "
-                   f"{g(b and b['compile_s_est'], '.2g')} | {g(a and a['max_rss_mb'], '.0f')} | "
+                   f"{g(b and b['compile_s_est'], '.2g')} | "
+                   f"{g(a and a['max_rss_mb'], '.0f')} | "
                    f"{g(c and c['max_rss_mb'], '.0f')} | {(a or c)['load'][0]} |")
     batch = [p for p in pts if p["sweep"] == "batch"]
     if batch:
@@ -154,8 +159,10 @@ def scaling():
         for B in Bs:
             a, b, c = fb("float64", 1, B), fb("float32", 1, B), fb("float64", 2, B)
             out.append(f"| {B} | {g(a and a['agent_steps_per_s'])} | "
-                       f"{g(b and b['agent_steps_per_s'])} | {g(c and c['agent_steps_per_s'])} | "
-                       f"{g(a and a['samples_T20_per_s'])} | {g(c and c['samples_T20_per_s'])} | "
+                       f"{g(b and b['agent_steps_per_s'])} | "
+                       f"{g(c and c['agent_steps_per_s'])} | "
+                       f"{g(a and a['samples_T20_per_s'])} | "
+                       f"{g(c and c['samples_T20_per_s'])} | "
                        f"{g(a and a['compile_s_est'], '.2g')} | "
                        f"{g(a and a['max_rss_mb'], '.0f')} | {(a or b or c)['load'][0]} |")
     return "\n".join(out)
@@ -213,8 +220,10 @@ def _roofline(name):
     if not rl:
         return ""
     rec = rl[-1]                                 # the newest run
-    out = ["| N | dtype | step | networks x devices | agent-steps/s | model FLOP / agent-step | GFLOP/s | dense matmul "
-           "GFLOP/s (best of NumPy, jax) | fraction | fraction, paired by repeat | jax thin (20000,8)@(8,8) | "
+    out = ["| N | dtype | step | networks x devices | agent-steps/s | "
+           "model FLOP / agent-step | GFLOP/s | dense matmul "
+           "GFLOP/s (best of NumPy, jax) | fraction | fraction, paired by repeat | "
+           "jax thin (20000,8)@(8,8) | "
            "fraction | XLA bytes / agent-step | achieved GB/s (XLA bytes) | load |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in rec["points"]:
@@ -235,8 +244,8 @@ def _roofline(name):
                       f"{p['achieved_bytes_per_s_xla'] / 1e9:.1f} | " if step == "JAX" else
                       "- (the JAX step's) | - | ")
                    + f"{p['load'][-1][0]} |")
-    out += ["", f"| ceiling (same run, {rec.get('devices', 1)} XLA CPU device(s)) | dtype | rate |",
-            "|---|---|---|"]
+    out += ["", f"| ceiling (same run, {rec.get('devices', 1)} XLA CPU device(s)) | "
+            "dtype | rate |", "|---|---|---|"]
     for r in rec["matmul"]:
         out.append(f"| {r['what']} | {r['dtype']} | {r['gflops']:.2f} GFLOP/s |")
     for r in rec["bandwidth"]:
@@ -282,8 +291,10 @@ def throughput():
         if len(rl) > 1:
             m, r = rec["median"], rl[-1]
             j = m.get("jax_step_alone_agent_steps_per_s")
-            out.append(f"| {r['N']:,} | {r.get('batch', 1)} x {r.get('devices', 1)}{_where(r)}, "
-                       f"median of {len(rl)} runs | {g(m['jax_agent_steps_per_s'])} | {g(j)} | "
+            out.append(f"| {r['N']:,} | {r.get('batch', 1)} x "
+                       f"{r.get('devices', 1)}{_where(r)}, "
+                       f"median of {len(rl)} runs | {g(m['jax_agent_steps_per_s'])} | "
+                       f"{g(j)} | "
                        f"{g(j and m['jax_agent_steps_per_s'] / j, '.2g')}x | "
                        f"{g(m['numpy_agent_steps_per_s'])} | "
                        f"{g(m['ratio_jax_over_numpy'], '.2g')}x | "
@@ -306,15 +317,18 @@ def montecarlo():
                    f"{g(b['agent_steps_per_s'])} | {b['load'][0]} |")
         out.append(f"| one at a time (one device: a single sample is not sharded; "
                    f"{o['extrapolated_from']}) | {b['samples']} | "
-                   f"{g(o['extrapolated_total_s'])} (extrapolated) | {g(o['samples_per_s'])} | "
+                   f"{g(o['extrapolated_total_s'])} (extrapolated) | "
+                   f"{g(o['samples_per_s'])} | "
                    f"{g(rec['N'] * rec['T'] / rec['dt'] * o['samples_per_s'])} | "
                    f"{o['load'][-1][0]} |")
         out.append(f"| **batch speed-up ({lab})** | | | "
                    f"**{g(rec['speedup_batch_over_one_at_a_time'], '.3g')}x** | | |")
         if "study" in rec:
             st = rec["study"]
-            out.append(f"| run_study {st['file']} (whole, compile included) | {st['samples']} | "
-                       f"{g(st['wall_s'])} | {g(st['samples_per_s'])} | - | {st['load'][0]} |")
+            out.append(f"| run_study {st['file']} (whole, compile included) | "
+                       f"{st['samples']} | "
+                       f"{g(st['wall_s'])} | {g(st['samples_per_s'])} | - | "
+                       f"{st['load'][0]} |")
     return "\n".join(out)
 
 

@@ -13,8 +13,9 @@ timed at run_batch's default of 1001 points with y recorded ("dense_outputs").
 ``--batch B`` simulates B networks of N agents (seeds 0 .. B-1) in one batch, ``--devices
 D`` shards it over D XLA CPU devices (an XLA CPU device runs its kernels on one thread, so
 one network uses one core), ``--threads T`` gives the compiled kernel T threads per call
-(over the samples; bench/run_all.sh sets JAXSYNC_THREADS=1, so a device is one core). The NumPy loop always runs one network in this process (one
-core; NumPy's BLAS threads are irrelevant for these tiny products).
+(over the samples; bench/run_all.sh sets JAXSYNC_THREADS=1, so a device is one core). The
+NumPy loop always runs one network in this process (one core; NumPy's BLAS threads are
+irrelevant for these tiny products).
 
 Writes bench/results/throughput_N<N>[_B<B>_dev<D>].json (``--append``: one more run of the
 record there, bench/records.py).
@@ -240,8 +241,9 @@ def main() -> None:
     np_rate = args.N * args.numpy_steps / statistics.median(np_times)
     rec = {"benchmark": "throughput", "N": args.N, "batch": args.batch,
            "devices": len(jax.devices()), "dt": h, "dtype": args.dtype,
-           "edges": int(len(m.edges)), "jax_steps": args.steps, "numpy_steps": args.numpy_steps,
-           "kernel": modes[0], "kernel_threads": args.threads or os.environ.get("JAXSYNC_THREADS"),
+           "edges": int(len(m.edges)), "jax_steps": args.steps,
+           "numpy_steps": args.numpy_steps, "kernel": modes[0],
+           "kernel_threads": args.threads or os.environ.get("JAXSYNC_THREADS"),
            "jax_wall_s": jax_times, "numpy_wall_s": np_times,
            "jax_compile_plus_first_run_s": compile_and_first[modes[0]],
            "by_kernel_mode": {m_: {"wall_s": times[m_], "agent_steps_per_s": rates[m_],
@@ -249,7 +251,8 @@ def main() -> None:
                               for m_ in modes},
            "dense_outputs": ({"points": 1001, "record_y": True, "kernel": "c",
                               "wall_s": dense_times, "agent_steps_per_s":
-                              args.batch * args.N * args.steps / statistics.median(dense_times)}
+                              args.batch * args.N * args.steps
+                              / statistics.median(dense_times)}
                              if dense else None),
            "jax_agent_steps_per_s": jax_rate, "numpy_agent_steps_per_s": np_rate,
            "ratio_jax_over_numpy": jax_rate / np_rate,
