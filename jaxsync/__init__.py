@@ -49,9 +49,12 @@ def __getattr__(name):
     if name in ("simulate", "SimulationResult"):
         from .sim import api
         return getattr(api, name)
-    if name in ("run_study", "export_csv"):
-        from .study import runner as study
-        return getattr(study, name)
+    if name == "run_study":
+        from .study.runner import run_study
+        return run_study
+    if name == "export_csv":
+        from .io.export import export_csv
+        return export_csv
     if name == "save_simulation":
         from .io.results import save_simulation
         return save_simulation

@@ -215,12 +215,9 @@ def _run_study_command(args: argparse.Namespace, scenario, shard, plotter) -> in
 
 
 def _export(kind: str | None, out: str) -> None:
-    if kind == "csv":
-        from .study.runner import export_csv
-        print(f"wrote {export_csv(out)}")
-    elif kind == "parquet":
-        from .io.export import export_parquet
-        print(f"wrote {export_parquet(out)}")
+    if kind is not None:
+        from .io.export import export
+        print(f"wrote {export(kind, out)}")
 
 
 def _cmd_merge(args: argparse.Namespace) -> int:
@@ -241,6 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Scale-free output synchronization with unknown non-uniform input delays.")
     parser.add_argument("--version", action="version", version=f"jaxsync {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    from .io.export import EXPORTS
+    export = dict(choices=sorted(EXPORTS), help="also write " + " or ".join(
+        EXPORTS[k].file for k in sorted(EXPORTS)))
     no_cache = dict(action="store_true",
                     help="neither read nor write jaxsync's caches of designs and compiled "
                          "JAX programs ($JAXSYNC_CACHE, default ~/.cache/jaxsync)")
@@ -263,8 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")
     p.add_argument("file", help="study TOML file with a [study] table")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for results (resumable)")
-    p.add_argument("--export", choices=["csv", "parquet"],
-                   help="also write samples.csv or samples.parquet")
+    p.add_argument("--export", **export)
     p.add_argument("--batch-size", type=int, default=None, help="samples per compiled batch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--shard", metavar="i/n", default=None,
@@ -278,8 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("merge", help="join the shards of one study (jaxsync study --shard)")
     p.add_argument("out", metavar="OUT", help="folder for the merged results")
     p.add_argument("dirs", metavar="DIR", nargs="+", help="the shards' --out folders")
-    p.add_argument("--export", choices=["csv", "parquet"],
-                   help="also write samples.csv or samples.parquet")
+    p.add_argument("--export", **export)
     p.set_defaults(func=_cmd_merge)
     p = sub.add_parser("tune", help="tune eps and rho by gradient descent, staying certified")
     p.add_argument("file", help="TOML file with a [study] table (the sample distribution)")

@@ -14,16 +14,23 @@ class ScenarioError(JaxsyncError):
 
 
 class StructureError(JaxsyncError):
-    """An agent or target model fails a necessary structural condition (MATH.md 3-4)."""
+    """An agent or target model fails a necessary structural condition (docs/math.md
+    sections 3 and 4)."""
 
 
 class DesignError(JaxsyncError):
-    """The protocol cannot be designed or certified as requested (MATH.md 5-6)."""
+    """The protocol cannot be designed or certified as requested (docs/math.md sections 5
+    and 6)."""
 
 
 class KernelBuildError(JaxsyncError):
-    """The compiled CPU kernel (sim/kernel.py) cannot be built or loaded: no C++ compiler,
-    a compiler error, or a library that does not load."""
+    """The compiled CPU kernel (:mod:`jaxsync.sim.kernel`) cannot be built or loaded: no C++
+    compiler, a compiler error, or a library that does not load."""
+
+
+class MissingDependencyError(JaxsyncError):
+    """An optional package that the request needs is not installed (the message names the
+    extra that installs it: ``jaxsync[formats]``, ``jaxsync[dask]``)."""
 
 
 class NumericalWarning(UserWarning):

@@ -1,46 +1,86 @@
-"""A study's results in the formats other tools read: the ``samples`` table as a pandas
-DataFrame or a Parquet file, the stored sync-error traces as an xarray Dataset.
+"""A study's results in the formats other tools read, and the registry of the export
+formats (:data:`EXPORTS`) that the command line's ``--export`` offers.
 
-SQLite (``results.sqlite``) stays the store; these are read from it. pandas, pyarrow and
-xarray are optional (``pip install 'jaxsync[formats]'``): without them the functions say
-how to install them.
+SQLite (``results.sqlite``, :mod:`jaxsync.io.schema`) stays the store; every export is
+read from it, one row per sample in the order of :data:`~jaxsync.io.schema.KEY_COLUMNS`,
+and written under a temporary name, then renamed into place. CSV needs nothing more;
+pandas, pyarrow and xarray are optional (``pip install 'jaxsync[formats]'``): without
+them a :class:`~jaxsync.errors.MissingDependencyError` says how to install them.
+
+A new format is one writer here and one entry of :data:`EXPORTS`.
 """
 
 from __future__ import annotations
 
+import csv
 import importlib
+import json
 import sqlite3
 from pathlib import Path
+from typing import Callable, NamedTuple
 
 import numpy as np
 
-from ..errors import JaxsyncError
-from ..study.store import KEY_COLUMNS
+from ..errors import MissingDependencyError, ScenarioError
+from .outfiles import write_atomic
+from .schema import KEY_COLUMNS
 
-__all__ = ["export_parquet", "samples_frame", "traces_dataset"]
+__all__ = ["EXPORTS", "ExportFormat", "export", "export_csv", "export_parquet",
+           "samples_frame", "traces_dataset"]
 
 
 def _need(module: str, package: str):
+    """``module`` imported, else a one-line error naming the extra that installs it."""
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise JaxsyncError(f"{package} is not installed; install it with "
-                           f"pip install 'jaxsync[formats]' (or pip install {package})") from None
+        raise MissingDependencyError(
+            f"{package} is not installed; install it with pip install 'jaxsync[formats]' "
+            f"(or pip install {package})") from None
 
 
 def _store(out: str | Path) -> Path:
     db = Path(out) / "results.sqlite"
     if not db.is_file():
-        raise JaxsyncError(f"{db} does not exist; run the study first")
+        raise ScenarioError(f"{db} does not exist; run the study first")
     return db
+
+
+def _samples_cursor(con: sqlite3.Connection, db: Path) -> sqlite3.Cursor:
+    """The ``samples`` table in key order, or a one-line error for a damaged file."""
+    try:
+        return con.execute(f"SELECT * FROM samples ORDER BY {KEY_COLUMNS}")
+    except sqlite3.DatabaseError as exc:
+        raise ScenarioError(f"{db} is not an intact jaxsync results database ({exc}); "
+                            f"rerun the study into another --out folder") from None
+
+
+def export_csv(out: str | Path) -> Path:
+    """``results.sqlite`` table ``samples`` as ``samples.csv`` in ``out`` (a header line of
+    the column names, then one line per sample)."""
+    db = _store(out)
+    con = sqlite3.connect(db)
+    try:
+        cur = _samples_cursor(con, db)
+
+        def write(tmp: Path) -> None:
+            with tmp.open("w", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow([c[0] for c in cur.description])
+                w.writerows(cur)
+
+        return write_atomic(Path(out) / "samples.csv", write)
+    finally:
+        con.close()
 
 
 def samples_frame(out: str | Path):
     """The ``samples`` table of the study in ``out`` as a pandas DataFrame, one row per
-    sample in the order of :data:`~jaxsync.study.store.KEY_COLUMNS`; columns as in
-    ARCHITECTURE.md section 2, ``converged`` and ``diverged`` as booleans."""
+    sample in the order of :data:`~jaxsync.io.schema.KEY_COLUMNS`; columns as in
+    docs/formats.md, ``converged`` and ``diverged`` as booleans."""
     pd = _need("pandas", "pandas")
-    con = sqlite3.connect(f"file:{_store(out)}?mode=ro", uri=True)
+    db = _store(out)
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
     try:
         df = pd.read_sql_query(f"SELECT * FROM samples ORDER BY {KEY_COLUMNS}", con)
     finally:
@@ -56,7 +96,6 @@ def traces_dataset(out: str | Path):
     delay_scale, variation, switch_period and index as coordinates along ``sample`` (the
     samples table's order)."""
     xr = _need("xarray", "xarray")
-    import json
     con = sqlite3.connect(f"file:{_store(out)}?mode=ro", uri=True)
     try:
         row = con.execute("SELECT value FROM meta WHERE key = 't_grid'").fetchone()
@@ -65,7 +104,7 @@ def traces_dataset(out: str | Path):
     finally:
         con.close()
     if row is None or not rows:
-        raise JaxsyncError(f"{out}: the study stored no traces")
+        raise ScenarioError(f"{out}: the study stored no traces")
     t = np.array(json.loads(row[0]))
     e = np.stack([np.frombuffer(r[4], np.float32) for r in rows])
     return xr.Dataset(
@@ -80,12 +119,35 @@ def traces_dataset(out: str | Path):
 
 
 def export_parquet(out: str | Path) -> Path:
-    """``samples.parquet`` in ``out`` from the ``samples`` table (written to a temporary
-    name and renamed into place)."""
+    """``samples.parquet`` in ``out`` from the ``samples`` table (the DataFrame of
+    :func:`samples_frame`, without its index)."""
     _need("pyarrow", "pyarrow")
     df = samples_frame(out)
-    path = Path(out) / "samples.parquet"
-    tmp = path.with_name(path.name + ".partial")
-    df.to_parquet(tmp, index=False)
-    tmp.replace(path)
-    return path
+    return write_atomic(Path(out) / "samples.parquet",
+                        lambda tmp: df.to_parquet(tmp, index=False))
+
+
+class ExportFormat(NamedTuple):
+    """One export format: ``write(out)`` writes ``file`` into the study folder ``out`` and
+    returns its path; ``extra`` names the optional dependencies it needs (None: none)."""
+
+    write: Callable[[str | Path], Path]
+    file: str
+    extra: str | None = None
+
+
+#: the export formats by name (the command line's ``--export`` choices)
+EXPORTS: dict[str, ExportFormat] = {
+    "csv": ExportFormat(export_csv, "samples.csv"),
+    "parquet": ExportFormat(export_parquet, "samples.parquet", extra="formats"),
+}
+
+
+def export(kind: str, out: str | Path) -> Path:
+    """Write the study in ``out`` in the format ``kind`` (a key of :data:`EXPORTS`)."""
+    try:
+        fmt = EXPORTS[kind]
+    except KeyError:
+        raise ScenarioError(f"export format {kind!r} is not known; use one of "
+                            f"{', '.join(sorted(EXPORTS))}") from None
+    return fmt.write(out)

@@ -11,11 +11,14 @@ The names below are imported on first use, so importing :mod:`jaxsync.study.samp
 does not import the simulator.
 """
 
-_RUNNER = ("run_study", "export_csv", "write_summary", "study_fingerprint")
+_RUNNER = ("run_study", "write_summary", "summarise", "study_fingerprint")
 
 
 def __getattr__(name):
     if name in _RUNNER:
         from . import runner
         return getattr(runner, name)
+    if name == "export_csv":        # its home is jaxsync.io.export
+        from ..io.export import export_csv
+        return export_csv
     raise AttributeError(f"module 'jaxsync.study' has no attribute {name!r}")

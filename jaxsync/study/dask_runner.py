@@ -33,7 +33,7 @@ import pickle
 import re
 import uuid
 
-from ..errors import JaxsyncError
+from ..errors import JaxsyncError, MissingDependencyError
 
 __all__ = ["CONNECT_TIMEOUT", "check_address", "connect", "local_cluster", "run_groups"]
 
@@ -52,8 +52,9 @@ def require_distributed():
     try:
         import distributed
     except ImportError:
-        raise JaxsyncError(f"--dask needs the optional package distributed, which is not "
-                           f"installed; install it with {_INSTALL}") from None
+        raise MissingDependencyError(f"--dask needs the optional package distributed, "
+                                     f"which is not installed; install it with "
+                                     f"{_INSTALL}") from None
     return distributed
 
 

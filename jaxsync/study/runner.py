@@ -10,7 +10,6 @@ computed twice (the primary key forbids duplicates).
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import math
@@ -30,7 +29,8 @@ from ..models import (CONSTANT, Scenario, StudySpec, check_scenario, check_simul
                      check_study)
 from .batches import (DrawnSample, batch_plan, draw_group, edge_count, group_layout,
                       simulate_chunk)
-from ..io.outfiles import STUDY_FILES, check_out_dir, new_folder, write_atomic
+from ..io.export import export_csv  # noqa: F401  (its home; importable here too)
+from ..io.outfiles import STUDY_FILES, check_out_dir, new_folder
 from ..io.results import write_study_summary
 from .sampling import SampleKey, all_keys, shard_keys
 from .store import (KEY_COLUMNS, done_keys, key_tuple, load_traces, lock_store, open_store,
@@ -284,28 +284,3 @@ def summarise(con: sqlite3.Connection, scenario: Scenario, d: Design) -> dict:
         summary["time_varying_margin"] = tv.get("time_varying_margin")
         summary["time_varying_rate_bound"] = tv.get("time_varying_rate_bound")
     return summary
-
-
-def export_csv(out: str | Path) -> Path:
-    """``results.sqlite`` table ``samples`` as ``samples.csv``."""
-    out = Path(out)
-    db = out / "results.sqlite"
-    if not db.exists():
-        raise ScenarioError(f"{db} does not exist; run the study first")
-    con = sqlite3.connect(db)
-    try:
-        cur = con.execute(f"SELECT * FROM samples ORDER BY {KEY_COLUMNS}")
-    except sqlite3.DatabaseError as exc:
-        con.close()
-        raise ScenarioError(f"{db} is not an intact jaxsync results database ({exc}); "
-                            f"rerun the study into another --out folder") from None
-    def write(tmp: Path) -> None:
-        with tmp.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow([c[0] for c in cur.description])
-            w.writerows(cur)
-
-    try:
-        return write_atomic(out / "samples.csv", write)
-    finally:
-        con.close()

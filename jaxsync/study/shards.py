@@ -19,7 +19,7 @@ from pathlib import Path
 
 from ..errors import JaxsyncError
 from ..models import scenario_from_dict
-from .store import META_VERSION, SAMPLE_COLUMNS, SCHEMA, TRACE_COLUMNS
+from ..io.schema import META_VERSION, SAMPLE_COLUMNS, SCHEMA, TRACE_COLUMNS
 
 __all__ = ["merge_studies"]
 

@@ -1,10 +1,8 @@
-"""The study store: the SQLite layout of ``results.sqlite`` (ARCHITECTURE.md section 2)
-and the functions that open, lock, fill and read it.
+"""The study store: the functions that open, lock, fill and read ``results.sqlite``, whose
+tables :mod:`jaxsync.io.schema` lays out (docs/formats.md).
 
-Tables: ``samples`` (one row per sample), ``traces`` (each sample's sync error on the
-output grid, float32), ``meta`` (fingerprint, t grid, the parsed study file and the
-version, for resumes and merges). A sample's coordinates are KEY_COLUMNS; one transaction
-per batch (:func:`store_chunk`) keeps a crash from leaving half a batch.
+A sample's coordinates are KEY_COLUMNS; one transaction per batch (:func:`store_chunk`)
+keeps a crash from leaving half a batch.
 """
 
 from __future__ import annotations
@@ -17,45 +15,19 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScenarioError
+from ..io.schema import (AXIS_COLUMNS, KEY_COLUMNS, META_VERSION, SAMPLE_COLUMNS, SCHEMA,
+                         TRACE_COLUMNS)
 from .sampling import SampleKey
 
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS samples (
-    family TEXT NOT NULL, N INTEGER NOT NULL, sample INTEGER NOT NULL, seed INTEGER NOT NULL,
-    delay_scale REAL NOT NULL, max_delay REAL NOT NULL,
-    sync_error_initial REAL, sync_error_final REAL, t_sync REAL,
-    converged INTEGER NOT NULL, diverged INTEGER NOT NULL,
-    variation TEXT NOT NULL DEFAULT 'constant', switch_period REAL NOT NULL DEFAULT 0,
-    PRIMARY KEY (family, N, delay_scale, variation, switch_period, sample));
-CREATE TABLE IF NOT EXISTS traces (
-    family TEXT NOT NULL, N INTEGER NOT NULL, sample INTEGER NOT NULL,
-    delay_scale REAL NOT NULL, trace BLOB NOT NULL,
-    variation TEXT NOT NULL DEFAULT 'constant', switch_period REAL NOT NULL DEFAULT 0,
-    PRIMARY KEY (family, N, delay_scale, variation, switch_period, sample));
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-"""
-
-#: the columns a store of a study without the variation and switch axes lacks, added
-#: with their defaults when it is opened (its rows are all constant, fixed-graph ones)
-_AXIS_COLUMNS = (("variation", "TEXT NOT NULL DEFAULT 'constant'"),
-                 ("switch_period", "REAL NOT NULL DEFAULT 0"))
-
-#: the order of a sample's coordinates in the stores and the summary
-KEY_COLUMNS = "family, N, delay_scale, variation, switch_period, sample"
-
-#: the meta key of the jaxsync version that wrote a store (a merge compares it)
-META_VERSION = "version"
+__all__ = ["AXIS_COLUMNS", "KEY_COLUMNS", "META_VERSION", "SAMPLE_COLUMNS", "SCHEMA",
+           "TRACE_COLUMNS", "done_keys", "key_tuple", "load_traces", "lock_store",
+           "open_store", "store_chunk", "study_meta"]
 
 
 def study_meta(scenario, version: str) -> dict:
     """The meta entries a study store records for a later merge: the parsed study file
     (JSON) and the jaxsync version (the fingerprint is written by the store itself)."""
     return {"scenario": json.dumps(scenario.data, sort_keys=True), META_VERSION: version}
-
-#: the columns of a row of the samples and traces tables, in the order of the rows below
-SAMPLE_COLUMNS = ("family, N, sample, seed, delay_scale, max_delay, sync_error_initial, "
-                  "sync_error_final, t_sync, converged, diverged, variation, switch_period")
-TRACE_COLUMNS = "family, N, sample, delay_scale, trace, variation, switch_period"
 
 
 def lock_store(path: Path):
@@ -77,7 +49,7 @@ def _add_axis_columns(con: sqlite3.Connection) -> None:
     for table in ("samples", "traces"):
         have = {r[1] for r in con.execute(f"PRAGMA table_info({table})")}
         with con:
-            for name, decl in _AXIS_COLUMNS:
+            for name, decl in AXIS_COLUMNS:
                 if name not in have:
                     con.execute(f"ALTER TABLE {table} ADD COLUMN {name} {decl}")
 
