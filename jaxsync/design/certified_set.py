@@ -1,4 +1,4 @@
-"""The certified set of the protocol parameters (rho, eps), MATH.md section 6.
+"""The certified set of the protocol parameters (rho, eps), docs/math.md section 6.
 
 (rho, eps) is certified for tau_bar when the single-delay loop x' = A x - B K(rho, eps)
 x(t - tau) has an exact delay margin above tau_bar (continuous time, Chen-Gu-Nett,
@@ -22,6 +22,7 @@ import warnings
 import numpy as np
 
 from ..errors import DesignError
+from ..models.time import check_time
 from .blas import single_blas_thread
 from .certificate import (certifies_discrete, delay_margin_continuous, delay_margin_discrete,
                           margin_clears, omega_max)
@@ -31,7 +32,7 @@ __all__ = ["certified", "eps_max", "gain", "margin", "paper_rule", "project"]
 
 
 def gain(A, B, rho, eps, time):
-    """The protocol gain K(rho, eps) (MATH.md section 5) with the low-gain Riccati
+    """The protocol gain K(rho, eps) (docs/math.md section 5) with the low-gain Riccati
     solution's ill-conditioning warnings silenced (tiny eps is still a valid gain)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")      # tiny eps: ill-conditioned but still a gain
@@ -41,15 +42,16 @@ def gain(A, B, rho, eps, time):
 
 @single_blas_thread
 def margin(A, B, rho: float, eps: float, time: str, tau_limit: int | None = None):
-    """Exact delay margin of the single-delay loop for (rho, eps) (MATH.md section 6):
+    """Exact delay margin of the single-delay loop of (rho, eps) (docs/math.md section 6):
     continuous: ``delay_margin_continuous(A, B K)``; discrete: ``delay_margin_discrete(A,
     B K, tau_limit)`` (a lower bound when it equals tau_limit).  A failed Riccati solve
     gives 0 (continuous) / -1 (discrete)."""
+    time = check_time(time)
     try:
         K = gain(A, B, rho, eps, time)
     except DesignError:
-        return 0.0 if time == "continuous" else -1
-    if time == "continuous":
+        return 0.0 if time.continuous else -1
+    if time.continuous:
         return float(delay_margin_continuous(A, B @ K))
     return int(delay_margin_discrete(A, B @ K, int(tau_limit)))
 
@@ -59,7 +61,8 @@ def certified(A, B, rho: float, eps: float, time: str, tau_bar) -> bool:
     :func:`~jaxsync.design.certificate.margin_clears`) resp. all integer delays 0..tau_bar
     stable with the worst spectral radius below 1 by the certificate's resolution
     (discrete, :func:`~jaxsync.design.certificate.certifies_discrete`)."""
-    if time == "continuous":
+    time = check_time(time)
+    if time.continuous:
         return margin_clears(margin(A, B, rho, eps, time), tau_bar)
     try:
         K = gain(A, B, rho, eps, time)
@@ -131,7 +134,8 @@ def project(A, B, time: str, tau_bar, theta, prev, rho_box: tuple, eps_box: tupl
     return np.array(prev, float), True
 
 
-def paper_rule(A, B, time: str, tau_bar, factor: float, eps_box: tuple, eps_rtol: float = 1e-6):
+def paper_rule(A, B, time: str, tau_bar, factor: float, eps_box: tuple,
+               eps_rtol: float = 1e-6):
     """The paper's choice: rho = factor / (2 cos(tau_bar omega_max)) (``omega-max``; just
     above the paper's bound for factor > 1) with the largest certified eps for that rho."""
     om = omega_max(A, time)

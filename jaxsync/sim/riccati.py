@@ -1,11 +1,11 @@
 """Differentiable low-gain Riccati solutions P_eps and protocol gains for tuning.
 
-The one place where ``sim/`` calls SciPy (ARCHITECTURE.md section 3): the Riccati solve
+The one place where ``sim/`` calls SciPy (docs/math.md section 2): the Riccati solve
 is a ``jax.pure_callback`` into ``scipy.linalg.solve_continuous_are`` /
 ``solve_discrete_are`` with a hand-written derivative (``jax.custom_jvp``), so P_eps works
 under ``jit``, ``vmap`` and forward- and reverse-mode differentiation.
 
-Equations (MATH.md section 5; A, B constants, eps > 0 the only variable):
+Equations (docs/math.md section 5; A, B constants, eps > 0 the only variable):
 
 continuous (``arespecial-con``)::
 
@@ -47,7 +47,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..cache import apply_jax_options
-from ..models import check_time
+from ..models.time import Time, check_time
 
 jax.config.update("jax_enable_x64", True)
 apply_jax_options()     # the compilation cache, if asked for before JAX was imported
@@ -65,7 +65,7 @@ def _constant(M, name: str) -> np.ndarray:
     return M
 
 
-def _scipy_solve(A: np.ndarray, B: np.ndarray, time: str, eps: np.ndarray) -> np.ndarray:
+def _scipy_solve(A: np.ndarray, B: np.ndarray, time: Time, eps: np.ndarray) -> np.ndarray:
     """Host side: P for every entry of eps (any shape), symmetrised; NaN where SciPy
     fails or eps <= 0 (a NaN is safer inside a trace than an exception)."""
     eps = np.asarray(eps, dtype=float)
@@ -76,7 +76,7 @@ def _scipy_solve(A: np.ndarray, B: np.ndarray, time: str, eps: np.ndarray) -> np
         if not (e > 0.0 and np.isfinite(e)):
             continue
         try:
-            if time == "continuous":
+            if time.continuous:
                 P = sla.solve_continuous_are(A, B, e * np.eye(n), np.eye(m))
             else:
                 P = sla.solve_discrete_are(A, B, e * np.eye(n), np.eye(m))
@@ -89,9 +89,10 @@ def _scipy_solve(A: np.ndarray, B: np.ndarray, time: str, eps: np.ndarray) -> np
 def riccati_tangent(A, B, P, time: str):
     """X = dP/deps at P: the solution of A_c^T X + X A_c + I = 0 (continuous) or
     A_c^T X A_c - X + I = 0 (discrete), A_c the closed loop (module docstring), in JAX."""
+    time = check_time(time)
     n = A.shape[0]
     eye = jnp.eye(n, dtype=P.dtype)
-    if time == "continuous":
+    if time.continuous:
         Ac = A - B @ (B.T @ P)
         M = jnp.kron(Ac.T, eye) + jnp.kron(eye, Ac.T)
     else:
@@ -103,7 +104,7 @@ def riccati_tangent(A, B, P, time: str):
 
 
 @functools.lru_cache(maxsize=64)
-def _solver(A_bytes: bytes, B_bytes: bytes, n: int, m: int, time: str):
+def _solver(A_bytes: bytes, B_bytes: bytes, n: int, m: int, time: Time):
     """The custom_jvp function eps -> P_eps for one (A, B, time) (cached by value)."""
     A = np.frombuffer(A_bytes, dtype=float).reshape(n, n).copy()
     B = np.frombuffer(B_bytes, dtype=float).reshape(n, m).copy()
@@ -140,7 +141,7 @@ def P_eps(A, B, eps, time: str):
     the module docstring.  Works under jit, vmap (the callback loops over the batch on the
     host), jvp / jacfwd and grad.  A failed solve gives NaN.
     """
-    check_time(time)
+    time = check_time(time)
     A = _constant(A, "A")
     B = _constant(B, "B")
     n, m = A.shape[0], B.shape[1]
@@ -157,10 +158,11 @@ def gain_K(A, B, rho, eps, time: str):
     discrete   (``pscp3``):    K = rho (I + B^T P_eps B)^{-1} B^T P_eps A.
     Same value as :func:`jaxsync.design.protocol.feedback_gain` (NumPy).
     """
+    time = check_time(time)
     P = P_eps(A, B, eps, time)
     Bj = _constant(B, "B")
     rho = jnp.asarray(rho, P.dtype)
-    if time == "continuous":
+    if time.continuous:
         return rho * (Bj.T @ P)
     Aj = _constant(A, "A")
     S = jnp.eye(Bj.shape[1], dtype=P.dtype) + Bj.T @ P @ Bj
