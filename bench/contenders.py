@@ -115,7 +115,8 @@ class JitcddeModel:
             dx = [u + v for u, v in zip(_lin(Ai, xi), _lin(Bi, w[i]))]
             innov = [z - c for z, c in zip(zeta, _lin(C, xhat))]
             dxh = [u + v + q for u, v, q in zip(_lin(A, xhat), _lin(B, zh2), _lin(F, innov))]
-            dch = [u + v + xx - z for u, v, xx, z in zip(_lin(A, chi), _lin(B, w[i]), xhat, zh1)]
+            dch = [u + v + xx - z
+                   for u, v, xx, z in zip(_lin(A, chi), _lin(B, w[i]), xhat, zh1)]
             for k, e in zip(xs[i], dx):
                 f[k] = e
             for k, e in zip(xh[i], dxh):

@@ -62,7 +62,8 @@ def main() -> None:
             checks.append({"tau": tau, "lifted_radius": exact, "radius": ours,
                            "relative_excess": (ours - exact) / exact,
                            "lifted_s": round(t_lift, 3), "ours_s": round(t_ours, 3)})
-        row = {"tau_bar": tb, "design_wall_s": round(wall, 2), "rho": d["rho"], "eps": d["eps"],
+        row = {"tau_bar": tb, "design_wall_s": round(wall, 2), "rho": d["rho"],
+               "eps": d["eps"],
                "delay_margin": d["delay_margin"],
                "margin_is_lower_bound": d["delay_margin_is_lower_bound"],
                "decay_rate": d["decay_rate"], "certified": d["certified"],

@@ -266,7 +266,8 @@ def main() -> None:
             pt["l2_memory_roof_gflops"] = bw * pt["intensity_xla_flop_per_byte"]
             pt["achieved_bytes_per_s_xla"] = rate * pt["xla_bytes_per_agent_step"]
             rec["points"].append(pt)
-            print(f"N = {N} {dtype} kernel {kmode} x {D} device(s): {rate:.3g} agent-steps/s x "
+            print(f"N = {N} {dtype} kernel {kmode} x {D} device(s): {rate:.3g} "
+                  f"agent-steps/s x "
                   f"{fl['per_agent_step_model']:.0f} FLOP/agent-step = "
                   f"{pt['gflops_model']:.2f} GFLOP/s; dense matmul (best) {dense:.1f} GFLOP/s "
                   f"({100 * pt['fraction_of_dense_matmul']:.1f}%; paired with each repeat "

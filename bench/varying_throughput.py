@@ -10,7 +10,8 @@ repeats, agent-steps per second, for
 * switching graphs (a second random graph, every 1.0), the JAX step;
 * sinusoidal delays on switching graphs, the JAX step.
 
-    taskset -c 1 python bench/varying_throughput.py      # -> bench/results/varying_throughput.json
+    taskset -c 1 python bench/varying_throughput.py
+    # -> bench/results/varying_throughput.json
 """
 
 from __future__ import annotations
