@@ -151,7 +151,7 @@ def test_the_margins_pencil_is_assembled_and_solved_as_with_numpy_and_scipy():
     stand for, on 200 random (A0, A1) of sizes 1 to 4: _kron those of np.kron, and
     _homogeneous_eigvals those of scipy.linalg.eig(L, R, right=False,
     homogeneous_eigvals=True)."""
-    from jaxsync.design.certificate import _homogeneous_eigvals, _kron
+    from jaxsync.design.certificate.continuous import _homogeneous_eigvals, _kron
     rng = np.random.default_rng(8)
     for k in range(200):
         n = int(rng.integers(1, 5))
@@ -580,7 +580,7 @@ def test_discrete_certificate_refuses_a_root_on_the_circle():
 
 def test_distinct_prints_enough_digits():
     """Two different numbers are printed differently; equal ones with 6 digits."""
-    from jaxsync.design.certificate import distinct
+    from jaxsync.design.report import distinct
     a = 0.4351823456789
     assert distinct(a, a) == ("0.435182", "0.435182")
     sa, sb = distinct(a + 1e-12, a)
@@ -618,7 +618,7 @@ def test_roots_outside_counts_the_lifted_eigenvalues():
     eigenvalues beyond it, on random 2 x 2 and 3 x 3 loops at delays 30 to 150 and radii
     around the spectral radius; it is undecided (None) only for a circle within 1e-3 of a
     root, and the stability test (which then solves the lifted matrix) always agrees."""
-    from jaxsync.design.certificate import _bivariate_det, _DiscreteLoop, _roots_outside
+    from jaxsync.design.certificate.discrete import _bivariate_det, _DiscreteLoop, _roots_outside
     rng = np.random.default_rng(3)
     checked = undecided = 0
     for n in (2, 3):
@@ -698,7 +698,7 @@ def test_certify_accepts_the_tuners_boundary_point():
 def test_roots_of_many_delays_at_once_are_those_one_by_one():
     """The collocation of several delays at once (stacked eigenvalue calls, Newton on all
     of them) gives the bits of each delay alone, random loops of full and low rank."""
-    from jaxsync.design.certificate import _DelayLoop
+    from jaxsync.design.certificate.continuous import _DelayLoop
     rng = np.random.default_rng(7)
     for trial in range(40):
         n = int(rng.integers(1, 5))

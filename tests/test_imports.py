@@ -5,6 +5,9 @@ statement, function-local ones included):
 * ``jaxsync.sim`` imports no plotting (neither ``jaxsync.io.plots`` nor matplotlib);
 * ``jaxsync.io.plots`` imports neither ``jaxsync.study`` nor ``jaxsync.tune`` (figures take
   arrays and tables);
+* ``jaxsync.io`` as a whole (result files, exports, figures) imports nothing of
+  ``jaxsync.study`` or ``jaxsync.tune``: the layers above write through it, and reading a
+  study's files needs neither (the tables of ``results.sqlite`` live in ``jaxsync.io.schema``);
 * no cycles among the modules (the package's ``__init__``, a facade of lazy re-exports,
   is not a node).
 
@@ -74,8 +77,11 @@ def violations(graph: dict[str, set[str]], top: str = "jaxsync") -> list[str]:
                 bad.append(f"{m} imports {d}: design must not import sim")
             if _within(m, f"{top}.sim") and (_within(d, f"{top}.io.plots") or d == "matplotlib"):
                 bad.append(f"{m} imports {d}: sim must not import plotting")
-            if m == f"{top}.io.plots" and any(_within(d, f"{top}.{p}") for p in ("study", "tune")):
+            above = any(_within(d, f"{top}.{p}") for p in ("study", "tune"))
+            if m == f"{top}.io.plots" and above:
                 bad.append(f"{m} imports {d}: plots must not import study or tune")
+            if _within(m, f"{top}.io") and above:
+                bad.append(f"{m} imports {d}: io must not import study or tune")
     nodes = {m: {d for d in deps if d in graph and d != top} for m, deps in graph.items()
              if m != top}
     state: dict[str, int] = {}
@@ -100,28 +106,48 @@ def test_the_package_keeps_the_import_direction():
     assert violations(import_graph(PKG)) == []
 
 
+def _modules_below(root: Path, pkg: str) -> list[Path]:
+    """The .py files of ``jaxsync/<pkg>`` other than package faces, whatever its layout
+    (a module split into a package keeps this test's choices valid)."""
+    return [p for p in sorted((root / pkg).rglob("*.py")) if p.name != "__init__.py"]
+
+
+def _import_line(root: Path, path: Path, target: str) -> str:
+    """A relative import of ``jaxsync.<target>`` written in ``path`` below ``root``."""
+    dots = "." * len(path.relative_to(root).parts)
+    mod, name = target.rsplit(".", 1) if "." in target else ("", target)
+    return f"from {dots}{mod} import {name}  # noqa: F401"
+
+
 def test_the_checker_sees_the_graph():
     g = import_graph(PKG)
     assert "jaxsync.sim.batch" in g["jaxsync.study.batches"]
-    assert "jaxsync.design.certificate" in g["jaxsync.design.protocol"]
-    assert "numpy" in g["jaxsync.design.certificate"]
+    assert "jaxsync.io.schema" in g["jaxsync.study.store"]
+    assert any(_within(d, "jaxsync.design.certificate") for d in g["jaxsync.design.protocol"])
+    assert any("numpy" in g[m] for m in g if _within(m, "jaxsync.design.certificate"))
 
 
 def test_a_reversed_import_fails(tmp_path):
     """A copy of the package with one import each way reversed: every rule reports."""
     root = tmp_path / "jaxsync"
     shutil.copytree(PKG, root, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.toml"))
-    with open(root / "design" / "certificate.py", "a") as fh:
-        fh.write("\n\ndef _late():\n    from ..sim import batch  # noqa: F401\n")
-    with open(root / "sim" / "metrics.py", "a") as fh:
-        fh.write("\nimport matplotlib  # noqa: F401\n")
-    with open(root / "io" / "plots.py", "a") as fh:
-        fh.write("\nfrom .. import tune  # noqa: F401\n")
-    with open(root / "graphs.py", "a") as fh:
-        fh.write("\nfrom .study.sampling import SampleKey  # noqa: F401\n")
+    design = _modules_below(root, "design")[0]
+    export = root / "io" / "export.py"
+    for path, line in [(design, "def _late():\n    " + _import_line(root, design, "sim.batch")),
+                       (root / "sim" / "metrics.py", "import matplotlib  # noqa: F401"),
+                       (root / "io" / "plots.py", _import_line(root, root / "io" / "plots.py",
+                                                               "tune")),
+                       (export, _import_line(root, export, "study.store")),
+                       (root / "graphs.py", _import_line(root, root / "graphs.py",
+                                                         "study.sampling"))]:
+        with open(path, "a") as fh:
+            fh.write("\n\n" + line + "\n")
     bad = violations(import_graph(root))
-    assert any("jaxsync.design.certificate imports jaxsync.sim.batch" in b for b in bad)
+    design_mod = _module_name(root, design)
+    assert any(f"{design_mod} imports jaxsync.sim.batch" in b for b in bad)
     assert any("jaxsync.sim.metrics imports matplotlib" in b for b in bad)
-    assert any("jaxsync.io.plots imports jaxsync.tune" in b for b in bad)
+    assert any("jaxsync.io.plots imports jaxsync.tune: plots" in b for b in bad)
+    assert any("jaxsync.io.plots imports jaxsync.tune: io" in b for b in bad)
+    assert any("jaxsync.io.export imports jaxsync.study.store: io" in b for b in bad)
     assert any(b.startswith("cycle:") and "jaxsync.graphs" in b and "jaxsync.study.sampling" in b
                for b in bad)

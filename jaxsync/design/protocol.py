@@ -34,14 +34,13 @@ from ..errors import DesignError, NumericalWarning
 from ..models import check_time
 from .certificate import (
     Certificate,
-    _DelayLoop,
-    _worst_case_continuous,
     certify,
     decay_rate_discrete,
     delay_margin_continuous,
     margin_clears,
     omega_max,
 )
+from .certificate.continuous import _DelayLoop, _worst_case_continuous
 from .care import solve_care
 from .dense import cond, eigvals, norm2, solve
 from .minimize import bounded_scalar, nelder_mead

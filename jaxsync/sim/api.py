@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..design.cache import cached_design
-from ..design.certificate import distinct
+from ..design.report import distinct
 from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario, check_network, check_scenario, max_delay
