@@ -11,10 +11,10 @@ import contextlib
 import json
 import os
 import sys
-import time
 import warnings
 
 from .errors import JaxsyncError
+from .progress import Progress
 from .cpus import cores    # os alone: the device count is set before JAX starts
 
 
@@ -25,7 +25,9 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from .io.outfiles import check_out_file, write_text
 
     out = check_out_file(args.json, "--json") if args.json is not None else None
-    status = _StatusLine()
+    # silent for short work; then the latest message in place on a terminal (at most every
+    # 0.2 s), or a line at most every 10 s in a log, with the seconds elapsed
+    status = Progress(quiet_for=2.0, every=0.2, every_log=10.0, elapsed=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         scenario = load_scenario(args.file)   # may warn (a switching graph without a tree)
@@ -37,33 +39,6 @@ def _cmd_design(args: argparse.Namespace) -> int:
         write_text(out, json.dumps(d.to_json(), indent=2, allow_nan=False) + "\n")
         print(f"wrote {out}")
     return 0
-
-
-class _StatusLine:
-    """Progress of long work on stderr: silent for its first 2 s; then, on a terminal, the
-    latest message rewritten in place at most every 0.2 s, elsewhere (a log file) one line
-    at most every 10 s."""
-
-    def __init__(self):
-        self.t0 = time.monotonic()
-        self.last = 0.0
-        self.shown = False
-        self.tty = sys.stderr.isatty()
-
-    def __call__(self, msg: str) -> None:
-        now = time.monotonic()
-        if now - self.t0 < 2.0 or now - self.last < (0.2 if self.tty else 10.0):
-            return
-        line = f"{msg} ({now - self.t0:.0f} s)"
-        if self.tty:
-            print(f"\r{line}\033[K", end="", file=sys.stderr, flush=True)
-        else:
-            print(line, file=sys.stderr, flush=True)
-        self.last, self.shown = now, True
-
-    def close(self) -> None:
-        if self.shown and self.tty:
-            print(file=sys.stderr)
 
 
 def _print_warnings(caught) -> None:

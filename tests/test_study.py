@@ -74,18 +74,47 @@ def test_sampling_is_deterministic_and_independent_of_order(tmp_path):
 
 class SmallRun(NamedTuple):
     """The small study run uninterrupted by run_study in this process: its scenario,
-    folder and summary."""
+    folder, summary and the status lines its progress meter was given."""
 
     scenario: jaxsync.Scenario
     out: Path
     summary: dict
+    status: list
 
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory) -> SmallRun:
     tmp = tmp_path_factory.mktemp("small")
     s = jaxsync.load_scenario(small_study(tmp))
-    return SmallRun(s, tmp / "o", run_study(s, tmp / "o", progress=False))
+    status: list = []
+    return SmallRun(s, tmp / "o", run_study(s, tmp / "o", progress=status.append), status)
+
+
+def test_the_study_counts_its_samples_on_the_progress_meter(small_run):
+    """One status line per stored batch: the samples done so far of all 72, rising by a
+    batch (at most batch_size = 4 samples) each time, ending at 72."""
+    lines = small_run.status
+    assert lines and all(line.startswith("study: ") and "/72 samples, " in line
+                         and " samples/s, ETA " in line for line in lines)
+    done = [int(line.split()[1].split("/")[0]) for line in lines]
+    steps = np.diff([0] + done)
+    assert done[-1] == 72 and all(1 <= k <= 4 for k in steps)
+    assert lines[-1].endswith("ETA 0 s")
+
+
+def test_the_meter_shows_the_last_count_in_a_log():
+    """In a log (no terminal) the study's meter is throttled, but the final count shows."""
+    import io
+    from jaxsync.progress import Progress
+    from jaxsync.study.runner import _SampleCount
+    log = io.StringIO()
+    bar = _SampleCount(10, 2, Progress(every_log=3600.0, stream=log))
+    for _ in range(8):
+        bar.update(1)
+    bar.close()
+    shown = log.getvalue().splitlines()
+    assert len(shown) == 2 and shown[0].startswith("study: 3/10 samples, ")
+    assert shown[1].startswith("study: 10/10 samples, ") and shown[1].endswith("ETA 0 s")
 
 
 def test_resume_after_kill_equals_uninterrupted(small_run, tmp_path):
@@ -130,7 +159,7 @@ def test_resume_after_kill_equals_uninterrupted(small_run, tmp_path):
 
 
 def test_summary_and_plots(small_run, tmp_path):
-    s, out, summary = small_run
+    s, out, summary, _ = small_run
     rows, _ = table(out / "results.sqlite")
     groups = {(g["family"], g["N"], g["delay_scale"]): g for g in summary["groups"]}
     assert len(groups) == 12

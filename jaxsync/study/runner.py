@@ -14,7 +14,6 @@ import hashlib
 import json
 import math
 import sqlite3
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
@@ -27,6 +26,7 @@ from ..design.scenario_design import Design, design as design_scenario
 from ..errors import ScenarioError
 from ..models import (CONSTANT, Scenario, StudySpec, check_scenario, check_simulable,
                      check_study)
+from ..progress import Progress, as_progress
 from .batches import (DrawnSample, batch_plan, draw_group, edge_count, group_layout,
                       simulate_chunk)
 from ..io.export import export_csv  # noqa: F401  (its home; importable here too)
@@ -57,29 +57,34 @@ def study_fingerprint(scenario: Scenario) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-class Progress:
-    """One status line: samples done, rate, ETA."""
+class _SampleCount:
+    """The samples done of a study, shown on a progress meter as one status line
+    (``study: done/total samples, rate, ETA``)."""
 
-    def __init__(self, total: int, done: int, enabled: bool):
+    def __init__(self, total: int, done: int, meter: Progress):
         self.total, self.start_done, self.done = total, done, done
         self.t0 = time.perf_counter()
-        self.enabled = enabled
+        self.meter = meter
 
     def update(self, k: int) -> None:
         self.done += k
-        if not self.enabled:
+        if not self.meter.enabled:
             return
         dt = time.perf_counter() - self.t0
         rate = (self.done - self.start_done) / max(dt, 1e-9)
         left = (self.total - self.done) / rate if rate > 0 else float("inf")
-        print(f"\rstudy: {self.done}/{self.total} samples, {rate:.3g} samples/s, "
-              f"ETA {left:.0f} s   ", end="", file=sys.stderr, flush=True)
+        # the last count is shown whatever the meter's timers say
+        self.meter(f"study: {self.done}/{self.total} samples, {rate:.3g} samples/s, "
+                   f"ETA {left:.0f} s", force=self.done >= self.total)
 
     def close(self) -> None:
-        if self.enabled:
-            print(file=sys.stderr)
+        self.meter.close()
 
 
+def _meter(progress) -> Progress:
+    """The study's meter: ``True`` a status line on standard error (rewritten in place on
+    a terminal, a line at most every 10 s in a log), else as :func:`as_progress` reads it."""
+    return Progress(every_log=10.0) if progress is True else as_progress(progress)
 
 
 #: edges per agent assumed by the memory estimate (the families' mean in-degree is below)
@@ -104,7 +109,7 @@ def _check_memory(scenario: Scenario, d: Design, N: int, bs: int) -> None:
 
 
 def _run_group(con, st: StudySpec, drawn: list[DrawnSample], dt: float, points: int,
-               tau_max: float, batch_size: int | None, bar: "Progress") -> None:
+               tau_max: float, batch_size: int | None, bar: _SampleCount) -> None:
     """Simulate and store one size's samples, batch by batch. Every batch has the same
     padded layout (type slots and edges rounded up from the largest of the whole group,
     the same number of samples): nothing is compiled twice."""
@@ -118,7 +123,7 @@ def _run_group(con, st: StudySpec, drawn: list[DrawnSample], dt: float, points: 
 
 
 def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = None,
-              progress: bool = True, design: Design | None = None,
+              progress: bool | Progress = True, design: Design | None = None,
               shard: tuple[int, int] | None = None, design_cache: bool = False,
               dask=None, plotter=None) -> dict:
     """Run (or resume) the study of ``scenario.study`` into ``out``; return the summary.
@@ -128,7 +133,10 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     the shards. ``dask`` (a ``distributed.Client``, a scheduler address or ``'local:K'``)
     runs the batches on a Dask cluster (:mod:`jaxsync.study.dask_runner`); this process still
     writes every row. ``plotter``: a started :class:`jaxsync.io.plotter.Plotter` draws the
-    figures (the command line's, whose matplotlib is imported while the study runs)."""
+    figures (the command line's, whose matplotlib is imported while the study runs).
+    ``progress``: True shows the samples done on standard error, False nothing; a
+    :class:`~jaxsync.progress.Progress` or a callable of one string is given the status
+    lines."""
     check_scenario(scenario, "run_study")
     check_simulable(scenario, "run_study")
     st = check_study(scenario, "run_study")
@@ -163,12 +171,12 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
 
 
 def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connection,
-               d: Design, batch_size: int | None, progress: bool,
+               d: Design, batch_size: int | None, progress: bool | Progress,
                shard: tuple[int, int] | None, dask=None, plotter=None) -> dict:
     keys = shard_keys(all_keys(st), shard)
     have = done_keys(con)
     todo = [k for k in keys if key_tuple(k) not in have]
-    bar = Progress(len(keys), len(keys) - len(todo), progress)
+    bar = _SampleCount(len(keys), len(keys) - len(todo), _meter(progress))
     dt = 1.0 if scenario.discrete else st.dt
     points = st.points or 201
     tau_max = max(st.delay_scale) * scenario.tau_bar
@@ -191,7 +199,7 @@ def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connec
 
 
 def _run_local(scenario: Scenario, st: StudySpec, d: Design, con: sqlite3.Connection,
-               groups: list[list[SampleKey]], bar: Progress, dt: float, points: int,
+               groups: list[list[SampleKey]], bar: _SampleCount, dt: float, points: int,
                tau_max: float, batch_size: int | None) -> None:
     # The networks of the next size are drawn (graphs, delays, assembly) on a second
     # thread while this size's batches run: the compiled kernel releases the GIL.
