@@ -262,3 +262,20 @@ def test_design_cache_gives_the_same_report_and_no_cache_skips_it(tmp_path, monk
         hit.stdout.splitlines()[:-1]       # the last line: "wrote ..."
     assert json.loads((tmp_path / "a.json").read_text()) == \
         json.loads((tmp_path / "b.json").read_text())
+
+
+def test_export_choices_are_the_registry(capsys):
+    """``--export`` of study and merge offers exactly the registered formats
+    (jaxsync.io.export.EXPORTS); another name is refused by argparse (exit 2)."""
+    from jaxsync.cli import build_parser
+    from jaxsync.io.export import EXPORTS
+    parser = build_parser()
+    for cmd in (["study", "f.toml", "--out", "o"], ["merge", "o", "d"]):
+        for name in EXPORTS:
+            assert parser.parse_args(cmd + ["--export", name]).export == name
+        with pytest.raises(SystemExit) as exc:
+            parser.parse_args(cmd + ["--export", "xlsx"])
+        assert exc.value.code == 2
+        assert "invalid choice: 'xlsx'" in capsys.readouterr().err
+    assert sorted(EXPORTS) == ["csv", "parquet"]
+    assert {f.file for f in EXPORTS.values()} == {"samples.csv", "samples.parquet"}

@@ -131,6 +131,38 @@ def test_bad_shard_is_refused(bad, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_every_registered_export_writes_its_file(studies, tmp_path):
+    """Each format of the registry writes its file from the store; CSV holds the samples
+    table's rows in key order."""
+    import csv
+    import shutil
+    from jaxsync.io.export import EXPORTS, export
+    out = tmp_path / "copy"
+    out.mkdir()
+    shutil.copy(studies.whole / "results.sqlite", out / "results.sqlite")
+    for name, fmt in EXPORTS.items():
+        assert export(name, out) == out / fmt.file and (out / fmt.file).stat().st_size > 0
+    s, _ = rows(out)
+    with open(out / "samples.csv", newline="") as fh:
+        got = list(csv.reader(fh))
+    assert got[0][:4] == ["family", "N", "sample", "seed"] and len(got) == len(s) + 1
+    assert [tuple(r[:4]) for r in got[1:]] == [(r[0], str(r[1]), str(r[2]), str(r[3]))
+                                                for r in s]
+    with pytest.raises(JaxsyncError, match="not known"):
+        export("xlsx", out)
+
+
+def test_a_missing_optional_package_is_one_error(studies, monkeypatch):
+    """Without pandas (or pyarrow, xarray) an export says which extra installs it."""
+    import sys
+    from jaxsync.errors import MissingDependencyError
+    for name in ("pandas", "pyarrow", "xarray"):
+        monkeypatch.setitem(sys.modules, name, None)      # import now fails
+    for fn in (samples_frame, export_parquet, traces_dataset):
+        with pytest.raises(MissingDependencyError, match=r"jaxsync\[formats\]"):
+            fn(studies.whole)
+
+
 def test_dataframe_parquet_and_xarray(studies):
     import pandas as pd
     out, sc, _ = studies
