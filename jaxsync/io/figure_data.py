@@ -8,17 +8,20 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..models.time import Time
+
 __all__ = ["OutputsFigure"]
 
 
 class OutputsFigure(NamedTuple):
     """What :func:`jaxsync.io.plots.plot_outputs` draws of one simulation: its output grid ``t`` (K,), the
     outputs ``y`` (K, N, p), the sync error (K,), t_sync (NaN: never), and the title's
-    facts (scenario name, N, time, largest delay, agent type names, outcome phrase)."""
+    facts (scenario name, N, time domain (a Time or its value), largest delay, agent type
+    names, outcome phrase)."""
 
     name: str
     N: int
-    time: str
+    time: Time
     max_delay: float
     types: tuple
     outcome: str

@@ -11,12 +11,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import LogFormatter  # noqa: E402
 
+from ..models.time import check_time  # noqa: E402
 from .figure_data import OutputsFigure  # noqa: E402
 from .outfiles import save_figure  # noqa: E402
 
 
 #: agents whose outputs are drawn in one axes
 MAX_AGENTS_DRAWN = 40
+
+
+def _time_label(time) -> str:
+    """The time axis's label: t in continuous time, the step in discrete time (``time`` a
+    :class:`~jaxsync.models.time.Time` or its value)."""
+    return "step" if check_time(time).discrete else "t"
 
 
 def _outputs_axes(ax_y, ax_e, f: OutputsFigure, title: str, label_y_axis_time: bool = True):
@@ -33,7 +40,7 @@ def _outputs_axes(ax_y, ax_e, f: OutputsFigure, title: str, label_y_axis_time: b
         title += f" ({len(shown)} of {N} agents drawn)"
     ax_y.set_title(title)
     if label_y_axis_time:     # not where the time axis is shared with ax_e below it
-        ax_y.set_xlabel("t" if f.time == "continuous" else "step")
+        ax_y.set_xlabel(_time_label(f.time))
     ax_y.set_ylabel("outputs $y_i$")
     if len(shown) * y.shape[2] <= 12:
         ax_y.legend(fontsize=7, ncol=2)
@@ -42,7 +49,7 @@ def _outputs_axes(ax_y, ax_e, f: OutputsFigure, title: str, label_y_axis_time: b
     ax_e.semilogy(t, e, lw=1.2, label=title)
     if np.isfinite(f.t_sync):
         ax_e.axvline(f.t_sync, ls="--", lw=0.8, color=ax_e.lines[-1].get_color())
-    ax_e.set_xlabel("t" if f.time == "continuous" else "step")
+    ax_e.set_xlabel(_time_label(f.time))
     ax_e.set_ylabel(r"sync error $\max_{i,j}|y_i - y_j|$")
     ax_e.grid(alpha=0.3, which="both")
 
@@ -51,11 +58,12 @@ def plot_outputs(f: OutputsFigure, path: str | Path) -> Path:
     """Outputs of all agents over time and the sync error on a log scale, titled with the
     scenario, its size, time, largest delay and outcome."""
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    unit = "" if f.time == "continuous" else " steps"
+    time = check_time(f.time)
+    unit = " steps" if time.discrete else ""
     outcome = f.outcome.split(" (")[0]
     if outcome == "converged":
         outcome = f"t_sync = {f.t_sync:.4g}"
-    title = (f"{f.name}: N = {f.N}, {f.time} time, delays up to "
+    title = (f"{f.name}: N = {f.N}, {time.value} time, delays up to "
              f"{f.max_delay:g}{unit}; {outcome}")
     _outputs_axes(a, b, f, title, label_y_axis_time=False)
     # fixed margins: tight_layout draws the figure once more to measure it (a third of
@@ -82,7 +90,8 @@ def plot_cases(figures: dict, path: str | Path) -> Path:
 
 def warm_up() -> None:
     """Draw and encode one small figure (fonts, text layout, the Agg renderer, PNG): what
-    the first real figure of a process would otherwise pay for (jaxsync/io/plotter.py)."""
+    the first real figure of a process would otherwise cost, done ahead by the plotter
+    process of jaxsync/io/plotter.py."""
     import io
     fig, ax = plt.subplots(figsize=(2, 2))
     ax.semilogy([0.0, 1.0], [1.0, 10.0], label="x")
@@ -326,7 +335,7 @@ times ``_t``, and the certified boundary ``bnd = (rho, eps_max(rho))``."""
         ax.fill_between(ev["_t"], lo, hi, color=line.get_color(), alpha=0.2)
     tol = result["settings"]["study"]["tol"]
     ax.axhline(tol, color="k", ls=":", lw=0.8)
-    ax.set_xlabel("t" if result["time"] == "continuous" else "step")
+    ax.set_xlabel(_time_label(result["time"]))
     ax.set_ylabel("sync error e(t) / e(0) (validation: median, 10-90 %)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
