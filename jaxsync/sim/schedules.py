@@ -7,7 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .network import STAGES, DelayTable, Layout, stage_lookup
+from .pack import STAGES, DelayTable, Layout, stage_lookup
 
 
 def _law(var, n, c):
