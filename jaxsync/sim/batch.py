@@ -1,9 +1,10 @@
 """Batched simulation: one jitted ``lax.scan`` per layout, ``vmap`` over samples, the batch
-axis sharded over ``jax.devices()``, long horizons in equal time chunks.
+axis sharded over ``jax.devices()``, long horizons in equal time chunks (scan.py), each
+step by the :class:`~jaxsync.sim.steps.Step` chosen once per run (:func:`_backend`).
 
-The compiled chunk depends only on the :class:`~jaxsync.sim.network.Layout` (shapes) and
-the chunk length, so a second batch with the same shapes reuses it (tests/test_sim.py
-checks that nothing is traced twice). Across hosts the same code runs after
+The compiled chunk depends only on the :class:`~jaxsync.sim.network.Layout` (shapes),
+the chunk length and the step, so a second batch with the same shapes reuses it
+(tests/test_sim.py checks that nothing is traced twice). Across hosts the same code runs after
 ``jax.distributed.initialize()``: ``jax.devices()`` then lists every host's devices and
 the batch is sharded over all of them.
 """
@@ -15,7 +16,7 @@ import sys
 import time as _time
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,20 +26,19 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ..cache import apply_jax_options
 from ..errors import KernelBuildError
 from . import kernel, programs
-from .integrate import StepState, Stepped, discrete_step, outputs, rk4_step
-from .schedules import at_step
-from .metrics import state_size, sync_error
+from .integrate import outputs
 from .network import BatchArrays, Layout, Packed, Params
+from .scan import GROWTH, TRACE_COUNT, Advanced, Carry, Outputs, _run_chunk, chunk
+from .steps import CompiledRK4, Step, jax_step
+
+__all__ = ["GROWTH", "TRACE_COUNT", "Advanced", "BatchResult", "Carry", "Outputs",
+           "Prepared", "advance", "check_run", "divisor_stride", "init_carry", "n_devices",
+           "prepare", "run_batch"]
 
 jax.config.update("jax_enable_x64", True)
 apply_jax_options()     # the compilation cache, if asked for before JAX was imported
 
 log = logging.getLogger(__name__)
-
-#: a state beyond GROWTH times its initial size (or 1) counts as diverged
-GROWTH = 1e8
-
-TRACE_COUNT = {"chunk": 0}   # incremented at trace time only (recompilation test)
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,33 +61,6 @@ class BatchResult:
     backend_reason: str = ""      # why (kernel.supports, or why the kernel did not build)
 
 
-class Carry(NamedTuple):
-    """The scan carry of a batch (leading axis: sample, but the shared step counter n)."""
-
-    state: StepState              # at t_n
-    buf: Any                      # (S, N, L, w) history ring: (v, h v') continuous, v discrete
-    n: Any                        # () int32: the next step
-    last_bad: Any                 # (S,) int32: last output index with e >= tol e(0)
-    div: Any                      # (S,) bool: diverged (state frozen at zero)
-    e0: Any                       # (S,) sync error at t = 0
-    size0: Any                    # (S,) largest state entry at t = 0
-
-
-class Outputs(NamedTuple):
-    """What a chunk records at each output (leading axes: sample, output): the sync error
-    e and, where recorded, the outputs y (else None)."""
-
-    e: Any
-    y: Any = None
-
-
-class Advanced(NamedTuple):
-    """A chunk's result (:func:`advance`): the carry after it and its recorded outputs."""
-
-    carry: Carry
-    out: Outputs
-
-
 class Prepared(NamedTuple):
     """A packed batch on the devices (:func:`prepare`): shared parameters, the batch's
     arrays and the initial carry."""
@@ -95,136 +68,6 @@ class Prepared(NamedTuple):
     params: Params
     batch: BatchArrays
     carry: Carry
-
-
-def _initial_state(b: BatchArrays, dtype) -> StepState:
-    return StepState(x=tuple(jnp.asarray(x, dtype) for x in b.x0),
-                     xhat=jnp.asarray(b.xhat0, dtype), chi=jnp.asarray(b.chi0, dtype))
-
-
-def _kernel_outputs(kc: kernel.KernelCall, ins: kernel.KernelInputs, n_out: int, h: float,
-                    record_y: bool, p: int) -> kernel.KernelOut:
-    """``n_out`` outputs of ``ins.steps`` steps each from step ``ins.n`` by the compiled
-    kernel (kernel.kernel_outputs), each device running its own shard of the batch
-    (``shard_map``: XLA cannot partition a foreign call)."""
-    def f(ins):
-        return kernel.kernel_outputs(kc.target, ins, n_out, h, record_y, p, kc.plan)
-
-    if kc.n_dev <= 1:
-        return f(ins)
-    mesh = Mesh(np.array(jax.devices()[:kc.n_dev]), ("batch",))
-    P, R = PartitionSpec("batch"), PartitionSpec()
-    specs = kernel.KernelInputs(state=P, buf=P, n=R, steps=R, graph=P, delays=P, table=P,
-                                valid=P, K=R, thr=P, div=P)
-    return jax.shard_map(f, mesh=mesh, in_specs=(specs,), out_specs=kernel.KernelOut(
-        P, P, P, P, P), check_vma=False)(ins)
-
-
-def _chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
-           params: Params, b: BatchArrays, carry: Carry,
-           kc: kernel.KernelCall | None = None, ktab: kernel.KernelTable | None = None):
-    """Advance every sample by n_out * stride steps, recording every stride steps.
-
-    The step counter n is shared by the batch (it is not vmapped), so the ring-buffer
-    writes are in-place dynamic-update-slices rather than batched scatters. With a
-    compiled kernel ``kc`` (continuous time; ``ktab`` its tables), steps 0 and 1 run in
-    JAX and every later step in the kernel (:func:`_kernel_chunk`).
-    """
-    TRACE_COUNT["chunk"] += 1
-    discrete = layout.time == "discrete"
-
-    def step1(bb, st, bu, n):
-        bb = at_step(layout, bb, n)
-        if discrete:
-            return discrete_step(layout, params, bb, st, bu, n)
-        return rk4_step(layout, params, bb, st, bu, n, h)
-
-    vstep = jax.vmap(step1, in_axes=(0, 0, 0, None))
-    vout = jax.vmap(lambda x: outputs(layout, params, x))
-    verr = jax.vmap(sync_error)
-
-    def one_step(c, _):
-        state, buf, n = c
-        state, buf = vstep(b, state, buf, n)
-        return (state, buf, n + 1), None
-
-    def jax_steps(state, buf, n):
-        (state, buf, _), _ = jax.lax.scan(one_step, (state, buf, n), None, length=stride)
-        return state, buf
-
-    def one_out(c: Carry, _):
-        state, buf = jax_steps(c.state, c.buf, c.n)
-        n = c.n + stride
-        size = jax.vmap(state_size)(state)
-        div = c.div | ~jnp.isfinite(size) | (size > GROWTH * jnp.maximum(c.size0, 1.0))
-        # a diverged sample is frozen at zero so it stays finite; its flag tells
-        freeze = lambda s: jnp.where(div.reshape((-1,) + (1,) * (s.ndim - 1)),  # noqa: E731
-                                     jnp.zeros_like(s), s)
-        state = jax.tree_util.tree_map(freeze, state)
-        buf = jax.tree_util.tree_map(freeze, buf)
-        y = vout(state.x)
-        e = jnp.where(div, jnp.nan, verr(y, b.valid))
-        # t_sync is decided on the output grid (the contract's "first output time")
-        last_bad = jnp.where(e >= b.tol * c.e0, n // stride, c.last_bad)
-        out = Carry(state=state, buf=buf, n=n, last_bad=last_bad, div=div, e0=c.e0,
-                    size0=c.size0)
-        return out, Outputs(e=e, y=y if record_y else None)
-
-    if kc is not None and not discrete:
-        return _kernel_chunk(stride, n_out, record_y, h, params, b, carry, kc, ktab, vstep)
-    carry, rec = jax.lax.scan(one_out, carry, None, length=n_out)
-    # outputs come time-major from the scan: make them sample-major
-    return Advanced(carry=carry, out=jax.tree_util.tree_map(lambda r: jnp.swapaxes(r, 0, 1),
-                                                            rec))
-
-
-def _kernel_chunk(stride, n_out, record_y, h, params: Params, b: BatchArrays, carry: Carry,
-                  kc: kernel.KernelCall, ktab: kernel.KernelTable, vstep):
-    """_chunk with the compiled kernel: the outputs whose steps include steps 0 or 1 (the
-    first-step treatments, in JAX) one at a time, then every other output of the chunk in
-    one kernel call, which also does the per-output work (divergence test and freeze, y,
-    sync error); only t_sync's bookkeeping stays here. The same results as the JAX step's
-    path to rounding (tests/test_kernel.py)."""
-    state, buf, n, div = carry.state, carry.buf, carry.n, carry.div
-    thr = GROWTH * jnp.maximum(carry.size0, 1.0)
-    p = params.C.shape[0]
-    n_first = n
-    es, ys = [], []
-
-    def call(state, buf, n, k_out, steps, div):
-        ins = kernel.KernelInputs(state=state, buf=buf, n=n, steps=steps, graph=b.graph,
-                                  delays=b.delays, table=ktab, valid=b.valid, K=params.K,
-                                  thr=thr, div=div)
-        return _kernel_outputs(kc, ins, k_out, h, record_y, p)
-
-    m0 = min(n_out, -(-2 // stride))        # outputs that may hold step 0 or 1
-    for _ in range(m0):
-        k = jnp.clip(2 - n, 0, stride)
-        state, buf = jax.lax.fori_loop(
-            0, k, lambda j, sb: vstep(b, sb.state, sb.buf, n + j), Stepped(state, buf))
-        state, buf, e, y, div = call(state, buf, n + k, 1, stride - k, div)
-        n = n + stride
-        es.append(e)
-        ys.append(y)
-    if n_out > m0:
-        state, buf, e, y, div = call(state, buf, n, n_out - m0, stride, div)
-        n = n + (n_out - m0) * stride
-        es.append(e)
-        ys.append(y)
-    e = jnp.concatenate(es, axis=1)
-    # t_sync's last violation, as one_out's running update: the latest output index with
-    # e >= tol e(0) (NaN, once diverged, never is)
-    idx = (n_first + stride * jnp.arange(1, n_out + 1, dtype=n.dtype)) // stride
-    hit = e >= (b.tol * carry.e0)[:, None]
-    last_bad = jnp.maximum(carry.last_bad, jnp.max(jnp.where(hit, idx[None, :], -1), axis=1))
-    rec = Outputs(e=e, y=jnp.concatenate(ys, axis=1) if record_y else None)
-    return Advanced(carry=carry._replace(state=state, buf=buf, n=n, last_bad=last_bad,
-                                         div=div), out=rec)
-
-
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4, 8))
-def _run_chunk(layout, stride, n_out, record_y, h, params, batch, carry, kc=None, ktab=None):
-    return _chunk(layout, stride, n_out, record_y, h, params, batch, carry, kc, ktab)
 
 
 def divisor_stride(n_steps: int, points: int) -> int:
@@ -292,21 +135,10 @@ def prepare(packed: Packed, tol: float = 1e-3, dtype: str = "float64", shard: bo
 
 
 def init_carry(layout: Layout, params: Params, b: BatchArrays) -> tuple[BatchArrays, Carry]:
-    """Initial scan :class:`Carry` of a packed batch ``b``: a pure function, so it can be
-    differentiated (through ``b.x0``, ...) and traced."""
-    fdt = b.xhat0.dtype
-    state = _initial_state(b, fdt)
-    y0 = jax.vmap(lambda x: outputs(layout, params, x))(state.x)
-    e0 = jax.vmap(sync_error)(y0, b.valid)
-    size0 = jax.vmap(state_size)(state)
-    Sp = b.valid.shape[0]
-    p = params.C.shape[0]
-    width = p if layout.time == "discrete" else 2 * p   # v, and h v' (Hermite history)
-    buf = jnp.zeros((Sp, layout.n_agents, layout.buffer_len, width), fdt)   # agent-major
-    carry = Carry(state=state, buf=buf, n=jnp.zeros((), jnp.int32),
-                  last_bad=jnp.zeros(Sp, jnp.int32), div=jnp.zeros(Sp, bool), e0=e0,
-                  size0=size0)
-    return b, carry
+    """Initial scan :class:`Carry` of a packed batch ``b`` (the JAX step's of its time
+    domain, steps.Step.init): a pure function, so it can be differentiated (through
+    ``b.x0``, ...) and traced."""
+    return b, jax_step(layout.time).init(layout, params, b)
 
 
 # init_carry as one compiled program: run op by op it traced and compiled some forty small
@@ -323,25 +155,27 @@ def _outputs0(layout: Layout, params: Params, x):
 
 def advance(layout: Layout, stride: int, n_out: int, h: float, params: Params,
             b: BatchArrays, carry: Carry, record_y: bool = False) -> Advanced:
-    """Pure (un-jitted) ``n_out * stride`` steps of every sample by the JAX step,
-    recording the sync error (and y) every ``stride`` steps: :class:`Advanced`, its
-    ``out.e`` of shape (S, n_out). Safe to differentiate with ``jax.jvp`` / ``jax.jacfwd`` (e.g.
-    through ``params.K``): the compiled kernel has no derivative (kernel.supports)."""
-    return _chunk(layout, stride, n_out, record_y, h, params, b, carry)
+    """Pure (un-jitted) ``n_out * stride`` steps of every sample by the JAX step of its
+    time domain (steps.jax_step), recording the sync error (and y) every ``stride``
+    steps: :class:`Advanced`, its ``out.e`` of shape (S, n_out). Safe to differentiate
+    with ``jax.jvp`` / ``jax.jacfwd`` (e.g. through ``params.K``): the compiled kernel has
+    no derivative (kernel.supports)."""
+    return chunk(layout, stride, n_out, record_y, h, params, b, carry, jax_step(layout.time))
 
 
 def _backend(packed: Packed, kernel_mode: str | None, S: int, n_dev: int,
              kernel_threads: int | None, dtype: str = "float64"
-             ) -> tuple[kernel.KernelCall | None, str]:
-    """What runs this batch's steps n >= 2: the compiled kernel's call (its FFI target
-    and thread plan), or None for the JAX step; and why (kernel.supports, or why the
-    kernel did not build), also a debug log line."""
+             ) -> tuple[Step, str]:
+    """What runs this batch's steps n >= 2: the compiled kernel (:class:`~.steps.
+    CompiledRK4`, its FFI target and thread plan), or the JAX step of the batch's time
+    domain (steps.jax_step); and why (kernel.supports, or why the kernel did not build),
+    also a debug log line."""
     m = kernel.mode(kernel_mode)
     req = kernel.Request(time=packed.layout.time, platform=jax.default_backend(), mode=m)
     ok, reason = kernel.supports(packed.layout, packed.params, req)
     if m == "c" and req.time == "continuous" and req.platform != "cpu":
         raise ValueError("kernel_mode='c': the compiled kernel runs on CPU devices only")
-    kc = None
+    step = jax_step(packed.layout.time)
     if ok:
         try:
             target = kernel.build(packed.params, dtype)
@@ -353,10 +187,10 @@ def _backend(packed: Packed, kernel_mode: str | None, S: int, n_dev: int,
         if target is not None:
             plan = kernel.plan(-(-S // n_dev), packed.layout.n_agents,
                                kernel.threads(n_dev, kernel_threads))
-            kc = kernel.KernelCall(target=target, n_dev=n_dev, plan=plan)
+            step = CompiledRK4(call=kernel.KernelCall(target=target, n_dev=n_dev, plan=plan))
     log.debug("run_batch: steps n >= 2 by the %s (%s)",
-              "compiled kernel" if kc else "JAX step", reason)
-    return kc, reason
+              "compiled kernel" if step.backend == "kernel" else "JAX step", reason)
+    return step, reason
 
 
 DTYPES = ("float64", "float32")
@@ -434,11 +268,10 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     n_chunks = K // per
     params, b, carry = prepare(packed, tol=tol, dtype=dtype, shard=shard)
     n_dev = n_devices(S, shard)
-    kc, reason = _backend(packed, kernel_mode, S, n_dev, kernel_threads, dtype)
-    ktab = None
-    if kc is not None:
-        ktab = _shard(_device_arrays(kernel.tables(packed.batch.delays), S, n_dev,
-                                     _float_dtype(dtype)), n_dev)
+    step, reason = _backend(packed, kernel_mode, S, n_dev, kernel_threads, dtype)
+    # the step's own device data (the kernel's tables; None for the JAX steps)
+    tables = _shard(_device_arrays(step.tables(packed.batch.delays), S, n_dev,
+                                   _float_dtype(dtype)), n_dev)
     p = params.C.shape[0]
     e0 = carry.e0
     y0 = programs.compiled(_outputs0, (layout, params, carry.state.x), static=(0,))(
@@ -457,15 +290,15 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     t0 = _time.perf_counter()
     if progress:
         print(f"\r{label}: compiling", end="", file=sys.stderr, flush=True)
-    chunk = programs.compiled(_run_chunk, (layout, stride, per, record_y, h, params, b,
-                                           carry, kc, ktab), static=(0, 1, 2, 3, 4, 8),
-                              options=None if kc is None else programs.KERNEL_OPTIONS)
+    program = programs.compiled(_run_chunk, (layout, stride, per, record_y, h, params, b,
+                                             carry, step, tables), static=(0, 1, 2, 3, 4, 8),
+                                options=step.options)
     compile_s = _time.perf_counter() - t0
     wall = 0.0
     done = 0
     for c in range(n_chunks):
         t0 = _time.perf_counter()
-        carry, rec = chunk(params, b, carry, ktab)   # an Advanced
+        carry, rec = program(params, b, carry, tables)   # an Advanced
         jax.block_until_ready(carry)
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec.e))
@@ -497,5 +330,5 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div, t_diverged=t_div,
                        sync_error_initial=e[:, 0], sync_error_final=e[:, -1],
                        n_agents=list(packed.n_agents), wall=wall, steps=n_steps,
-                       compile=compile_s, backend="kernel" if kc else "jax",
+                       compile=compile_s, backend=step.backend,
                        backend_reason=reason)

@@ -1,0 +1,187 @@
+"""What advances the network one step, in the spirit of diffrax's ``AbstractSolver``: one
+small interface, :class:`Step`, and its three implementations.
+
+* :class:`RK4`: classical RK4 on `pscp-con` and the compensated agents, with the delayed
+  inputs from the Hermite history (integrate.rk4_step; docs/math.md section 7);
+* :class:`DiscreteRecursion`: the exact recursion `pscp3` with integer delays
+  (integrate.discrete_step);
+* :class:`CompiledRK4`: the same RK4 step for n >= 2 in the compiled CPU kernel
+  (kernel.kernel_outputs), steps 0 and 1 (the first-step treatments) by :class:`RK4`.
+
+A step is a frozen dataclass of plain values, so it is a static argument of the chunk
+program (scan._run_chunk): its ``repr`` is part of the compiled program's key
+(programs.py). Its methods are pure functions of named state: :meth:`Step.init` the
+scan's initial :class:`~jaxsync.sim.scan.Carry`, :meth:`Step.step` one step of one sample
+(:class:`~jaxsync.sim.integrate.Stepped`), :meth:`Step.chunk` a chunk of outputs of the
+batch (:class:`~jaxsync.sim.scan.Advanced`). The scan calls :meth:`Step.chunk` and never
+asks which step it holds; the choice is made once, where run_batch picks its backend
+(batch._backend) or, for the JAX step of a time domain, by :func:`jax_step`.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+from ..models.time import Time, check_time
+from . import kernel, programs
+from .integrate import Stepped, discrete_step, rk4_step
+from .network import BatchArrays, Layout, Params
+from .scan import GROWTH, Advanced, Carry, Outputs, initial_carry, scan_outputs
+from .schedules import at_step
+
+
+class Step(abc.ABC):
+    """One step of the network, and the chunk of outputs the scan runs with it."""
+
+    #: what runs the steps n >= 2 (BatchResult.backend): "jax" or "kernel"
+    backend: ClassVar[str] = "jax"
+    #: XLA options of the chunk program that holds this step (programs.compiled)
+    options: ClassVar[dict[str, Any] | None] = None
+
+    @abc.abstractmethod
+    def width(self, p: int) -> int:
+        """Columns per agent and slot of the history ring, for p protocol inputs."""
+
+    @abc.abstractmethod
+    def step(self, layout: Layout, params: Params, b, state, buf, n, h) -> Stepped:
+        """One step t_n -> t_{n+1} of one sample (``b``: its arrays at step n)."""
+
+    def init(self, layout: Layout, params: Params, b: BatchArrays) -> Carry:
+        """The scan's :class:`~jaxsync.sim.scan.Carry` at t = 0."""
+        return initial_carry(layout, params, b, self.width(params.C.shape[0]))
+
+    def tables(self, delays) -> Any:
+        """Host arrays (leading axis: sample) the chunk needs besides the batch, from its
+        :class:`~jaxsync.sim.network.DelayTable` (None: nothing)."""
+        return None
+
+    def batched(self, layout: Layout, params: Params, h: float):
+        """:meth:`step` of every sample, the schedules looked up at step n (the step
+        counter n shared by the batch): ``(b, state, buf, n) -> Stepped``."""
+        def one(bb, st, bu, n):
+            bb = at_step(layout, bb, n)
+            return self.step(layout, params, bb, st, bu, n, h)
+        return jax.vmap(one, in_axes=(0, 0, 0, None))
+
+    def chunk(self, layout: Layout, stride: int, n_out: int, record_y: bool, h: float,
+              params: Params, b: BatchArrays, carry: Carry, tables=None) -> Advanced:
+        """``n_out * stride`` steps of every sample, recording every ``stride`` steps
+        (scan.scan_outputs); ``tables``: :meth:`tables` on the devices."""
+        return scan_outputs(self.batched(layout, params, h), layout, stride, n_out,
+                            record_y, params, b, carry)
+
+
+@dataclass(frozen=True)
+class RK4(Step):
+    """Classical RK4 on `pscp-con`, the history ring holding (v, h v') (Hermite)."""
+
+    def width(self, p: int) -> int:
+        return 2 * p
+
+    def step(self, layout, params, b, state, buf, n, h) -> Stepped:
+        return rk4_step(layout, params, b, state, buf, n, h)
+
+
+@dataclass(frozen=True)
+class DiscreteRecursion(Step):
+    """The exact recursion `pscp3` (t -> t + 1; h is 1), the history ring holding v."""
+
+    def width(self, p: int) -> int:
+        return p
+
+    def step(self, layout, params, b, state, buf, n, h) -> Stepped:
+        return discrete_step(layout, params, b, state, buf, n)
+
+
+#: the JAX step of each time domain
+JAX_STEPS: dict[Time, Step] = {Time.CONTINUOUS: RK4(), Time.DISCRETE: DiscreteRecursion()}
+
+
+def jax_step(time) -> Step:
+    """The JAX step of the time domain ``time`` (a :class:`~jaxsync.models.time.Time` or
+    its value): :class:`RK4` or :class:`DiscreteRecursion`."""
+    return JAX_STEPS[check_time(time)]
+
+
+def _kernel_outputs(kc: kernel.KernelCall, ins: kernel.KernelInputs, n_out: int, h: float,
+                    record_y: bool, p: int) -> kernel.KernelOut:
+    """``n_out`` outputs of ``ins.steps`` steps each from step ``ins.n`` by the compiled
+    kernel (kernel.kernel_outputs), each device running its own shard of the batch
+    (``shard_map``: XLA cannot partition a foreign call)."""
+    def f(ins):
+        return kernel.kernel_outputs(kc.target, ins, n_out, h, record_y, p, kc.plan)
+
+    if kc.n_dev <= 1:
+        return f(ins)
+    mesh = Mesh(np.array(jax.devices()[:kc.n_dev]), ("batch",))
+    P, R = PartitionSpec("batch"), PartitionSpec()
+    specs = kernel.KernelInputs(state=P, buf=P, n=R, steps=R, graph=P, delays=P, table=P,
+                                valid=P, K=R, thr=P, div=P)
+    return jax.shard_map(f, mesh=mesh, in_specs=(specs,), out_specs=kernel.KernelOut(
+        P, P, P, P, P), check_vma=False)(ins)
+
+
+@dataclass(frozen=True)
+class CompiledRK4(RK4):
+    """:class:`RK4` with the steps n >= 2 in the compiled kernel ``call`` (continuous
+    time, CPU; kernel.supports): the same results as the JAX step's to rounding
+    (tests/test_kernel.py)."""
+
+    call: kernel.KernelCall
+
+    backend: ClassVar[str] = "kernel"
+    options: ClassVar[dict[str, Any] | None] = programs.KERNEL_OPTIONS
+
+    def tables(self, delays) -> kernel.KernelTable:
+        return kernel.tables(delays)
+
+    def chunk(self, layout, stride, n_out, record_y, h, params: Params, b: BatchArrays,
+              carry: Carry, tables: kernel.KernelTable | None = None) -> Advanced:
+        """The outputs whose steps include steps 0 or 1 (the first-step treatments, in
+        JAX) one at a time, then every other output of the chunk in one kernel call, which
+        also does the per-output work (divergence test and freeze, y, sync error); only
+        t_sync's bookkeeping stays here (``tables``: :meth:`tables` on the devices)."""
+        vstep = self.batched(layout, params, h)
+        state, buf, n, div = carry.state, carry.buf, carry.n, carry.div
+        thr = GROWTH * jnp.maximum(carry.size0, 1.0)
+        p = params.C.shape[0]
+        n_first = n
+        es, ys = [], []
+
+        def call(state, buf, n, k_out, steps, div):
+            ins = kernel.KernelInputs(state=state, buf=buf, n=n, steps=steps, graph=b.graph,
+                                      delays=b.delays, table=tables, valid=b.valid,
+                                      K=params.K, thr=thr, div=div)
+            return _kernel_outputs(self.call, ins, k_out, h, record_y, p)
+
+        m0 = min(n_out, -(-2 // stride))        # outputs that may hold step 0 or 1
+        for _ in range(m0):
+            k = jnp.clip(2 - n, 0, stride)
+            state, buf = jax.lax.fori_loop(
+                0, k, lambda j, sb: vstep(b, sb.state, sb.buf, n + j), Stepped(state, buf))
+            state, buf, e, y, div = call(state, buf, n + k, 1, stride - k, div)
+            n = n + stride
+            es.append(e)
+            ys.append(y)
+        if n_out > m0:
+            state, buf, e, y, div = call(state, buf, n, n_out - m0, stride, div)
+            n = n + (n_out - m0) * stride
+            es.append(e)
+            ys.append(y)
+        e = jnp.concatenate(es, axis=1)
+        # t_sync's last violation, as scan_outputs' running update: the latest output
+        # index with e >= tol e(0) (NaN, once diverged, never is)
+        idx = (n_first + stride * jnp.arange(1, n_out + 1, dtype=n.dtype)) // stride
+        hit = e >= (b.tol * carry.e0)[:, None]
+        last_bad = jnp.maximum(carry.last_bad,
+                               jnp.max(jnp.where(hit, idx[None, :], -1), axis=1))
+        rec = Outputs(e=e, y=jnp.concatenate(ys, axis=1) if record_y else None)
+        return Advanced(carry=carry._replace(state=state, buf=buf, n=n, last_bad=last_bad,
+                                             div=div), out=rec)
