@@ -48,16 +48,17 @@ def _timed(f, *args, reps=2):
 
 def gradient_cost(prob) -> dict:
     tr = prob.train
-    theta = jnp.log(jnp.array(tn.prob_auto(prob)))
+    theta = jnp.log(jnp.array(prob.auto()))
     args = (theta, tr.params, tr.b, tr.carry)
-    rev = jax.jit(jax.value_and_grad(prob._loss))
+    fns = tn.loss_functions(prob)
+    rev = jax.jit(jax.value_and_grad(fns.loss))
     out = {"train_samples": tr.S, "agent_slots": tr.layout.n_agents,
            "steps": prob.n_out * prob.stride, "T_loss": prob.T_loss}
-    for name, f in (("primal", prob._value), ("forward", prob._value_grad), ("reverse", rev)):
+    for name, f in (("primal", fns.value), ("forward", fns.value_grad), ("reverse", rev)):
         mem = f.lower(*args).compile().memory_analysis()
         out[name] = {"wall_s": _timed(f, *args),
                      "temp_bytes": int(mem.temp_size_in_bytes) if mem else None}
-    v_f, g_f = prob._value_grad(*args)
+    v_f, g_f = fns.value_grad(*args)
     v_r, g_r = rev(*args)
     out["forward_vs_reverse_max_rel_diff"] = float(jnp.max(jnp.abs(g_f - g_r))
                                                    / jnp.max(jnp.abs(g_r)))
@@ -82,7 +83,8 @@ def checks(res: dict) -> list[tuple[str, bool, str]]:
     inf = math.inf
     f, g, p, a = (inf if v is None else v for v in (f, g, p, a))
     return [
-        ("tuned within 10% of the grid's best (or better)", f <= 1.10 * g, f"{f:.4g} vs {g:.4g}"),
+        ("tuned within 10% of the grid's best (or better)", f <= 1.10 * g,
+         f"{f:.4g} vs {g:.4g}"),
         ("tuned at least 1.5x faster than the paper's rule", 1.5 * f <= p,
          f"{f:.4g} vs {p:.4g} (ratio {p / f:.3g})"),
         ("tuned no slower than the automatic design", f <= a, f"{f:.4g} vs {a:.4g}"),
@@ -113,11 +115,11 @@ def main() -> int:
     long = tn.evaluate(prob, pr["rho"], pr["eps"], T=3 * prob.T, full=False)
     fin = tn.evaluate(prob, res["final"]["rho"], res["final"]["eps"], T=3 * prob.T,
                       full=False)
-    extra = {"T": 3 * prob.T, "paper_rule": tn._public(long), "final": tn._public(fin)}
-    (out / "long_horizon.json").write_text(json.dumps(tn._clean(extra), indent=2) + "\n")
+    extra = {"T": 3 * prob.T, "paper_rule": long.to_json(), "final": fin.to_json()}
+    (out / "long_horizon.json").write_text(json.dumps(tn.json_safe(extra), indent=2) + "\n")
     lines.append(f"over T = {3 * prob.T:g}: paper rule t_sync median "
-                 f"{long['t_sync_median']}, converged {long['converged_fraction']:.0%}; "
-                 f"tuned {fin['t_sync_median']}")
+                 f"{long.t_sync_median}, converged {long.converged_fraction:.0%}; "
+                 f"tuned {fin.t_sync_median}")
     if not args.skip_cost:
         cost = gradient_cost(prob)
         cost["machine"] = {"platform": platform.platform(), "cores": os.cpu_count(),

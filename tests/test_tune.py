@@ -148,7 +148,8 @@ def _check_loss_gradient(prob, thetas):
     differences of the primal loss in (log rho, log eps)."""
     tr = prob.train
     vg = jax.jit(jax.vmap(lambda th: jax.jvp(
-        lambda t: prob._loss(t, tr.params, tr.b, tr.carry), (th,), (jnp.array([1.0, 0.0]),)),
+        lambda t: tn.loss_functions(prob).loss(t, tr.params, tr.b, tr.carry), (th,),
+        (jnp.array([1.0, 0.0]),)),
         in_axes=0))
     _, d_rho_v = vg(jnp.asarray(thetas))
     for k, th in enumerate(thetas):
@@ -178,7 +179,7 @@ def test_jax_loss_equals_numpy_loss_on_run_batch(disc_problem):
     p = disc_problem.design.protocol
     ev = tn.evaluate(disc_problem, p.rho, p.eps, batch=disc_problem.train, full=False)
     v = tn.train_loss(disc_problem, np.log([p.rho, p.eps]))
-    assert abs(ev["loss"] - v) <= 1e-12 * abs(v)
+    assert abs(ev.loss - v) <= 1e-12 * abs(v)
 
 
 # --------------------------------------------------------------------------- certificate
@@ -190,8 +191,8 @@ def _independent_certified(A, B, rho, eps, time, tau_bar) -> bool:
 
 @pytest.mark.parametrize("time,A,B,tau_bar", CASES)
 def test_margin_monotone_in_eps_and_eps_max(time, A, B, tau_bar):
-    """Numerically the margin does not increase with eps (documented in tune.py), and
-    eps_max is the certified boundary: certified there, not 0.1 % above."""
+    """Numerically the margin does not increase with eps (documented in certified_set.py),
+    and eps_max is the certified boundary: certified there, not 0.1 % above."""
     epss = np.geomspace(1e-5, 5.0, 25)
     for rho in (0.5, 1.0, 3.0, 10.0):
         if time == "continuous":
@@ -218,13 +219,40 @@ def test_projection_certifies():
     opts = tn.TuneOptions()
     prev = np.log([1.0, 0.01])
     for theta in (np.log([5.0, 0.5]), np.log([1e3, 1e-9]), np.log([50.0, 1.0])):
-        th, moved = cs.project(A_C, B_C, "continuous", 0.6, theta, prev, opts.rho_box, opts.eps_box)
+        th, moved = cs.project(A_C, B_C, "continuous", 0.6, theta, prev, opts.rho_box,
+                               opts.eps_box)
         rho, eps = np.exp(th)
         assert moved
         lo, hi = np.log([opts.rho_box[0], opts.eps_box[0]]), np.log([opts.rho_box[1],
                                                                      opts.eps_box[1]])
         assert np.all(th >= lo - 1e-12) and np.all(th <= hi + 1e-12)
         assert _independent_certified(A_C, B_C, rho, eps, "continuous", 0.6)
+
+
+def test_project_certified_transformation():
+    """optax.chain(sgd, project_certified): the step lands on the certified projection of
+    theta + the sgd step (the state's point, which params + update reproduces to rounding);
+    a step that stays certified is left as the optimiser made it."""
+    import optax
+
+    opts = tn.TuneOptions()
+    tx = optax.chain(optax.sgd(1.0), tn.project_certified(A_C, B_C, "continuous", 0.6,
+                                                          opts.rho_box, opts.eps_box))
+    theta = np.log([1.0, 0.01])
+    state = tx.init(theta)
+    for grad, moved in (([-2.0, -4.0], True), ([0.01, 0.02], False)):
+        updates, state = tx.update(np.array(grad), state, theta)
+        ps = state[-1]
+        assert isinstance(ps, tn.ProjectState) and ps.projected is moved
+        np.testing.assert_allclose(np.asarray(optax.apply_updates(theta, updates)), ps.theta,
+                                   rtol=0, atol=1e-14)
+        ref, ref_moved = cs.project(A_C, B_C, "continuous", 0.6, theta - np.array(grad),
+                                    theta, opts.rho_box, opts.eps_box)
+        assert ref_moved is moved and np.array_equal(ps.theta, ref)
+        if not moved:
+            np.testing.assert_allclose(ps.theta, theta - np.array(grad), rtol=0, atol=1e-15)
+        assert _independent_certified(A_C, B_C, *np.exp(ps.theta), "continuous", 0.6)
+        theta = ps.theta
 
 
 # --------------------------------------------------------------------------- the loop
@@ -235,18 +263,18 @@ def test_tuning_certified_and_deterministic(cont_problem):
     gives bitwise the same history."""
     h1 = tn.tune(cont_problem)
     assert len(h1) == cont_problem.options.steps + 1
-    assert any(h["projected"] for h in h1)
+    assert any(h.projected for h in h1)
     for h in h1:
-        assert h["certified"]
-        assert _independent_certified(cont_problem.A, cont_problem.B, h["rho"], h["eps"],
+        assert h.certified
+        assert _independent_certified(cont_problem.A, cont_problem.B, h.rho, h.eps,
                                       "continuous", 0.6)
-        assert h["delay_margin"] > 0.6
+        assert h.delay_margin > 0.6
     h2 = tn.tune(cont_problem)
     again = tn.build_problem(cont_problem.scenario, cont_problem.options)
     h3 = tn.tune(again)
     for a, b, c in zip(h1, h2, h3):
         for key in ("rho", "eps", "loss", "grad"):
-            assert a[key] == b[key] == c[key]
+            assert getattr(a, key) == getattr(b, key) == getattr(c, key)
 
 
 def test_run_tuning_contract(tmp_path):
