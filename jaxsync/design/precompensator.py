@@ -50,7 +50,7 @@ import numpy as np
 # design (jaxsync simulate, study) loads without them
 
 from ..errors import ScenarioError, StructureError
-from ..models import LinearSystem, Target, as_system, as_target, check_time
+from ..models import LinearSystem, Target, Time, as_system, as_target, check_time
 from .dense import eigvals, solve
 from .protocol import observer_gain
 from .stability import all_stable
@@ -210,7 +210,7 @@ def _staircase_tol(A: np.ndarray, B: np.ndarray) -> float:
     return _RANK_TOL * max(1.0, np.linalg.norm(A, 1), np.linalg.norm(B, 1))
 
 
-def stabilizing_gain(A: np.ndarray, B: np.ndarray, time: str) -> np.ndarray:
+def stabilizing_gain(A: np.ndarray, B: np.ndarray, time: Time | str) -> np.ndarray:
     """LQR gain K (Q = I, R = I) with A - B K Hurwitz (Schur) on the controllable part.
 
     Uncontrollable modes (found with SLICOT AB01ND) are left in place; the caller decides
@@ -218,6 +218,7 @@ def stabilizing_gain(A: np.ndarray, B: np.ndarray, time: str) -> np.ndarray:
     """
     import scipy.linalg as sla
     import slycot
+    time = check_time(time)
     n, m = A.shape[0], B.shape[1]
     if n == 0 or m == 0:
         return np.zeros((m, n))
@@ -226,7 +227,7 @@ def stabilizing_gain(A: np.ndarray, B: np.ndarray, time: str) -> np.ndarray:
     K = np.zeros((m, n))
     if nc:
         A11, B1 = Ac[:nc, :nc], Bc[:nc, :]
-        if time == "discrete":
+        if time.discrete:
             X = sla.solve_discrete_are(A11, B1, np.eye(nc), np.eye(m))
             K1 = solve(np.eye(m) + B1.T @ X @ B1, B1.T @ X @ A11)
         else:
@@ -278,7 +279,7 @@ def compensated_from_precompensator(agent: LinearSystem, pre: Precompensator):
     return Ac, Bc, Cc
 
 
-def design_precompensator(agent: LinearSystem, target: Target, time: str = "continuous",
+def design_precompensator(agent: LinearSystem, target: Target, time: Time | str = Time.CONTINUOUS,
                           name: str = "agent", target_structure: TargetStructure | None = None,
                           structure: Structure | None = None) -> CompensatedAgent:
     """Check the agent (MATH.md section 4 conditions) and build its exact precompensator.

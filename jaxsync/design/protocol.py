@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -31,7 +32,7 @@ import numpy as np
 # design (jaxsync simulate, study) loads without them
 
 from ..errors import DesignError, NumericalWarning
-from ..models import check_time
+from ..models.time import Time, check_time
 from .certificate import (
     Certificate,
     certify,
@@ -84,19 +85,78 @@ def _one_line(exc) -> str:
 # ---------------------------------------------------------------------------------------
 
 
-def _riccati_residual(A, B, P, eps, time):
+def _care_residual(A, B, P, eps):
+    """(||residual||, its scale) of ``arespecial-con`` at P."""
     n = A.shape[0]
-    if time == "continuous":
-        R = A.T @ P + P @ A - P @ B @ B.T @ P + eps * np.eye(n)
-        scale = 2.0 * norm2(A) * norm2(P) + norm2(P @ B) ** 2
-    else:
-        S = np.eye(B.shape[1]) + B.T @ P @ B
-        R = A.T @ P @ A - P - A.T @ P @ B @ solve(S, B.T @ P @ A) + eps * np.eye(n)
-        scale = (norm2(A) ** 2 + 1.0) * norm2(P)
+    R = A.T @ P + P @ A - P @ B @ B.T @ P + eps * np.eye(n)
+    scale = 2.0 * norm2(A) * norm2(P) + norm2(P @ B) ** 2
     return norm2(R), float(scale + eps)
 
 
-def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
+def _dare_residual(A, B, P, eps):
+    """(||residual||, its scale) of ``arespecial-dis`` at P."""
+    n = A.shape[0]
+    S = np.eye(B.shape[1]) + B.T @ P @ B
+    R = A.T @ P @ A - P - A.T @ P @ B @ solve(S, B.T @ P @ A) + eps * np.eye(n)
+    scale = (norm2(A) ** 2 + 1.0) * norm2(P)
+    return norm2(R), float(scale + eps)
+
+
+def _solve_dare(A, B, Q, R):
+    import scipy.linalg as sla
+    return sla.solve_discrete_are(A, B, Q, R)
+
+
+def _care_gain(A, B, P):
+    """B^T P: the continuous protocol gain (``pscp-con``) without rho."""
+    return B.T @ P
+
+
+def _dare_gain(A, B, P):
+    """K_eps = (I + B^T P B)^{-1} B^T P A: the discrete protocol gain (``pscp3``) without
+    rho."""
+    S = np.eye(B.shape[1]) + B.T @ P @ B
+    return solve(S, B.T @ P @ A)
+
+
+def _care_observer(A, C):
+    """F = P C^T with A P + P A^T - P C^T C P + I = 0."""
+    import scipy.linalg as sla
+    n, p = A.shape[0], C.shape[0]
+    P = sla.solve_continuous_are(A.T, C.T, np.eye(n), np.eye(p))
+    return P @ C.T
+
+
+def _dare_observer(A, C):
+    """F = A P C^T (I + C P C^T)^{-1} with A P A^T - P - A P C^T (I + C P C^T)^{-1} C P A^T
+    + I = 0."""
+    import scipy.linalg as sla
+    n, p = A.shape[0], C.shape[0]
+    P = sla.solve_discrete_are(A.T, C.T, np.eye(n), np.eye(p))
+    return A @ P @ C.T @ np.linalg.inv(np.eye(p) + C @ P @ C.T)
+
+
+class _Riccati(NamedTuple):
+    """What differs between the time domains in the gains: the low-gain Riccati solve
+    (A, B, Q, R) -> P, its residual (A, B, P, eps) -> (||residual||, scale), the protocol
+    gain without rho (A, B, P) -> Kv / rho, the observer gain (A, C) -> F, and the name of
+    the stable matrices."""
+
+    solve: Callable
+    residual: Callable
+    gain: Callable
+    observer: Callable
+    stable: str
+
+
+_RICCATI = {
+    Time.CONTINUOUS: _Riccati(solve_care, _care_residual, _care_gain, _care_observer,
+                              "Hurwitz"),
+    Time.DISCRETE: _Riccati(_solve_dare, _dare_residual, _dare_gain, _dare_observer, "Schur"),
+}
+
+
+def low_gain_riccati(A, B, eps: float, time: Time | str) -> np.ndarray:
     """Low-gain Riccati solution P_eps > 0 (MATH.md section 5).
 
     continuous (``arespecial-con``):  A^T P + P A - P B B^T P + eps I = 0,
@@ -110,8 +170,7 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     :class:`NumericalWarning` is emitted when eps is so small that the solve no longer
     resolves it (||residual|| > 1e-4 eps) or cond(P) > 1e12.
     """
-    import scipy.linalg as sla
-    check_time(time)
+    riccati = _RICCATI[check_time(time)]
     A = _mat(A, "A")
     B = _mat(B, "B")
     eps = float(eps)
@@ -124,10 +183,7 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise DesignError("A and B must be finite (NaN or inf entries)")
     try:
-        if time == "continuous":
-            P = solve_care(A, B, eps * np.eye(n), np.eye(m))
-        else:
-            P = sla.solve_discrete_are(A, B, eps * np.eye(n), np.eye(m))
+        P = riccati.solve(A, B, eps * np.eye(n), np.eye(m))
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(
             f"the low-gain Riccati equation for eps = {eps:.3g} could not be solved "
@@ -137,7 +193,7 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     if not np.all(np.isfinite(P)):
         raise DesignError(f"the low-gain Riccati solution for eps = {eps:.3g} is not finite; "
                           "try a larger eps")
-    res, scale = _riccati_residual(A, B, P, eps, time)
+    res, scale = riccati.residual(A, B, P, eps)
     rel = res / scale
     if rel > _RESIDUAL_FAIL:
         raise DesignError(
@@ -157,18 +213,15 @@ def low_gain_riccati(A, B, eps: float, time: str) -> np.ndarray:
     return P
 
 
-def feedback_gain(A, B, P, rho: float, time: str) -> np.ndarray:
+def feedback_gain(A, B, P, rho: float, time: Time | str) -> np.ndarray:
     """Protocol gain Kv (p x n) with v = -Kv chi (MATH.md section 5).
 
     continuous (``pscp-con``):  Kv = rho B^T P;
     discrete   (``pscp3``):     Kv = rho K_eps = rho (I + B^T P B)^{-1} B^T P A.
     """
-    check_time(time)
+    riccati = _RICCATI[check_time(time)]
     A, B, P = _mat(A, "A"), _mat(B, "B"), _mat(P, "P")
-    if time == "continuous":
-        return float(rho) * (B.T @ P)
-    S = np.eye(B.shape[1]) + B.T @ P @ B
-    return float(rho) * solve(S, B.T @ P @ A)
+    return float(rho) * riccati.gain(A, B, P)
 
 
 def loop_matrix(B, Kv) -> np.ndarray:
@@ -176,7 +229,7 @@ def loop_matrix(B, Kv) -> np.ndarray:
     return _mat(B, "B") @ _mat(Kv, "Kv")
 
 
-def observer_gain(A, C, time: str, F=None) -> np.ndarray:
+def observer_gain(A, C, time: Time | str, F=None) -> np.ndarray:
     """Observer gain F (n x p) with A - F C Hurwitz (continuous) or Schur (discrete).
 
     Default design by the dual Riccati equation with Q = I, R = I:
@@ -186,18 +239,13 @@ def observer_gain(A, C, time: str, F=None) -> np.ndarray:
     A user-given F is only checked.  Raises :class:`DesignError` (naming eig(A - F C)) when
     A - F C is not stable.
     """
-    import scipy.linalg as sla
-    check_time(time)
+    time = check_time(time)
+    riccati = _RICCATI[time]
     A, C = _mat(A, "A"), _mat(C, "C")
     n, p = A.shape[0], C.shape[0]
     if F is None:
         try:
-            if time == "continuous":
-                P = sla.solve_continuous_are(A.T, C.T, np.eye(n), np.eye(p))
-                F = P @ C.T
-            else:
-                P = sla.solve_discrete_are(A.T, C.T, np.eye(n), np.eye(p))
-                F = A @ P @ C.T @ np.linalg.inv(np.eye(p) + C @ P @ C.T)
+            F = riccati.observer(A, C)
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise DesignError(f"no observer gain: the dual Riccati equation failed "
                               f"({_one_line(exc)}); "
@@ -208,7 +256,7 @@ def observer_gain(A, C, time: str, F=None) -> np.ndarray:
         given = True
     lam = eigvals(A - F @ C)
     if not is_stable(A - F @ C, time):
-        what = "Hurwitz" if time == "continuous" else "Schur"
+        what = riccati.stable
         src = "the given F" if given else "the designed F"
         raise DesignError(
             f"A - F C is not {what} for {src}: eig(A - F C) = "
@@ -241,7 +289,7 @@ class ProtocolDesign:
     auto: True if rho and/or eps was chosen automatically.
     """
 
-    time: str
+    time: Time
     rho: float
     eps: float
     F: np.ndarray
@@ -306,13 +354,14 @@ class _SearchObjective:
     """
 
     def __init__(self, A, B, time, tau_bar, progress=None):
+        time = check_time(time)
         self.A, self.B, self.time, self.tau_bar = A, B, time, tau_bar
         self.progress = progress
         self.values: dict = {}          # exact phi by (log rho, log eps)
         self._riccati: dict = {}        # P by eps (None: failed or warned)
         self._loops: dict = {}          # the collocation loop (A, -B Kv) by (rho, eps)
         self.search_taus = None
-        if time == "discrete":
+        if time.discrete:
             T = int(tau_bar)
             self.search_taus = sorted(set(range(min(T, 16) + 1))
                                       | {int(round(v)) for v in np.linspace(0, T, 17)})
@@ -352,21 +401,26 @@ class _SearchObjective:
             self.progress(f"design: (rho, eps) search, {len(self.values)} candidates "
                           "evaluated")
         Kl = self._loop_matrix(lr, le)
-        if Kl is None:
-            val = math.inf
-        elif self.time == "continuous":
-            margin = delay_margin_continuous(self.A, Kl)
-            if margin_clears(margin, self.tau_bar):
-                val, _ = _worst_case_continuous(self.A, Kl, self.tau_bar, n_grid=9,
-                                                refine=False, loop=self._loop(lr, le, Kl))
-            else:  # infeasible: >= 1, larger the further the margin is from tau_bar
-                val = 1.0 + (self.tau_bar - margin)
-        else:
-            # < 1 iff those delays are stable; the exact certificate checks all of them
-            val = decay_rate_discrete(self.A, Kl, int(self.tau_bar), taus=self.search_taus,
-                                      rtol=1e-4)
+        val = math.inf if Kl is None else self._VALUE[self.time](self, lr, le, Kl)
         self.values[key] = float(val)
         return float(val)
+
+    def _value_continuous(self, lr, le, Kl) -> float:
+        margin = delay_margin_continuous(self.A, Kl)
+        if margin_clears(margin, self.tau_bar):
+            val, _ = _worst_case_continuous(self.A, Kl, self.tau_bar, n_grid=9,
+                                            refine=False, loop=self._loop(lr, le, Kl))
+            return val
+        # infeasible: >= 1, larger the further the margin is from tau_bar
+        return 1.0 + (self.tau_bar - margin)
+
+    def _value_discrete(self, lr, le, Kl) -> float:
+        # < 1 iff those delays are stable; the exact certificate checks all of them
+        return decay_rate_discrete(self.A, Kl, int(self.tau_bar), taus=self.search_taus,
+                                   rtol=1e-4)
+
+    #: phi at a candidate with loop matrix Kl, in each time domain
+    _VALUE = {Time.CONTINUOUS: _value_continuous, Time.DISCRETE: _value_discrete}
 
     def at_least(self, lr, le, best: float, strict: bool = False) -> float:
         """phi(lr, le), or, when the point cannot beat ``best``, a value >= best (> best
@@ -376,7 +430,7 @@ class _SearchObjective:
         value is the maximum of, so either one at or above best settles it without the
         margin and the other seven delays."""
         key = self._key(lr, le)
-        if key in self.values or self.time != "continuous" or not best < 0.5:
+        if key in self.values or not self.time.continuous or not best < 0.5:
             return self(lr, le)
         Kl = self._loop_matrix(lr, le)
         if Kl is None:
@@ -390,7 +444,7 @@ class _SearchObjective:
         return self(lr, le)
 
 
-def eps_floor(A, B, time: str) -> float:
+def eps_floor(A, B, time: Time | str) -> float:
     """The smallest eps, in steps of a third of a decade from 1e-8 down to 1e-16, at which
     :func:`low_gain_riccati` still resolves eps (no failure and no ill-conditioning
     warning); 1e-8 if it already fails there. Below it the gain no longer corresponds to
@@ -491,7 +545,7 @@ def _check_discrete_cost(A, B, tau_bar: int) -> None:
             f"minutes); use tau_bar <= {t_max} for this target, or a coarser time step")
 
 
-def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None,
+def design_protocol(A, B, C, time: Time | str, tau_bar, rho=None, eps=None, F=None,
                     progress=None) -> ProtocolDesign:
     """Design and certify the collaborative protocol for the target (C, A, B).
 
@@ -514,7 +568,7 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None,
     ``progress``, if given, is called with a one-line status now and then (long discrete
     designs take seconds to minutes).
     """
-    check_time(time)
+    time = check_time(time)
     A, B, C = _mat(A, "A"), _mat(B, "B"), _mat(C, "C")
     n = A.shape[0]
     if A.shape != (n, n) or B.shape[0] != n or C.shape[1] != n:
@@ -522,32 +576,32 @@ def design_protocol(A, B, C, time: str, tau_bar, rho=None, eps=None, F=None,
     tb = float(tau_bar)
     if not math.isfinite(tb) or tb < 0:
         raise DesignError(f"tau_bar must be a finite number >= 0, got tau_bar = {tau_bar!r}")
-    if time == "discrete":
+    if time.discrete:
         if tb != int(tb):
             raise DesignError(f"discrete-time tau_bar counts steps and must be an integer, "
                               f"got tau_bar = {tau_bar!r}")
         tb = int(tb)
     lam = eigvals(A)
     scale = max(1.0, norm2(A))
-    if time == "continuous" and np.max(lam.real) > 1e-6 * scale:
+    if time.continuous and np.max(lam.real) > 1e-6 * scale:
         raise DesignError("the target A has eigenvalues in the open right half plane "
                           f"(max Re = {np.max(lam.real):.3g}); the low-gain protocol needs "
                           "eig(A) in the closed left half plane")
-    if time == "discrete" and np.max(np.abs(lam)) > 1.0 + 1e-6 * scale:
+    if time.discrete and np.max(np.abs(lam)) > 1.0 + 1e-6 * scale:
         raise DesignError("the target A has eigenvalues outside the closed unit disc "
                           f"(max |lambda| = {np.max(np.abs(lam)):.3g}); the low-gain protocol "
                           "needs eig(A) in the closed unit disc")
     om = omega_max(A, time)
     if om > 0.0 and tb * om >= math.pi / 2:
         bound = math.pi / (2.0 * om)
-        if time == "continuous":
+        if time.continuous:
             adm = f"admissible: tau_bar < pi/(2 omega_max) = {bound:.6g} (exclusive)"
         else:
             adm = (f"admissible: tau_bar < pi/(2 omega_max) = {bound:.6g}, i.e. integer "
                    f"tau_bar <= {math.ceil(bound) - 1}")
         raise DesignError(f"tau_bar = {tb:g} is too large for this target: tau_bar * omega_max "
                           f"= {tb * om:.6g} >= pi/2 with omega_max = {om:.6g}; {adm}")
-    if time == "discrete":
+    if time.discrete:
         _check_discrete_cost(A, B, tb)
     for name, val in (("rho", rho), ("eps", eps)):
         if val is not None and not (float(val) > 0 and math.isfinite(float(val))):

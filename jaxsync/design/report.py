@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..models import Scenario
+from ..models.time import check_time
 
 __all__ = ["distinct", "format_report", "variation_lines"]
 
@@ -78,8 +79,9 @@ def variation_lines(scenario: Scenario, d) -> list[str]:
 
 
 def _protocol_lines(p: Any) -> list[str]:
-    unit = "steps" if p.time == "discrete" else ""
-    rate = "spectral radius" if p.time == "discrete" else "rightmost real part"
+    discrete = check_time(p.time).discrete
+    unit = "steps" if discrete else ""
+    rate = "spectral radius" if discrete else "rightmost real part"
     margin = "infinite" if p.delay_margin is None or not np.isfinite(p.delay_margin) \
         else f"{p.delay_margin:.6g} {unit}".strip()
     if getattr(p, "margin_is_lower_bound", False):
@@ -92,7 +94,7 @@ def _protocol_lines(p: Any) -> list[str]:
         f"  delay margin = {margin} against tau_bar = {p.tau_bar}",
         f"  worst-case decay rate over [0, tau_bar] ({rate}) = {p.decay_rate:.6g}",
         f"  certified: {'yes' if p.certified else 'NO'} (needs the worst-case rate "
-        f"{'below 1 - ' if p.time == 'discrete' else 'below -'}{p.rate_tolerance:.1e}, "
+        f"{'below 1 - ' if discrete else 'below -'}{p.rate_tolerance:.1e}, "
         f"the certificate's resolution)",
     ]
     for r in getattr(p, "reasons", ()):

@@ -11,6 +11,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..models import LinearSystem, Scenario, Target, check_scenario
+from ..models.time import Time, check_time
 from .blas import single_blas_thread
 from .precompensator import CompensatedAgent, design_precompensator
 from .structure import TargetStructure, analyse, check_target
@@ -23,7 +24,7 @@ from .report import format_report as format_report, variation_lines as variation
 class Design:
     """Everything computed by :func:`design`."""
 
-    time: str
+    time: Time
     tau_bar: float
     target: Target
     target_structure: TargetStructure
@@ -37,7 +38,7 @@ class Design:
         """The compensated agents and the protocol as python-control ``StateSpace`` systems
         (``dt = 0`` in continuous time, ``True`` in discrete time)."""
         import control
-        dt = True if self.time == "discrete" else 0
+        dt = check_time(self.time).dt
         agents = {name: control.ss(ca.A, ca.B, ca.C, np.zeros((ca.C.shape[0], ca.B.shape[1])),
                                    dt)
                   for name, ca in self.agents.items()}
@@ -68,7 +69,7 @@ class ControlSystems:
     protocol: Any
 
 
-def protocol_statespace(target: Target, F: np.ndarray, K: np.ndarray, time: str):
+def protocol_statespace(target: Target, F: np.ndarray, K: np.ndarray, time):
     """Agent i's protocol (MATH.md section 5, `pscp-con` / `pscp3`) as a python-control
     ``StateSpace`` with state (xhat_i, chi_i), inputs (zeta_i, zetahat_i1, zetahat_i2,
     v_i(t - tau_i)) and outputs (v_i, chi_i)::
@@ -79,15 +80,16 @@ def protocol_statespace(target: Target, F: np.ndarray, K: np.ndarray, time: str)
         v      = -K chi
     """
     import control
+    time = check_time(time)
     A, B, C = target.A, target.B, target.C
     n, p, m = A.shape[0], C.shape[0], B.shape[1]
     Z = np.zeros
-    E = A if time == "discrete" else np.eye(n)
+    E = A if time.discrete else np.eye(n)
     Ap = np.block([[A - F @ C, Z((n, n))], [E, A]])
     Bp = np.block([[F, Z((n, n)), B, Z((n, m))], [Z((n, p)), -E, Z((n, m)), B]])
     Cp = np.block([[Z((m, n)), -K], [Z((n, n)), np.eye(n)]])
     Dp = Z((m + n, p + n + 2 * m))
-    return control.ss(Ap, Bp, Cp, Dp, True if time == "discrete" else 0)
+    return control.ss(Ap, Bp, Cp, Dp, time.dt)
 
 
 def agent_json(ca: CompensatedAgent) -> dict:
@@ -105,9 +107,10 @@ def agent_json(ca: CompensatedAgent) -> dict:
     }
 
 
-def design_agents(agents: Mapping[str, LinearSystem], target: Target, time: str,
+def design_agents(agents: Mapping[str, LinearSystem], target: Target, time: Time | str,
                   target_structure: TargetStructure | None = None) -> dict[str, CompensatedAgent]:
     """Check every agent type and build its precompensator (raises on the first refusal)."""
+    time = check_time(time)
     ts = target_structure or check_target(target, time)
     return {name: design_precompensator(sys_, target, time, name=name, target_structure=ts,
                                         structure=analyse(sys_, time))
@@ -121,16 +124,17 @@ def design(scenario: Scenario, *, protocol: bool = True, progress=None) -> Desig
     thread (blas.py: the matrices are tiny). ``progress`` (a callable taking a one-line
     status) is passed to the protocol design."""
     check_scenario(scenario, "design")
-    ts = check_target(scenario.target, scenario.time)
-    agents = design_agents(scenario.agents, scenario.target, scenario.time, ts)
+    time = check_time(scenario.time)
+    ts = check_target(scenario.target, time)
+    agents = design_agents(scenario.agents, scenario.target, time, ts)
     proto = tv = None
     if protocol:
         from .protocol import design_protocol
         from .time_varying import certify_time_varying
         t, o = scenario.target, scenario.design
-        proto = design_protocol(t.A, t.B, t.C, scenario.time, scenario.tau_bar,
+        proto = design_protocol(t.A, t.B, t.C, time, scenario.tau_bar,
                                 rho=o.rho, eps=o.eps, F=o.F, progress=progress)
-        tv = certify_time_varying(t.A, t.B, proto.K, scenario.time, proto.tau_bar,
+        tv = certify_time_varying(t.A, t.B, proto.K, time, proto.tau_bar,
                                   delay_margin=proto.delay_margin)
-    return Design(time=scenario.time, tau_bar=scenario.tau_bar, target=scenario.target,
+    return Design(time=time, tau_bar=scenario.tau_bar, target=scenario.target,
                   target_structure=ts, agents=agents, protocol=proto, time_varying=tv)

@@ -11,36 +11,37 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..models.time import Time, check_time
 from .dense import eigvals
 
 
-def stable_mask(lam, time: str, tol: float = 0.0) -> np.ndarray:
+def stable_mask(lam, time: Time | str, tol: float = 0.0) -> np.ndarray:
     """Elementwise: Re lam < -tol (continuous) or |lam| < 1 - tol (discrete)."""
     lam = np.asarray(lam)
-    if time == "discrete":
+    if check_time(time).discrete:
         return np.abs(lam) < 1.0 - tol
     return lam.real < -tol
 
 
-def unstable_mask(lam, time: str, tol: float = 0.0) -> np.ndarray:
+def unstable_mask(lam, time: Time | str, tol: float = 0.0) -> np.ndarray:
     """Elementwise: not strictly stable (closed right half-plane, or outside the open disc)."""
     return ~stable_mask(lam, time, tol)
 
 
-def outside_closed_mask(lam, time: str, tol: float = 0.0) -> np.ndarray:
+def outside_closed_mask(lam, time: Time | str, tol: float = 0.0) -> np.ndarray:
     """Elementwise: strictly outside the closed stability region (Re lam > tol, or
     |lam| > 1 + tol): a mode that grows."""
     lam = np.asarray(lam)
-    if time == "discrete":
+    if check_time(time).discrete:
         return np.abs(lam) > 1.0 + tol
     return lam.real > tol
 
 
-def all_stable(lam, time: str, tol: float = 0.0) -> bool:
+def all_stable(lam, time: Time | str, tol: float = 0.0) -> bool:
     """Every eigenvalue strictly stable (true for none)."""
     return bool(np.all(stable_mask(lam, time, tol)))
 
 
-def is_stable(M, time: str, tol: float = 0.0) -> bool:
+def is_stable(M, time: Time | str, tol: float = 0.0) -> bool:
     """The matrix M is Hurwitz (continuous) or Schur (discrete), with margin ``tol``."""
     return all_stable(eigvals(M), time, tol)

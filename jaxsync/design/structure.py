@@ -29,7 +29,7 @@ import numpy as np
 # design (jaxsync simulate, study) loads without them
 
 from ..errors import StructureError
-from ..models import LinearSystem, Target, as_system, as_target, check_time
+from ..models import LinearSystem, Target, Time, as_system, as_target, check_time
 from .dense import eigvals, solve, svdvals
 from .stability import outside_closed_mask, unstable_mask
 
@@ -72,7 +72,7 @@ class Structure:
         return max(self.infinite_zero_orders, default=0)
 
 
-def pbh_stabilizable(A: np.ndarray, B: np.ndarray, time: str) -> bool:
+def pbh_stabilizable(A: np.ndarray, B: np.ndarray, time: Time | str) -> bool:
     """PBH test: rank [A - lambda I, B] = n for every eigenvalue lambda that is not
     strictly stable."""
     n = A.shape[0]
@@ -85,7 +85,7 @@ def pbh_stabilizable(A: np.ndarray, B: np.ndarray, time: str) -> bool:
     return True
 
 
-def pbh_detectable(C: np.ndarray, A: np.ndarray, time: str) -> bool:
+def pbh_detectable(C: np.ndarray, A: np.ndarray, time: Time | str) -> bool:
     """Detectability of (C, A), by duality with :func:`pbh_stabilizable`."""
     return pbh_stabilizable(A.T, C.T, time)
 
@@ -197,7 +197,7 @@ def _ab08nd_raw(A: np.ndarray, B: np.ndarray, C: np.ndarray):
             tuple(int(k) for k in kronl[:nkrol]))
 
 
-def analyse(system: LinearSystem, time: str = "continuous") -> Structure:
+def analyse(system: LinearSystem, time: Time | str = Time.CONTINUOUS) -> Structure:
     """Structure of an agent model (zeros, infinite zeros, Kronecker indices, PBH tests).
 
     ``system``: anything :func:`~jaxsync.models.as_system` accepts."""
@@ -222,10 +222,11 @@ def _fmt_zeros(z: np.ndarray) -> str:
     return "[" + ", ".join(out) + "]"
 
 
-def check_agent(name: str, st: Structure, n_q: int, time: str) -> None:
+def check_agent(name: str, st: Structure, n_q: int, time: Time | str) -> None:
     """Raise :class:`StructureError` (one line) if the agent cannot be homogenised to a
     target of uniform rank ``n_q`` (MATH.md section 4)."""
-    region = "outside the open unit disc" if time == "discrete" else \
+    time = check_time(time)
+    region = "outside the open unit disc" if time.discrete else \
         "in the closed right half plane"
     if not st.right_invertible:
         raise StructureError(
@@ -280,7 +281,7 @@ def uniform_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int | None:
     return None
 
 
-def check_target(target: Target, time: str) -> TargetStructure:
+def check_target(target: Target, time: Time | str) -> TargetStructure:
     """Check the target conditions of MATH.md section 3; raise StructureError if one fails.
 
     ``target``: a Target or anything :func:`~jaxsync.models.as_system` accepts."""
@@ -314,7 +315,7 @@ def check_target(target: Target, time: str) -> TargetStructure:
     # eigenvalues of a Jordan block on the axis are perturbed like eps^(1/k): allow 1e-7
     bad = eig[outside_closed_mask(eig, time, tol=1e-7 * max(1.0, np.linalg.norm(A, 2)))]
     if bad.size:
-        region = "the closed unit disc" if time == "discrete" else "the closed left half plane"
+        region = "the closed unit disc" if time.discrete else "the closed left half plane"
         raise StructureError(f"target eigenvalues {_fmt_zeros(bad)} lie outside {region}; "
                              f"choose A with A^T + A = 0 (continuous) or A^T A = I (discrete)")
     O = np.vstack([C @ np.linalg.matrix_power(A, k) for k in range(n_q)])

@@ -84,6 +84,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..models.time import Time, check_time
 from .dense import eigvals
 from .minimize import bounded_scalar
 
@@ -112,11 +113,11 @@ BISECTION_RTOL = 1e-9
 PROBE = 1e-6
 
 _CRITERION = {
-    "continuous": "Kao-Rantzer small gain: tau_bar * ||s T(s)||_inf < 1 (any variation of "
+    Time.CONTINUOUS: "Kao-Rantzer small gain: tau_bar * ||s T(s)||_inf < 1 (any variation of "
                   "tau(t) in [0, tau_bar]); with |dtau/dt| <= d < 1: min over theta of "
                   "||(sqrt(theta) tau_bar s + sqrt(1 - theta) (1 + 1/sqrt(1 - d))) T(s)||_inf "
                   "< 1; T = Kv (s I - A + B Kv)^{-1} B",
-    "discrete": "discrete small gain (the Kao-Rantzer bound with sums): tau_bar * "
+    Time.DISCRETE: "discrete small gain (the Kao-Rantzer bound with sums): tau_bar * "
                 "||(z - 1) T(z)||_inf < 1 (any integer variation of tau(k) in 0..tau_bar); "
                 "T = Kv (z I - A + B Kv)^{-1} B",
 }
@@ -129,55 +130,56 @@ def _mat(M, name: str) -> np.ndarray:
     return M
 
 
-def _check(A, B, Kv, time: str):
-    if time not in ("continuous", "discrete"):
-        raise ValueError(f"time must be 'continuous' or 'discrete', got {time!r}")
+def _check(A, B, Kv, time):
+    """(A, B, Kv) as float matrices of consistent shapes, and ``time`` as a Time."""
+    time = check_time(time)
     A, B, Kv = _mat(A, "A"), _mat(B, "B"), _mat(Kv, "Kv")
     n = A.shape[0]
     if A.shape != (n, n) or B.shape[0] != n or Kv.shape != (B.shape[1], n):
         raise ValueError(f"inconsistent shapes A {A.shape}, B {B.shape}, Kv {Kv.shape}: "
                          f"need A n x n, B n x p, Kv p x n")
-    return A, B, Kv
+    return A, B, Kv, time
 
 
-def _stable(M: np.ndarray, time: str) -> bool:
+def _stable(M: np.ndarray, time: Time) -> bool:
     lam = eigvals(M)
-    return bool(np.max(lam.real) < 0.0) if time == "continuous" \
-        else bool(np.max(np.abs(lam)) < 1.0)
+    return bool(np.max(np.abs(lam)) < 1.0) if time.discrete \
+        else bool(np.max(lam.real) < 0.0)
 
 
-def hinf_norm(A, B, C, D, time: str) -> tuple[float, float]:
+def hinf_norm(A, B, C, D, time: Time | str) -> tuple[float, float]:
     """(||G||_inf, peak frequency) of G = C (s I - A)^{-1} B + D (discrete: z, unit
     circle, frequency in [0, pi]) by SLICOT AB13DD with relative tolerance HINF_RTOL. A must
     be Hurwitz (Schur): a ValueError otherwise. The peak frequency is ``inf`` when the
     gain is largest at infinite frequency (continuous time, the value ||D||_2)."""
     from slycot import ab13dd
+    time = check_time(time)
     A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
     if not _stable(A, time):
         raise ValueError("hinf_norm needs a stable A (Hurwitz in continuous time, Schur in "
                          "discrete time)")
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    dico = "C" if time == "continuous" else "D"
+    dico = "D" if time.discrete else "C"
     gpeak, fpeak = ab13dd(dico, "I", "N", "D", n, m, p, A, np.eye(n), B, C, D, HINF_RTOL)
     return float(gpeak), float(fpeak)
 
 
-def _weighted(A, B, Kv, time: str, a: float, b: float):
+def _weighted(A, B, Kv, time: Time, a: float, b: float):
     """State space (Acl, B, C, D) of W T with W = a s + b (continuous) or a (z - 1) + b
     (discrete) and T = Kv (s I - Acl)^{-1} B, Acl = A - B Kv: s T = Kv Acl (sI - Acl)^{-1} B
     + Kv B, and (z - 1) T the same with Acl - I in place of Acl."""
     Acl = A - B @ Kv
-    shift = 0.0 if time == "continuous" else 1.0
+    shift = 1.0 if time.discrete else 0.0
     C = a * (Kv @ (Acl - shift * np.eye(A.shape[0]))) + b * Kv
     D = a * (Kv @ B)
     return Acl, B, C, D
 
 
-def derivative_gain(A, B, Kv, time: str) -> tuple[float, float]:
+def derivative_gain(A, B, Kv, time: Time | str) -> tuple[float, float]:
     """(||s T||_inf, peak frequency) in continuous time, (||(z - 1) T||_inf, peak
     frequency) in discrete time, T = Kv (s I - A + B Kv)^{-1} B; (inf, nan) when A - B Kv
     is not Hurwitz (Schur). The gain of (SG0)/(SG0d) in the module docstring."""
-    A, B, Kv = _check(A, B, Kv, time)
+    A, B, Kv, time = _check(A, B, Kv, time)
     if not _stable(A - B @ Kv, time):
         return math.inf, math.nan
     return hinf_norm(*_weighted(A, B, Kv, time, 1.0, 0.0), time)
@@ -195,8 +197,8 @@ def _best_theta(A, B, Kv, tau_bar: float, d: float) -> tuple[float, float]:
 
     def f(theta):
         theta = min(max(theta, 0.0), 1.0)
-        g, _ = hinf_norm(*_weighted(A, B, Kv, "continuous", math.sqrt(theta) * tau_bar,
-                                    math.sqrt(1.0 - theta) * k), "continuous")
+        g, _ = hinf_norm(*_weighted(A, B, Kv, Time.CONTINUOUS, math.sqrt(theta) * tau_bar,
+                                    math.sqrt(1.0 - theta) * k), Time.CONTINUOUS)
         return g * (1.0 + HINF_MARGIN)
 
     res = bounded_scalar(f, 0.0, 1.0, xatol=1e-10)
@@ -204,11 +206,11 @@ def _best_theta(A, B, Kv, tau_bar: float, d: float) -> tuple[float, float]:
     return min(cands)
 
 
-def small_gain_holds(A, B, Kv, tau_bar, time: str, rate_bound: float | None = None) -> bool:
+def small_gain_holds(A, B, Kv, tau_bar, time: Time | str, rate_bound: float | None = None) -> bool:
     """Whether the small-gain condition of the module docstring certifies every delay
     variation in [0, tau_bar] (with |dtau/dt| <= rate_bound < 1 when given; continuous
     time only) for x' = A x + B u(t - tau(t)), u = -Kv x."""
-    A, B, Kv = _check(A, B, Kv, time)
+    A, B, Kv, time = _check(A, B, Kv, time)
     tau_bar = float(tau_bar)
     if tau_bar < 0 or not math.isfinite(tau_bar):
         raise ValueError(f"tau_bar must be finite and >= 0, got {tau_bar}")
@@ -223,14 +225,14 @@ def small_gain_holds(A, B, Kv, tau_bar, time: str, rate_bound: float | None = No
     return bool(_best_theta(A, B, Kv, tau_bar, float(rate_bound))[0] < 1.0)
 
 
-def _check_rate(rate_bound, time: str) -> None:
-    if time == "discrete":
+def _check_rate(rate_bound, time: Time) -> None:
+    if time.discrete:
         raise ValueError("a rate bound is only offered in continuous time")
     if not 0.0 <= float(rate_bound) < 1.0:
         raise ValueError(f"the rate bound d must satisfy 0 <= d < 1, got {rate_bound}")
 
 
-def time_varying_margin(A, B, Kv, time: str, rate_bound: float | None = None,
+def time_varying_margin(A, B, Kv, time: Time | str, rate_bound: float | None = None,
                         upper: float | None = None) -> float | int:
     """The largest tau_bar the small-gain condition certifies (module docstring) for
     x' = A x + B u(t - tau(t)), u = -Kv x (resp. the discrete loop).
@@ -244,22 +246,38 @@ def time_varying_margin(A, B, Kv, time: str, rate_bound: float | None = None,
     end. 0 (0 steps: no delay certified) when A - B Kv is not Hurwitz (Schur); inf when
     the gain is 0 (the delay cannot act on the loop).
     """
-    A, B, Kv = _check(A, B, Kv, time)
+    A, B, Kv, time = _check(A, B, Kv, time)
     g, _ = derivative_gain(A, B, Kv, time)
+    return _MARGIN[time](A, B, Kv, g, rate_bound, upper)
+
+
+def _margin_discrete(A, B, Kv, g: float, rate_bound, upper) -> int | float:
+    """(SG0d): the largest integer tau_bar with tau_bar g (1 + HINF_MARGIN) < 1, g =
+    ||(z - 1) T||_inf; 0 when g is not finite, inf when it is 0. ``upper`` is not used."""
     if not math.isfinite(g):
-        return 0 if time == "discrete" else 0.0
+        return 0
     g_up = g * (1.0 + HINF_MARGIN)
     if g_up == 0.0:
         return math.inf
-    if time == "discrete":
-        if rate_bound is not None:
-            _check_rate(rate_bound, time)
-        m = math.floor(1.0 / g_up)
-        return int(m - 1 if m * g_up >= 1.0 else m)
+    if rate_bound is not None:
+        _check_rate(rate_bound, Time.DISCRETE)
+    m = math.floor(1.0 / g_up)
+    return int(m - 1 if m * g_up >= 1.0 else m)
+
+
+def _margin_continuous(A, B, Kv, g: float, rate_bound, upper) -> float:
+    """(SG0) with no rate bound: 1 / (g (1 + HINF_MARGIN)), g = ||s T||_inf; with the rate
+    bound d, (SG) bisected on tau_bar (see :func:`time_varying_margin`). 0.0 when g is not
+    finite, inf when it is 0."""
+    if not math.isfinite(g):
+        return 0.0
+    g_up = g * (1.0 + HINF_MARGIN)
+    if g_up == 0.0:
+        return math.inf
     base = 1.0 / g_up
     if rate_bound is None:
         return base
-    _check_rate(rate_bound, time)
+    _check_rate(rate_bound, Time.CONTINUOUS)
     d = float(rate_bound)
     # theta = 1 is (SG0): base is certified; where a slightly larger tau_bar is not, the
     # rate bound adds nothing (the peak of w |T| lies where bound (a) is the smaller one)
@@ -280,6 +298,10 @@ def time_varying_margin(A, B, Kv, time: str, rate_bound: float | None = None,
     return lo
 
 
+#: the largest certified tau_bar in each time domain, from the gain of (SG0) / (SG0d)
+_MARGIN = {Time.CONTINUOUS: _margin_continuous, Time.DISCRETE: _margin_discrete}
+
+
 @dataclass(frozen=True)
 class TimeVaryingCertificate:
     """:func:`certify_time_varying`: the largest tau_bar the small-gain criterion certifies
@@ -295,7 +317,7 @@ class TimeVaryingCertificate:
         [0, tau_bar] certified), None when not available.
     """
 
-    time: str
+    time: Time
     margin: float | int | None
     rate_bound: float | None
     margins: tuple[tuple[float | None, float | int], ...]
@@ -331,16 +353,17 @@ class TimeVaryingCertificate:
 
     def report_lines(self) -> list[str]:
         """The lines ``jaxsync design`` prints."""
-        unit = " steps" if self.time == "discrete" else ""
+        time = check_time(self.time)
+        unit = " steps" if time.discrete else ""
         if self.margin is None:
             return [f"  time-varying delays: not available ({self.reason})"]
         cover = ("covers" if self.covers_tau_bar else "does NOT cover") + \
             f" tau_bar = {self.tau_bar}"
-        if self.time == "continuous":
-            what, tau, rate = "Kao-Rantzer small gain", "tau(t)", "|dtau/dt|"
-        else:
+        if time.discrete:
             what, tau, rate = "small gain, Kao-Rantzer's bound with sums", "tau(k)", \
                 "its steps"
+        else:
+            what, tau, rate = "Kao-Rantzer small gain", "tau(t)", "|dtau/dt|"
         lines = [f"  time-varying delays (sufficient, {what}): certified for every variation "
                  f"of {tau} in [0, {_fmt(self.margin)}{unit}] with no bound on {rate} "
                  f"({cover})"]
@@ -355,23 +378,23 @@ def _fmt(x) -> str:
     return "inf" if not math.isfinite(float(x)) else f"{x:.6g}"
 
 
-def certify_time_varying(A, B, Kv, time: str, tau_bar, delay_margin=None,
+def certify_time_varying(A, B, Kv, time: Time | str, tau_bar, delay_margin=None,
                          rate_bounds=RATE_BOUNDS) -> TimeVaryingCertificate:
     """The time-varying-delay certificate of the designed loop x' = A x + B u(t - tau(t)),
     u = -Kv x (module docstring): the largest certified tau_bar with no rate bound, and
     (continuous time) with each bound in ``rate_bounds``. ``delay_margin``, the exact
     constant-delay margin, bounds the bisections (a time-varying certificate covers
     constant delays, so it cannot exceed it)."""
-    A, B, Kv = _check(A, B, Kv, time)
+    A, B, Kv, time = _check(A, B, Kv, time)
     g, w = derivative_gain(A, B, Kv, time)
     crit = _CRITERION[time]
     if not math.isfinite(g):
-        what = "Hurwitz" if time == "continuous" else "Schur"
+        what = "Schur" if time.discrete else "Hurwitz"
         return TimeVaryingCertificate(time, None, None, (), g, w, crit, tau_bar, None,
                                       reason=f"A - B Kv is not {what}: no delay is certified")
     m0 = time_varying_margin(A, B, Kv, time)
     margins: list[tuple[float | None, float | int]] = [(None, m0)]
-    if time == "continuous":
+    if time.continuous:
         upper = None
         if delay_margin is not None and math.isfinite(float(delay_margin)):
             upper = float(delay_margin)

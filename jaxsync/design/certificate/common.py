@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...models.time import check_time
+from ...models.time import Time, check_time
 from ..dense import eigvals, norm2
 
 __all__ = [
@@ -63,7 +63,7 @@ def _as_square(M, name: str) -> np.ndarray:
     return M
 
 
-def omega_max(A, time, tol: float = 1e-6) -> float:
+def omega_max(A, time: Time | str, tol: float = 1e-6) -> float:
     """Largest frequency of a marginally stable eigenvalue of A (paper ``omega-max``/``-d``).
 
     continuous (``omega-max``):  omega_max = max{ omega >= 0 : det(j omega I - A) = 0 },

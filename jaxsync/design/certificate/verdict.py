@@ -14,7 +14,7 @@ __all__ = ["certify"]
 _CERTIFY = {Time.CONTINUOUS: certify_continuous, Time.DISCRETE: certify_discrete}
 
 
-def certify(A, K, tau_bar, time, tau_limit: int | None = None,
+def certify(A, K, tau_bar, time: Time | str, tau_limit: int | None = None,
             progress=None) -> Certificate:
     """Certify x' = A x - K x(t - tau) (resp. x(t+1) = A x(t) - K x(t - tau)) on [0, tau_bar].
 
