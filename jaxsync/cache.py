@@ -2,7 +2,8 @@
 
 One folder, ``$JAXSYNC_CACHE`` (default ``~/.cache/jaxsync``), with one subfolder per kind:
 
-* ``kernels/``  the compiled CPU kernels (sim/kernel.py), by a hash of their source;
+* ``kernels/``  the compiled CPU kernels (:mod:`jaxsync.sim.kernel`), by a hash of their
+  source;
 * ``design/``   scenario designs (design/cache.py), by a hash of the design's inputs, the
   jaxsync version and the design code;
 * ``xla/``      JAX's persistent compilation cache of the simulation programs
@@ -13,9 +14,9 @@ One folder, ``$JAXSYNC_CACHE`` (default ``~/.cache/jaxsync``), with one subfolde
 
 Deleting the folder (or any subfolder) is always safe: everything in it is rebuilt on
 demand (``programs/`` fills again only for programs that ``xla/`` does not hold:
-sim/programs.py). Files are written whole or not at all (:func:`write_atomic`), so processes that
-fill the same cache at once never leave a partial file, and a file that takes long to make
-(a kernel's build) is made by one of them while the others wait (:func:`exclusive`).
+sim/programs.py). Files are written whole or not at all (:func:`write_atomic`), so processes
+that fill the same cache at once never leave a partial file, and a file that takes long to
+make (a kernel's build) is made by one of them while the others wait (:func:`exclusive`).
 """
 
 from __future__ import annotations

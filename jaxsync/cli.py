@@ -1,4 +1,4 @@
-"""Command line: a thin layer over the public API (ARCHITECTURE.md section 2).
+"""Command line: a thin layer over the public API (its options and files: docs/formats.md).
 
 Bad input and refused designs exit with status 2 and one line ``error: ...`` on stderr,
 never a traceback.
@@ -237,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("study", help="Monte-Carlo study over graph families, sizes, delays")
     p.add_argument("file", help="study TOML file with a [study] table")
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for results (resumable)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for results (resumable)")
     p.add_argument("--export", **export)
     p.add_argument("--batch-size", type=int, default=None, help="samples per compiled batch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -256,7 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_merge)
     p = sub.add_parser("tune", help="tune eps and rho by gradient descent, staying certified")
     p.add_argument("file", help="TOML file with a [study] table (the sample distribution)")
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for tuning.json and plots")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for tuning.json and plots")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--no-cache", **no_cache)
     p.set_defaults(func=_cmd_tune)
@@ -274,8 +276,8 @@ def cpu_devices() -> str | None:
 
     An XLA CPU device runs its kernels on (about) one thread, so the JAX step spreads a
     batch over the cores only when it is sharded over several devices (sim/batch.py shards
-    over ``jax.devices()``; BENCHMARKS.md: 1.6x to 1.7x for 1024 x N = 50 on 2 cores; the compiled
-    kernel's threads do the same on one device). Nothing is changed when JAX is already
+    over ``jax.devices()``, BENCHMARKS.md measures the gain; the compiled kernel's threads
+    do the same on one device). Nothing is changed when JAX is already
     imported or XLA_FLAGS already sets the count; ``JAXSYNC_CPU_DEVICES=1`` turns it off.
     GPUs are not affected."""
     flags = os.environ.get("XLA_FLAGS", "")
@@ -314,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
 def entry() -> None:
     """The ``jaxsync`` command (and ``python -m jaxsync``): :func:`main`, then the process
     ends without the interpreter's teardown, which frees JAX's modules and backends one by
-    one (about half a second). Every file is written and closed by then; the streams and
+    one. Every file is written and closed by then; the streams and
     log handlers are flushed here. An uncaught exception takes the normal path (its
     traceback printed by the interpreter)."""
     rc = main()

@@ -1,7 +1,7 @@
 """The CPU cores this process may run on.
 
 A module of its own, with nothing but ``os``, so that the CLI can size the XLA CPU devices
-before JAX starts without importing the kernel builder (``sim/kernel.py``).
+before JAX starts without importing the kernel builder (:mod:`jaxsync.sim.kernel`).
 """
 
 from __future__ import annotations

@@ -35,8 +35,8 @@ def reproduce(out: str | Path, progress: bool = False) -> str:
         r = res.result_json()
         e = res.sync_error
         lines += [f"## {title}", "",
-                  f"- delays {[float(v) for v in sc.network.delays]}, T = {sc.simulation.T:g}, "
-                  f"dt = {sc.simulation.dt:g}",
+                  f"- delays {[float(v) for v in sc.network.delays]}, "
+                  f"T = {sc.simulation.T:g}, dt = {sc.simulation.dt:g}",
                   f"- sync error {e[0]:.4g} at t = 0, {e[-1]:.3g} at T "
                   f"(ratio {e[-1] / e[0]:.2e})",
                   f"- t_sync (error below {sc.simulation.tol:g} x initial for good): "

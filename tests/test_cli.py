@@ -32,7 +32,8 @@ def scenario(tmp_path: Path, agent: str, time="continuous", tau_bar="0.6", **tar
     t = dict(PAPER_T, **target)
     text = HEAD.format(time=time, tau_bar=tau_bar, **t) + "[agents.x]\n" + agent + TAIL
     if time == "discrete":
-        text = text.replace("delays = [0.1, 0.2]", "delays = [0, 1]").replace("T = 10.0", "T = 10")
+        text = (text.replace("delays = [0.1, 0.2]", "delays = [0, 1]")
+                .replace("T = 10.0", "T = 10"))
     f = tmp_path / "s.toml"
     f.write_text(text)
     return f
@@ -137,7 +138,8 @@ def test_design_json_contract(tmp_path):
     ag = d["agents"]
     assert ag["a1"]["infinite_zero_orders"] == [1] and ag["a1"]["invariant_zeros"] == []
     assert ag["a2"]["infinite_zero_orders"] == [3] and ag["a2"]["required_rank"] == 3
-    assert ag["a3"]["invariant_zeros"] == [[pytest.approx(-1.0), pytest.approx(0.0, abs=1e-12)]]
+    assert ag["a3"]["invariant_zeros"] == [[pytest.approx(-1.0),
+                                            pytest.approx(0.0, abs=1e-12)]]
     assert all(a["precompensator_order"] == 3 for a in ag.values())
     assert d["certified"] is True and d["delay_margin"] > 0.6
     assert "certified: yes" in res.stdout and "a3" in res.stdout
@@ -156,7 +158,8 @@ def test_tune_needs_a_study_table():
 
 def _devices(env_extra, code=None):
     import os
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXSYNC_CPU_DEVICES")}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("XLA_FLAGS", "JAXSYNC_CPU_DEVICES")}
     env.update(env_extra)
     code = code or ("from jaxsync.cli import cpu_devices; assert cpu_devices() is None; "
                     "import jax; print(len(jax.devices('cpu')))")
@@ -166,7 +169,8 @@ def _devices(env_extra, code=None):
 
 def test_cli_makes_one_cpu_device_per_core_unless_told():
     import os
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+             else os.cpu_count())
     assert _devices({}).stdout.strip() == str(cores)
     assert _devices({"JAXSYNC_CPU_DEVICES": "3"}).stdout.strip() == "3"
     assert _devices({"JAXSYNC_CPU_DEVICES": "1"}).stdout.strip() == "1"

@@ -75,7 +75,8 @@ def violations(graph: dict[str, set[str]], top: str = "jaxsync") -> list[str]:
         for d in sorted(deps):
             if _within(m, f"{top}.design") and _within(d, f"{top}.sim"):
                 bad.append(f"{m} imports {d}: design must not import sim")
-            if _within(m, f"{top}.sim") and (_within(d, f"{top}.io.plots") or d == "matplotlib"):
+            plotting = _within(d, f"{top}.io.plots") or d == "matplotlib"
+            if _within(m, f"{top}.sim") and plotting:
                 bad.append(f"{m} imports {d}: sim must not import plotting")
             above = any(_within(d, f"{top}.{p}") for p in ("study", "tune"))
             if m == f"{top}.io.plots" and above:
@@ -133,7 +134,8 @@ def test_a_reversed_import_fails(tmp_path):
     shutil.copytree(PKG, root, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.toml"))
     design = _modules_below(root, "design")[0]
     export = root / "io" / "export.py"
-    for path, line in [(design, "def _late():\n    " + _import_line(root, design, "sim.batch")),
+    late = "def _late():\n    " + _import_line(root, design, "sim.batch")
+    for path, line in [(design, late),
                        (root / "sim" / "metrics.py", "import matplotlib  # noqa: F401"),
                        (root / "io" / "plots.py", _import_line(root, root / "io" / "plots.py",
                                                                "tune")),
@@ -149,5 +151,5 @@ def test_a_reversed_import_fails(tmp_path):
     assert any("jaxsync.io.plots imports jaxsync.tune: plots" in b for b in bad)
     assert any("jaxsync.io.plots imports jaxsync.tune: io" in b for b in bad)
     assert any("jaxsync.io.export imports jaxsync.study.store: io" in b for b in bad)
-    assert any(b.startswith("cycle:") and "jaxsync.graphs" in b and "jaxsync.study.sampling" in b
-               for b in bad)
+    assert any(b.startswith("cycle:") and "jaxsync.graphs" in b
+               and "jaxsync.study.sampling" in b for b in bad)

@@ -102,7 +102,8 @@ def test_merged_shards_equal_the_whole_study(studies, tmp_path):
 def test_merge_refuses_shards_of_different_studies(studies, tmp_path, capsys):
     s0 = studies.shards[0]
     other = jaxsync.load_scenario(tiny_study(tmp_path, seed=4, name="other.toml"))
-    run_study(other, tmp_path / "o0", progress=False, shard=(0, 3), design=shared_design(other))
+    run_study(other, tmp_path / "o0", progress=False, shard=(0, 3),
+              design=shared_design(other))
     with pytest.raises(JaxsyncError, match="different study"):
         merge_studies(tmp_path / "m", [s0, tmp_path / "o0"])
     assert main(["merge", str(tmp_path / "m"), str(s0), str(tmp_path / "o0")]) == 2

@@ -48,7 +48,8 @@ def small_study(tmp_path: Path) -> Path:
 
 def table(db: Path):
     con = sqlite3.connect(db)
-    rows = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, sample").fetchall()
+    rows = con.execute("SELECT * FROM samples ORDER BY family, N, delay_scale, "
+                       "sample").fetchall()
     n_tr = con.execute("SELECT COUNT(*) FROM traces").fetchone()[0]
     con.close()
     return rows, n_tr
@@ -317,7 +318,8 @@ CREATE TABLE samples (family TEXT NOT NULL, N INTEGER NOT NULL, sample INTEGER N
     converged INTEGER NOT NULL, diverged INTEGER NOT NULL,
     PRIMARY KEY (family, N, delay_scale, sample));
 CREATE TABLE traces (family TEXT NOT NULL, N INTEGER NOT NULL, sample INTEGER NOT NULL,
-    delay_scale REAL NOT NULL, trace BLOB NOT NULL, PRIMARY KEY (family, N, delay_scale, sample));
+    delay_scale REAL NOT NULL, trace BLOB NOT NULL,
+    PRIMARY KEY (family, N, delay_scale, sample));
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 INSERT INTO meta VALUES ('fingerprint', 'f');
 INSERT INTO samples VALUES ('ring', 4, 3, 11, 1.0, 0.5, 1.0, 1e-5, 7.0, 1, 0);

@@ -18,8 +18,7 @@ STUDY_FILES = ("results.sqlite", "summary.json")
 
 
 def result_files(plot: bool = True) -> tuple[str, ...]:
-    """The files ``jaxsync simulate`` (results.save_simulation) writes (ARCHITECTURE.md
-    section 2)."""
+    """The files ``jaxsync simulate`` (results.save_simulation) writes (docs/formats.md)."""
     return ("result.json", "trajectories.npz", "model.json") + (("outputs.png",) if plot
                                                                  else ())
 
@@ -40,7 +39,8 @@ def _probe(folder: Path, option: str, shown: Path) -> None:
         os.unlink(name)
     except OSError as exc:
         raise JaxsyncError(f"{option} {shown}: cannot write in {folder} "
-                           f"({exc.strerror or exc}); choose a folder you can write to") from None
+                           f"({exc.strerror or exc}); choose a folder you can write "
+                           f"to") from None
 
 
 def check_out_dir(path: str | os.PathLike, option: str = "--out",
@@ -74,7 +74,8 @@ def check_out_file(path: str | os.PathLike, option: str = "--json") -> Path:
         raise JaxsyncError(f"{option} is empty; give the file to write")
     p = Path(path)
     if p.is_dir():
-        raise JaxsyncError(f"{option} {p}: is a folder; give a file name, e.g. {p / 'out.json'}")
+        raise JaxsyncError(f"{option} {p}: is a folder; give a file name, e.g. "
+                           f"{p / 'out.json'}")
     parent = p.absolute().parent
     if not parent.exists():
         raise JaxsyncError(f"{option} {p}: folder {p.parent} does not exist; create it first")

@@ -66,8 +66,7 @@ def plot_outputs(f: OutputsFigure, path: str | Path) -> Path:
     title = (f"{f.name}: N = {f.N}, {time.value} time, delays up to "
              f"{f.max_delay:g}{unit}; {outcome}")
     _outputs_axes(a, b, f, title, label_y_axis_time=False)
-    # fixed margins: tight_layout draws the figure once more to measure it (a third of
-    # this function's time)
+    # fixed margins: tight_layout would draw the figure once more to measure it
     fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.94, hspace=0.15)
     save_figure(fig, path, dpi=120)
     plt.close(fig)
@@ -105,8 +104,7 @@ def warm_up() -> None:
 def _margins(fig, left: float, bottom: float, top: float, right: float = 0.2,
              wspace: float | None = None) -> None:
     """Fixed margins in inches (room for the tick labels and axis labels, the title)
-    instead of ``tight_layout``, which draws the whole figure once more to measure it:
-    a third of a study's plotting time."""
+    instead of ``tight_layout``, which draws the whole figure once more to measure it."""
     w, h = fig.get_size_inches()
     fig.subplots_adjust(left=left / w, bottom=bottom / h, right=1.0 - right / w,
                         top=1.0 - top / h, wspace=wspace)
@@ -141,7 +139,8 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
                 rel = tr / np.maximum(tr[:, :1], 1e-300)
                 with np.errstate(invalid="ignore"):
                     med = np.nanmedian(rel, axis=0)
-                    lo, hi = np.nanquantile(rel, 0.25, axis=0), np.nanquantile(rel, 0.75, axis=0)
+                    lo = np.nanquantile(rel, 0.25, axis=0)
+                    hi = np.nanquantile(rel, 0.75, axis=0)
                 ax.semilogy(t, med, label=f"N = {N}")
                 ax.fill_between(t, np.maximum(lo, 1e-17), np.maximum(hi, 1e-17), alpha=0.25)
             ax.set_title(f"{fam} (delay scale {ref:g})")
@@ -298,9 +297,8 @@ def plot_tuning(result: dict, evs: dict, bnd, out: str | Path) -> list[Path]:
     """tune_loss.png (training loss and (rho, eps) per step), tune_sync_error.png (median
     and 10-90 % band of e/e0 on the validation samples), tune_grid.png (validation t_sync
     median over (rho, log eps), certified boundary, the four designs and the path), from the
-tuning result (tuning.json's dict), the evaluations (:class:`jaxsync.tune.Evaluation`)
-with their sync errors on their times, and the certified boundary ``bnd = (rho,
-eps_max(rho))``."""
+tuning result (tuning.json's dict), the evaluations with their sync errors ``_e`` on the
+times ``_t``, and the certified boundary ``bnd = (rho, eps_max(rho))``."""
     out = Path(out)
     hist = result["history"]
     paths = []
@@ -325,15 +323,15 @@ eps_max(rho))``."""
 
     fig, ax = plt.subplots(figsize=(8, 5))
     for name, ev in evs.items():
-        r = ev.sync_error / ev.sync_error[:, :1]
+        r = ev["_e"] / ev["_e"][:, :1]
         r = np.where(np.isfinite(r) & (r > 0), r, np.nan)
         med = np.nanmedian(r, axis=0)
         lo, hi = np.nanquantile(r, 0.1, axis=0), np.nanquantile(r, 0.9, axis=0)
-        ts = ev.t_sync_median
-        lbl = (f"{name}: rho={ev.rho:.3g}, eps={ev.eps:.3g}, t_sync med "
+        ts = ev["t_sync_median"]
+        lbl = (f"{name}: rho={ev['rho']:.3g}, eps={ev['eps']:.3g}, t_sync med "
                f"{'never' if ts is None else f'{ts:.3g}'}")
-        line, = ax.semilogy(ev.t, med, label=lbl)
-        ax.fill_between(ev.t, lo, hi, color=line.get_color(), alpha=0.2)
+        line, = ax.semilogy(ev["_t"], med, label=lbl)
+        ax.fill_between(ev["_t"], lo, hi, color=line.get_color(), alpha=0.2)
     tol = result["settings"]["study"]["tol"]
     ax.axhline(tol, color="k", ls=":", lw=0.8)
     ax.set_xlabel(_time_label(result["time"]))
@@ -371,7 +369,8 @@ eps_max(rho))``."""
         ev = result[name]
         ts = ev["t_sync_median"]
         ax.plot(ev["rho"], ev["eps"], m, ms=12 if m == "*" else 9, mec="k", mfc="tab:red"
-                if name == "final" else "w", label=f"{lbl} ({'never' if ts is None else f'{ts:.3g}'})")
+                if name == "final" else "w",
+                label=f"{lbl} ({'never' if ts is None else f'{ts:.3g}'})")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlim(edges(R)[0], edges(R)[-1])

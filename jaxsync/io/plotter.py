@@ -1,9 +1,10 @@
 """Figures drawn by a second Python process, so that a command's plotting costs no wait.
 
-Importing matplotlib and drawing a process's first figure take about 0.7 s, about what
-``import jax`` takes. ``jaxsync simulate`` and ``study`` therefore start :class:`Plotter`
-first: its process (``python -m jaxsync.io.plotter``) imports :mod:`jaxsync.io.plots` and draws
-a warm-up figure on another core while the command designs, imports JAX and simulates;
+Importing matplotlib and drawing a process's first figure take about as long as
+``import jax`` (BENCHMARKS.md). ``jaxsync simulate`` and ``study`` therefore start
+:class:`Plotter` first: its process (``python -m jaxsync.io.plotter``) imports
+:mod:`jaxsync.io.plots` and draws a warm-up figure on another core while the command
+designs, imports JAX and simulates;
 then :meth:`Plotter.draw` sends it a plot function's name and its arguments (pickled
 over a pipe) and waits for the file. Where the process cannot be started, or fails, the
 caller draws in its own process instead (:func:`jaxsync.io.results.save_simulation`), so a

@@ -1,5 +1,5 @@
-"""Writing the result files of ``jaxsync simulate``, ``study`` and ``tune`` (ARCHITECTURE.md
-section 2), for the command line and the Python API alike.
+"""Writing the result files of ``jaxsync simulate``, ``study`` and ``tune`` (docs/formats.md),
+for the command line and the Python API alike.
 
 Every writer is atomic: files are written under temporary names and renamed into place
 (:mod:`jaxsync.io.outfiles`), so a failure leaves a folder as it was. The figures come from
@@ -46,8 +46,8 @@ def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> li
             arrays = {"t": res.t, "sync_error": res.sync_error}
             if res.y is not None:
                 arrays["y"] = res.y
-            # uncompressed: float trajectories compress by a fifth, and zlib would take
-            # longer than the simulation (1.4 s of 16 MB at N = 2,000, 1,001 points)
+            # uncompressed: float trajectories hardly compress, and zlib would take
+            # longer than a large network's simulation
             np.savez(fh, **arrays)
         with open(tmp[2], "w") as fh:
             res.model.write_json(fh)

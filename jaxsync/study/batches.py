@@ -1,8 +1,9 @@
 """One batch of a study: its padded layout, its simulation, and its rows stored.
 
-The in-process study (:mod:`jaxsync.study`) and the Dask runner (:mod:`jaxsync.study.dask_runner`)
-run the same batches through these functions: every batch of one size has the same layout
-(:func:`group_layout`) and sample count (:func:`batch_plan`), hence one compiled program;
+The in-process study (:mod:`jaxsync.study.runner`) and the Dask runner
+(:mod:`jaxsync.study.dask_runner`) run the same batches through these functions: every
+batch of one size has the same layout (:func:`group_layout`) and sample count
+(:func:`batch_plan`), hence one compiled program;
 :func:`simulate_chunk` turns a batch into rows of the ``samples`` and ``traces`` tables and
 :func:`store_chunk` writes them in one transaction.
 """
@@ -18,8 +19,8 @@ from ..models import Scenario, StudySpec, max_delay
 from .sampling import SampleKey, draw_network, round_up, sample_seed
 from ..sim.network import NetworkModel, assemble, pack
 
-__all__ = ["BATCH_AGENTS", "DrawnSample", "MAX_BATCH", "batch_plan", "draw_group", "edge_count",
-           "group_layout", "simulate_chunk"]
+__all__ = ["BATCH_AGENTS", "DrawnSample", "MAX_BATCH", "batch_plan", "draw_group",
+           "edge_count", "group_layout", "simulate_chunk"]
 
 
 @dataclass(frozen=True)

@@ -2,13 +2,13 @@
 
 This process (the client) computes the design once and plans the batches as the
 in-process study does: per size N the padded layout of the whole group of samples
-(:func:`jaxsync.study.batches.group_layout`, from the agent types and edge counts of every sample,
-drawn here) and one sample count per batch (:func:`jaxsync.study.batches.batch_plan`, cut further
-so that every worker gets some batches). A task is one batch of sample keys; the worker
-draws the networks of its keys (each a pure function of its key), simulates the batch
-(:func:`jaxsync.study.batches.simulate_chunk`) and returns the rows; the client stores every
-finished task in one transaction (:func:`jaxsync.study.store.store_chunk`). It is the only
-writer of ``results.sqlite``, so resuming works as without Dask.
+(:func:`jaxsync.study.batches.group_layout`, from the agent types and edge counts of every
+sample, drawn here) and one sample count per batch (:func:`jaxsync.study.batches.batch_plan`,
+cut further so that every worker gets some batches). A task is one batch of sample keys;
+the worker draws the networks of its keys (each a pure function of its key), simulates the
+batch (:func:`jaxsync.study.batches.simulate_chunk`) and returns the rows; the client stores
+every finished task in one transaction (:func:`jaxsync.study.store.store_chunk`). It is the
+only writer of ``results.sqlite``, so resuming works as without Dask.
 
 The scenario and design travel inside every task, pickled once here (a few kB); a worker
 unpickles them once (kept by their hash), and no task depends on data held by a worker
@@ -79,7 +79,7 @@ def check_address(address: str) -> str | int:
 def _worker_env(n_workers: int) -> dict:
     """The environment of local worker processes: one XLA CPU device each (the ``jaxsync``
     command makes one per core in this process, cli.cpu_devices) and the compiled kernel's
-    threads (kernel.threads) shared out, so K workers do not each use every core."""
+    threads (``JAXSYNC_THREADS``) shared out, so K workers do not each use every core."""
     from ..cpus import cores
     flags = re.sub(r"--xla_force_host_platform_device_count=\S*", "",
                    os.environ.get("XLA_FLAGS", "")).strip()
@@ -147,9 +147,10 @@ def _one_line(exc: BaseException) -> str:
 
 def run_groups(dask, scenario, design, con, groups: list, bar, *, dt: float, points: int,
                tau_max: float, batch_size: int | None) -> None:
-    """Simulate the keys of ``groups`` (one list of :class:`~jaxsync.study.sampling.SampleKey` per
-    size) on the cluster ``dask`` (a Client, or an address for :func:`connect`) and store
-    each finished batch in ``con``, updating ``bar``."""
+    """Simulate the keys of ``groups`` (one list of
+    :class:`~jaxsync.study.sampling.SampleKey` per size) on the cluster ``dask`` (a Client,
+    or an address for :func:`connect`) and store each finished batch in ``con``, updating
+    ``bar``."""
     if not groups:
         return
     if isinstance(dask, str):

@@ -1,10 +1,11 @@
 """Studies split over machines without a service: shards of the sample keys for job arrays
-(``jaxsync study FILE --out DIR --shard i/n``, the partition in :func:`jaxsync.study.sampling.shard_keys`)
-and their merge (``jaxsync merge OUT DIR...``).
+(``jaxsync study FILE --out DIR --shard i/n``, the partition in
+:func:`jaxsync.study.sampling.shard_keys`) and their merge (``jaxsync merge OUT DIR...``).
 
 Every sample is a pure function of its key (study seed, family, N, delay scale, index), so
 shard i of n is simply the keys of positions i, i + n, i + 2n, ... of the study's fixed key
-order (:func:`jaxsync.study.sampling.all_keys`): round robin, which spreads every N over all shards.
+order (:func:`jaxsync.study.sampling.all_keys`): round robin, which spreads every N over all
+shards.
 A shard's store records the parsed study file, its fingerprint and the jaxsync version; the
 merge checks that these agree, takes every row once (refusing two shards that hold the same
 sample with different values), and writes ``summary.json`` and the plots exactly as the
@@ -102,7 +103,7 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
                         [traces[k] for k in sorted(traces)])
     con.close()
     tmp.replace(db)
-    # imported once the shards are read and checked: study.py imports the simulator (JAX),
+    # imported once the shards are read and checked: the runner imports the simulator (JAX),
     # which a refused merge does not need
     from .runner import write_summary
     con = sqlite3.connect(db)
