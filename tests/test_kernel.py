@@ -1,4 +1,4 @@
-"""The compiled CPU kernel (jaxsync/sim/kernel.py) against the JAX step it accelerates
+"""The compiled CPU kernel (the package jaxsync/sim/kernel/) against the JAX step it accelerates
 (integrate.rk4_step, itself checked against independent DDE solves in test_sim.py): the
 same trajectories to rounding, for every kind of delay, padded batches, float32 and
 sharded batches; its history weights; which backend a run reports and why; its generated
@@ -18,6 +18,10 @@ import jaxsync
 from jaxsync.design.scenario_design import design
 from jaxsync.errors import KernelBuildError, ScenarioError
 from jaxsync.sim import kernel
+from jaxsync.sim.kernel import policy
+
+# the module of kernel.build (the package's attribute ``build`` is the function)
+kbuild = sys.modules["jaxsync.sim.kernel.build"]
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import assemble, delay_table, pack
 
@@ -323,9 +327,9 @@ def test_a_kernel_being_built_by_another_process_is_waited_for(case2, monkeypatc
     try:
         assert holder.stdout.readline().strip() == "locked"
         compiled = []
-        monkeypatch.setattr(kernel, "_compile", lambda jobs, cxx: compiled.append(jobs))
-        monkeypatch.setattr(kernel, "_REGISTERED", {})      # this process has not built it
-        monkeypatch.setattr(kernel, "_FAILED", {})
+        monkeypatch.setattr(kbuild, "_compile", lambda jobs, cxx: compiled.append(jobs))
+        monkeypatch.setattr(kbuild, "_REGISTERED", {})      # this process has not built it
+        monkeypatch.setattr(kbuild, "_FAILED", {})
         t0 = time.perf_counter()
         again = kernel.build(params)
         waited = time.perf_counter() - t0
@@ -377,7 +381,7 @@ def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch)
     thread at a barrier), two teams of two threads, one thread per sample: the JAX step's
     trajectories to 1e-12 of their scale (MIN_AGENTS lowered: the default splits a
     sample's agents only from N = 8,192 on 2 threads)."""
-    monkeypatch.setattr(kernel, "MIN_AGENTS", 128)
+    monkeypatch.setattr(policy, "MIN_AGENTS", 128)
     s, d = case2
     pk = pack(_random_models(s, d, sizes, seed=7), 0.01, tau_max=0.6)
     assert kernel.plan(len(sizes), pk.layout.n_agents, threads) == plan
@@ -391,7 +395,7 @@ def test_kernel_blocks_equal_jax_step(case2, threads, monkeypatch):
     network of 1,500 agents (300, 600, 600 per type: full blocks and a partial one) on one
     thread, and split over 2 (150, 300, 300 per type and thread): the JAX step's
     trajectories to 1e-12 of their scale."""
-    monkeypatch.setattr(kernel, "MIN_AGENTS", 128)
+    monkeypatch.setattr(policy, "MIN_AGENTS", 128)
     s, d = case2
     pk = pack(_random_models(s, d, [1500], seed=8), 0.01, tau_max=0.6)
     per_thread = np.array(pk.layout.type_slots) // threads
@@ -474,7 +478,7 @@ def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
         assert np.all(np.max(np.abs(ya - yb), axis=(1, 2)) <= 1e-9 * size)
     # two teams of two threads that split each sample's 5 agents: thread 0's freeze reaches
     # the other thread of its team
-    monkeypatch.setattr(kernel, "MIN_AGENTS", 2)
+    monkeypatch.setattr(policy, "MIN_AGENTS", 2)
     assert kernel.plan(2, 5, 4) == (4, 2)
     t = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", kernel_threads=4, shard=False)
     np.testing.assert_array_equal(np.isnan(t.sync_error), np.isnan(a.sync_error))

@@ -1,10 +1,10 @@
-// The FFI binding of jaxsync's compiled CPU kernel (jaxsync/sim/kernel.py): XLA's FFI
+// The FFI binding of jaxsync's compiled CPU kernel (jaxsync/sim/kernel/): XLA's FFI
 // handler that fills the struct Args of the call's buffers and attributes and runs the
 // closed loop's kernel (rk4_kernel.cc, a library of its own) named by the attribute
 // "model". It is built once per number of agent types and precision, for every closed
 // loop: XLA's FFI templates are most of a build's time, the model's library needs none.
 //
-// kernel.py generates jaxsync_args.h (the number of agent types and the struct Args, from
+// kernel/ffi.py generates jaxsync_args.h (the number of agent types and the struct Args, from
 // kernel.FFI_ARGS) and jaxsync_ffi.h (the handler's arguments, binding and symbol, from
 // kernel.FFI_ARGS). The models are registered from Python (kernel.build) by
 // jaxsync_register, with the address of their jaxsync_entry.

@@ -1,9 +1,9 @@
-// The compiled CPU kernel of jaxsync (jaxsync/sim/kernel.py): the RK4 steps n >= 2 of
+// The compiled CPU kernel of jaxsync (jaxsync/sim/kernel/): the RK4 steps n >= 2 of
 // integrate.rk4_step for every sample of a batch and a whole chunk of outputs, called from
 // the JAX scan through XLA's FFI (kernel.kernel_outputs) by way of the binding's library
 // (rk4_binding.cc), which calls jaxsync_entry below.
 //
-// This file is the part every closed loop shares. kernel.py generates the rest per closed
+// This file is the part every closed loop shares. kernel/ generates the rest per closed
 // loop into three includes: jaxsync_args.h (the struct Args of the FFI arguments, from
 // kernel.FFI_ARGS, shared with the binding), jaxsync_model.h (the model's sizes and
 // precision) and jaxsync_stages.h (the per-type stage loops, the matrices as literals).

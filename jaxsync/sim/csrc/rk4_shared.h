@@ -1,4 +1,4 @@
-// What the two shared libraries of jaxsync's compiled CPU kernel (jaxsync/sim/kernel.py)
+// What the two shared libraries of jaxsync's compiled CPU kernel (jaxsync/sim/kernel/)
 // share: the shape of a buffer and the sizes of a call. The model's library
 // (rk4_kernel.cc, built per closed loop) runs the steps; the binding's library
 // (rk4_binding.cc, built once per number of agent types and precision) is XLA's FFI
