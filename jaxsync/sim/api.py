@@ -1,7 +1,7 @@
 """Simulate one scenario: design (NumPy, once), assemble, run the JAX scan, collect.
 
 This is what ``jaxsync simulate`` calls; the files it writes are those of
-ARCHITECTURE.md section 2 (``result.json``, ``trajectories.npz``, ``model.json``,
+docs/formats.md (``result.json``, ``trajectories.npz``, ``model.json``,
 ``outputs.png``).
 """
 
@@ -18,7 +18,9 @@ from ..design.report import distinct
 from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario, check_network, check_scenario, max_delay
+from ..models.time import check_time
 from .network import NetworkModel, assemble, pack
+from .pack import ring_slots
 
 
 class UncertifiedWarning(UserWarning):
@@ -74,7 +76,7 @@ class SimulationResult:
                 "certified": bool(self.design.protocol.certified),
                 "delay_margin": self.design.protocol.to_json()["delay_margin"],
                 "max_delay": max_delay(self.model.variation, self.model.delays,
-                                       discrete=self.model.time == "discrete",
+                                       discrete=check_time(self.model.time).discrete,
                                        horizon=self.T),
                 "tau_bar": self.design.tau_bar}
 
@@ -91,8 +93,8 @@ def certificate_warnings(d: Design, delays: np.ndarray, uncertified: bool = True
         big, bound = distinct(float(np.max(delays)), float(d.tau_bar))
         msgs.append(f"delays up to {big} exceed tau_bar = {bound}: outside the certificate")
     elif pr.certified and pr.delay_margin is not None and (
-            np.max(delays) > pr.delay_margin if d.time == "discrete"     # integer margin:
-            else np.max(delays) >= pr.delay_margin):                    # 0..margin stable
+            np.max(delays) > pr.delay_margin if check_time(d.time).discrete   # integer margin:
+            else np.max(delays) >= pr.delay_margin):                  # 0..margin stable
         big, margin = distinct(float(np.max(delays)), float(pr.delay_margin))
         msgs.append(f"delays up to {big} reach the delay margin {margin}")
     return msgs
@@ -103,14 +105,14 @@ RK4_LIMIT = 2.5
 
 
 def fastest_mode(d: Design, model: NetworkModel) -> float:
-    """A bound on |lambda| of the fastest closed-loop mode (MATH.md section 7): the
+    """A bound on |lambda| of the fastest closed-loop mode (docs/math.md section 7): the
     observer A - F C, the compensated agents, and the copy errors A - lambda(L) with
     |lambda(L)| <= 2 max in-degree (Gershgorin), over every graph of a schedule."""
     pr = d.protocol
     A, C = d.target.A, d.target.C
     lam = [np.max(np.abs(np.linalg.eigvals(A - pr.F @ C)))]
     lam += [np.max(np.abs(np.linalg.eigvals(ca.A))) for ca in d.agents.values()]
-    if model.time == "discrete":
+    if check_time(model.time).discrete:
         return float(max(lam))
     graphs = model.schedule.graphs if model.schedule is not None else (model.edges,)
     for e in graphs:
@@ -122,7 +124,7 @@ def fastest_mode(d: Design, model: NetworkModel) -> float:
 
 def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
     """A warning when dt is too large for RK4 on the fastest mode (continuous time)."""
-    if model.time == "discrete":
+    if check_time(model.time).discrete:
         return None
     lam = fastest_mode(d, model)
     if dt * lam > RK4_LIMIT:
@@ -139,7 +141,7 @@ def memory_estimate(scenario: Scenario, d: Design, dt: float, points: int, dtype
     net = scenario.network
     orders = [d.agents[t].order for t in net.agents]
     largest = max_delay(net.variation, net.delays, discrete=scenario.discrete)
-    slots = int(math.ceil(largest / dt - 1e-9)) + 3
+    slots = ring_slots(largest, dt)
     return estimate(1, net.N, sum(orders) / len(orders), d.target.n, d.target.p, slots,
                     len(net.edges), points, record_y=traces, dtype=dtype,
                     discrete=scenario.discrete)
@@ -188,7 +190,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     n_points = points or sim.points or 1001
     _check_memory(scenario, d, dt, n_points, dtype or sim.dtype, traces)
     model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed,
-                     variation=net.variation, schedule=net.schedule)
+                     variation=net.variation, schedule=net.schedule, graph_checked=True)
     msg = step_warning(d, model, dt)
     if msg:
         warnings.warn(msg, UserWarning, stacklevel=2)

@@ -13,14 +13,13 @@ for the simulator (:mod:`.pack`, whose names are re-exported here).
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
 from ..errors import ScenarioError
-from ..models import DelayVariation, GraphSchedule, delay_range, variation_phases
+from ..models import DelayLaw, GraphSchedule, check_time, law_class
 from .pack import (STAGES, BatchArrays, DelayTable, Graph, Layout, Packed, Params, Schedule,
                    Variation, delay_table, pack_batch, stage_lookup)
 from .pack import _arrival_weights, _positive  # noqa: F401  (tests' and batch.run_batch's)
@@ -47,7 +46,8 @@ class NetworkModel:
     delays: np.ndarray                           # (N,)
     xhat0: np.ndarray                            # (N, n)
     chi0: np.ndarray                             # (N, n)
-    #: models.DelayVariation with the phases written out (None: the constant ``delays``)
+    #: the models.DelayLaw, its per-agent parameters written out (None: the constant
+    #: ``delays``)
     variation: Any = None
     #: models.GraphSchedule (None: the fixed graph ``edges``; with one, edges = graphs[0])
     schedule: Any = None
@@ -84,14 +84,9 @@ class NetworkModel:
         period, phases; piecewise: period, delays rows) and ``graphs`` with
         ``switch_period``; none for constant delays on a fixed graph."""
         out: dict = {}
-        v = self.variation
-        if v is not None and v.kind == "sinusoid":
-            out["delay_variation"] = {"kind": "sinusoid", "amplitude": float(v.amplitude),
-                                      "period": float(v.period),
-                                      "phases": [float(x) for x in v.phases]}
-        elif v is not None and v.kind == "piecewise":
-            out["delay_variation"] = {"kind": "piecewise", "period": float(v.period),
-                                      "delays": [[float(x) for x in r] for r in v.delays]}
+        law = None if self.variation is None else self.variation.to_json()
+        if law is not None:
+            out["delay_variation"] = law
         if self.schedule is not None:
             out["graphs"] = [[[int(j), int(i), float(a)] for j, i, a in g]
                              for g in self.schedule.graphs]
@@ -146,14 +141,9 @@ class NetworkModel:
         pr = d["protocol"]
         variation = schedule = None
         dv = d.get("delay_variation")
-        if dv is not None and dv.get("kind") == "sinusoid":
-            variation = DelayVariation("sinusoid", amplitude=float(dv["amplitude"]),
-                                       period=float(dv["period"]),
-                                       phases=tuple(float(x) for x in dv["phases"]))
-        elif dv is not None and dv.get("kind") == "piecewise":
-            variation = DelayVariation("piecewise", period=float(dv["period"]),
-                                       delays=tuple(tuple(float(x) for x in r)
-                                                    for r in dv["delays"]))
+        law = law_class(dv.get("kind")) if dv is not None else None
+        if law is not None and not law.constant:
+            variation = law.from_json(dv)
         if "graphs" in d:
             schedule = GraphSchedule(
                 graphs=tuple(np.array(g, float).reshape(-1, 3) for g in d["graphs"]),
@@ -177,17 +167,20 @@ def initial_states(type_orders: Sequence[int], seed: int) -> tuple[np.ndarray, .
 
 def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.ndarray,
              seed: int = 0, xhat0: np.ndarray | None = None,
-             chi0: np.ndarray | None = None, variation: DelayVariation | None = None,
-             schedule: GraphSchedule | None = None) -> NetworkModel:
+             chi0: np.ndarray | None = None, variation: DelayLaw | None = None,
+             schedule: GraphSchedule | None = None, *, graph_checked: bool = False
+             ) -> NetworkModel:
     """Closed loop of a network from a :class:`~jaxsync.design.scenario_design.Design`.
 
     ``edges``: anything :func:`~jaxsync.graphs.as_edges` accepts (an edge array or a
     networkx digraph on ``len(types)`` agents), with a directed spanning tree; ``delays``:
     one per agent, finite and >= 0 (whole steps in discrete time). ``variation``: a
-    :class:`~jaxsync.models.DelayVariation` of the delays (a sinusoid's phases default to
+    :class:`~jaxsync.models.DelayLaw` of the delays (a sinusoid's phases default to
     2 pi i / N; a piecewise one's first row must be ``delays``); ``schedule``: a
     :class:`~jaxsync.models.GraphSchedule` of switching graphs (``edges`` must be its
-    first graph; its graphs need no spanning tree: outside the theory, warned at load)."""
+    first graph; its graphs need no spanning tree: outside the theory, warned at load).
+    ``graph_checked``: the caller has already run ``check_spanning_tree`` on ``edges``
+    (``simulate`` does, before the design, to refuse early), so it is not run again."""
     from ..design.scenario_design import Design
     from ..graphs import as_edges, check_spanning_tree
     if not isinstance(design, Design):
@@ -209,11 +202,12 @@ def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.nd
     if N < 2:
         raise ScenarioError(f"assemble: {N} agent; synchronisation needs at least 2 agents")
     edges, _ = as_edges(edges, N)
-    if schedule is None:
+    if schedule is None and not graph_checked:
         check_spanning_tree(edges, N, name="assemble: the graph")
-    # a discrete sinusoid rounds its nominal delays per step: they need not be whole
-    sine = isinstance(variation, DelayVariation) and variation.kind == "sinusoid"
-    delays = _delays(delays, N, design.time, whole=not sine)
+    # a law may take nominal delays that are not whole steps (a discrete sinusoid rounds
+    # them per step)
+    delays = _delays(delays, N, design.time,
+                     whole=not isinstance(variation, DelayLaw) or variation.whole_delays)
     variation = _variation(variation, delays, design.time)
     schedule = _schedule(schedule, edges, N)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -237,41 +231,17 @@ def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.nd
         variation=variation, schedule=schedule)
 
 
-def _variation(v: Any, delays: np.ndarray, time: str) -> DelayVariation | None:
-    """The variation with a sinusoid's phases written out (None for constant delays),
-    checked: tau_i(t) >= 0 and t - tau_i(t) increasing (2 pi amplitude / period < 1),
-    piecewise rows of N delays >= 0 whose first row is ``delays``."""
-    if v is None or (isinstance(v, DelayVariation) and v.constant):
+def _variation(v: Any, delays: np.ndarray, time: Any) -> DelayLaw | None:
+    """The law of this network (None for constant delays), its per-agent parameters
+    written out and checked against ``delays`` by the law itself (``for_network``:
+    tau_i(t) >= 0, a sinusoid's phases, piecewise rows of N delays whose first row is
+    ``delays``); its own parameters were checked when it was made."""
+    if v is None or (isinstance(v, DelayLaw) and v.constant):
         return None
-    if not isinstance(v, DelayVariation):
+    if not isinstance(v, DelayLaw):
         raise ScenarioError(f"assemble: variation is a {type(v).__name__}; give a "
-                            f"jaxsync.models.DelayVariation or None")
-    N = len(delays)
-    if v.kind == "sinusoid":
-        ph = variation_phases(v, N)
-        if ph.shape != (N,) or not np.all(np.isfinite(ph)):
-            raise ScenarioError(f"assemble: the sinusoid has {ph.size} phases for {N} "
-                                f"agents; give one per agent")
-        if not (v.period > 0 and 0 <= v.amplitude and 2 * math.pi * v.amplitude < v.period):
-            raise ScenarioError(f"assemble: a sinusoid with amplitude {v.amplitude:g} and "
-                                f"period {v.period:g} needs 2 pi amplitude / period < 1 "
-                                f"(t - tau(t) must increase)")
-        v = v._replace(phases=tuple(float(x) for x in ph))
-    elif v.kind == "piecewise":
-        rows = np.asarray(v.delays, float)
-        if rows.ndim != 2 or rows.shape[1] != N or not v.period > 0:
-            raise ScenarioError(f"assemble: piecewise delays need rows of {N} delays and a "
-                                f"period > 0")
-        for r in rows:
-            _delays(r, N, time)
-        if not np.array_equal(rows[0], delays):
-            raise ScenarioError("assemble: the piecewise variation's first row must equal "
-                                "the delays (those at t = 0)")
-    lo = delay_range(v, delays, discrete=time == "discrete")[0]
-    if lo < 0:
-        raise ScenarioError(f"assemble: the {v.kind} variation makes a delay {lo:g} < 0; "
-                            f"input delays are non-negative")
-    return v
+                            f"jaxsync.models delay law (Sinusoid, Piecewise, ...) or None")
+    return v.for_network(delays, check_time(time).discrete)
 
 
 def _schedule(sch: Any, edges: np.ndarray, N: int) -> GraphSchedule | None:
@@ -303,7 +273,7 @@ def _delays(delays: Any, N: int, time: str, whole: bool = True) -> np.ndarray:
         k = int(bad[0])
         raise ScenarioError(f"delays[{k}] = {d[k]:g} is not a finite delay >= 0; input delays "
                             f"are non-negative")
-    if whole and time == "discrete" and np.any(d != np.round(d)):
+    if whole and check_time(time).discrete and np.any(d != np.round(d)):
         k = int(np.flatnonzero(d != np.round(d))[0])
         raise ScenarioError(f"delays[{k}] = {d[k]:g} is not a whole number of steps "
                             f"(discrete time); give integer delays")
@@ -326,7 +296,6 @@ def pack(models: Sequence[NetworkModel], dt: float, tau_max: float | None = None
         if not isinstance(m, NetworkModel):
             raise ScenarioError(f"pack: models[{k}] is a {type(m).__name__}, not a "
                                 f"NetworkModel; build it with assemble(design, ...)")
-        _delays(m.delays, m.N, m.time, whole=m.variation is None
-                or m.variation.kind != "sinusoid")
+        _delays(m.delays, m.N, m.time, whole=m.variation is None or m.variation.whole_delays)
     return pack_batch(models, dt, tau_max=tau_max, type_slots=type_slots, n_edges=n_edges,
                       type_names=type_names)

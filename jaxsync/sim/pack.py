@@ -18,7 +18,9 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from ..errors import ScenarioError
-from ..models import delay_range
+from ..models import Time, check_time, delay_range
+from ..models.delays import NEVER, law_class
+from ..models.values import grid_steps
 
 # RK4 stage abscissae that need a delayed input: c = 0 (stage 1), 1/2 (stages 2, 3), 1.
 STAGES = (0.0, 0.5, 1.0)
@@ -35,13 +37,15 @@ def _positive(name: str, v: Any) -> float:
 class Layout:
     """Static (hashable) shape information of a packed batch: one compiled program each."""
 
-    time: str
+    time: Time
     type_names: tuple[str, ...]
     type_orders: tuple[int, ...]     # state dimension per type
     type_slots: tuple[int, ...]      # padded agent count per type
     n_edges: int
     buffer_len: int                  # ring-buffer slots
     varying: bool = False            # some sample's delays vary (BatchArrays.variation)
+    #: the kinds of the delay laws of the varying samples (Variation.packed, in order)
+    laws: tuple[str, ...] = ()
     switching: bool = False          # some sample's graph switches (BatchArrays.schedule)
 
     @property
@@ -91,17 +95,13 @@ class DelayTable(NamedTuple):
 
 
 class Variation(NamedTuple):
-    """Each sample's delay law in steps (leading axis: sample): at step n and RK4 stage
-    abscissa c, tau_i = rows[(n // piece_steps) % n_rows, i] + amp sin(2 pi (n + c) /
-    period + phase_i), i.e. models.tau_at on the step grid (period in steps). Constant
-    delays: one row, amp 0, ``varies`` False (the packed DelayTable is used as it is)."""
+    """Each sample's delay law (leading axis: sample): ``law`` its position in
+    ``Layout.laws``, ``packed`` per law of the layout that law's arrays (``DelayLaw.pack``,
+    read by its ``steps``: the law's tau_i on the step grid, in steps). A sample whose
+    delays are constant has ``varies`` False (the packed DelayTable is used as it is)."""
 
-    rows: Any          # (..., R, N) nominal delays per piece, in steps
-    n_rows: Any        # (...,) int32 pieces in use (1: not piecewise)
-    piece_steps: Any   # (...,) int32 steps per piece
-    amp: Any           # (...,) sinusoid amplitude in steps (0: none)
-    period: Any        # (...,) sinusoid period in steps (1 where there is none)
-    phase: Any         # (..., N) sinusoid phases
+    law: Any           # (...,) int32 index into Layout.laws (0 where varies is False)
+    packed: tuple      # per law of Layout.laws: its packed arrays
     varies: Any        # (...,) bool: this sample's delays vary
 
 
@@ -219,22 +219,16 @@ def delay_table(delays: np.ndarray, dt: float, valid: np.ndarray) -> DelayTable:
                       arrive_w=_arrival_weights(beta))
 
 
-#: the steps between switches of a sample that never switches (beyond any horizon)
-_NEVER = 2 ** 30
+def ring_slots(tau_max: float, dt: float) -> int:
+    """Slots of the history ring for delays up to ``tau_max`` with step ``dt``:
+    ceil(tau_max / dt - 1e-9) + 3 (the delay's whole steps, the interval it falls in and
+    the Hermite interval's two ends; the 1e-9 keeps a delay on the grid from a slot more)."""
+    return int(math.ceil(tau_max / dt - 1e-9)) + 3
 
 
 def _graphs(m: Any) -> tuple:
     """The sample's graphs: its schedule's, or its one fixed graph."""
     return m.schedule.graphs if m.schedule is not None else (m.edges,)
-
-
-def _whole_steps(period: float, h: float, what: str) -> int:
-    """``period`` as a whole number of steps h (switches fall on the step grid)."""
-    k = period / h
-    if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
-        raise ScenarioError(f"pack: {what} = {period:g} is not a whole number of steps of "
-                            f"dt = {h:g}; switches must fall on the step grid")
-    return int(round(k))
 
 
 def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
@@ -248,8 +242,8 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
     smallest that fit.
     """
     m0 = models[0]
-    time = m0.time
-    dt = 1.0 if time == "discrete" else _positive("pack: dt", dt)
+    time = check_time(m0.time)
+    dt = 1.0 if time.discrete else _positive("pack: dt", dt)
     names = tuple(dict.fromkeys(t for m in models for t in m.types)) if type_names is None \
         else tuple(type_names)
     tm = {}
@@ -266,18 +260,20 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
     E = int(max(len(g) for m in models for g in _graphs(m))) if n_edges is None \
         else int(n_edges)
     E = max(E, 1)
-    longest = max(delay_range(m.variation, m.delays, discrete=time == "discrete")[1]
+    longest = max(delay_range(m.variation, m.delays, discrete=time.discrete)[1]
                   for m in models)
     taus = longest if tau_max is None else float(tau_max)
     if taus < longest:
         raise ScenarioError(f"pack: tau_max = {taus:g} is below the longest delay "
                             f"{longest:g} of the batch; give tau_max >= every delay")
-    h = 1.0 if time == "discrete" else dt
-    buffer_len = int(math.ceil(taus / h - 1e-9)) + 3
+    h = 1.0 if time.discrete else dt
+    buffer_len = ring_slots(taus, h)
     varying = any(m.variation is not None for m in models)
+    laws = tuple(dict.fromkeys(m.variation.kind for m in models if m.variation is not None))
     switching = any(m.schedule is not None for m in models)
     layout = Layout(time=time, type_names=names, type_orders=orders, type_slots=slots,
-                    n_edges=E, buffer_len=buffer_len, varying=varying, switching=switching)
+                    n_edges=E, buffer_len=buffer_len, varying=varying, switching=switching,
+                    laws=laws)
     Ntot = layout.n_agents
     n, p = m0.n, m0.p
     offs = dict(zip(names, layout.offsets))
@@ -292,16 +288,10 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
     wgt = np.zeros((B, G, E))
     deg = np.zeros((B, G, Ntot))
     n_graphs = np.ones(B, np.int32)
-    switch_steps = np.full(B, _NEVER, np.int32)
-    R = max(len(m.variation.delays) if m.variation is not None and
-            m.variation.kind == "piecewise" else 1 for m in models)
-    rows = np.zeros((B, R, Ntot))
-    n_rows = np.ones(B, np.int32)
-    piece_steps = np.full(B, _NEVER, np.int32)
-    amp = np.zeros(B)
-    period = np.ones(B)
-    phase = np.zeros((B, Ntot))
+    switch_steps = np.full(B, NEVER, np.int32)
+    law_index = np.zeros(B, np.int32)
     varies = np.zeros(B, bool)
+    by_law: dict = {k: [] for k in laws}    # per law: (b, law, slot, delays) of its samples
     xhat0 = np.zeros((B, Ntot, n))
     chi0 = np.zeros((B, Ntot, n))
     order_all = []
@@ -326,7 +316,7 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
             e = gs[g] if g < len(gs) else gs[0]
             j, i, a = e[:, 0].astype(int), e[:, 1].astype(int), e[:, 2]
             d_in = np.bincount(i, weights=a, minlength=m.N)
-            if time == "discrete":
+            if time.discrete:
                 a = a / (1.0 + d_in[i])          # d_ij of `hodt-LDa`
                 d_in = np.bincount(i, weights=a, minlength=m.N)
             srt = np.argsort(slot[i], kind="stable")
@@ -336,19 +326,11 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
             deg[b, g, slot] = d_in
         if m.schedule is not None:
             n_graphs[b] = len(gs)
-            switch_steps[b] = _whole_steps(m.schedule.switch_period, h, "switch_period")
-        v = m.variation
-        rows[b, 0, slot] = m.delays / h
-        if v is not None:
+            switch_steps[b] = grid_steps(m.schedule.switch_period, h, "switch_period")
+        if m.variation is not None:
             varies[b] = True
-            if v.kind == "piecewise":
-                rows[b, :len(v.delays)][:, slot] = np.asarray(v.delays, float) / h
-                n_rows[b] = len(v.delays)
-                piece_steps[b] = _whole_steps(v.period, h, "the piecewise period")
-            else:
-                amp[b] = v.amplitude / h
-                period[b] = v.period / h
-                phase[b, slot] = v.phases
+            law_index[b] = laws.index(m.variation.kind)
+            by_law[m.variation.kind].append((b, m.variation, slot, m.delays))
         order_all.append(slot)
     table = delay_table(tau, h, valid)
     disc_tau = np.round(tau).astype(np.int32)
@@ -360,8 +342,9 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
         x0=tuple(x0), xhat0=xhat0, chi0=chi0, valid=valid,
         graph=Graph(src=src[:, 0], dst=dst[:, 0], w=wgt[:, 0], deg=deg[:, 0]), delays=table,
         tau_steps=disc_tau,
-        variation=Variation(rows=rows, n_rows=n_rows, piece_steps=piece_steps, amp=amp,
-                            period=period, phase=phase, varies=varies) if varying else None,
+        variation=Variation(law=law_index, varies=varies, packed=tuple(
+            law_class(k).pack(by_law[k], B, Ntot, h) for k in laws))
+        if varying else None,
         schedule=Schedule(graphs=graphs, n_graphs=n_graphs,
                           switch_steps=switch_steps) if switching else None)
     return Packed(layout=layout, params=params, batch=batch, order=order_all,

@@ -7,27 +7,28 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..models.delays import law_class
 from .pack import STAGES, DelayTable, Layout, stage_lookup
 
 
-def _law(var, n, c):
-    """(N, len(c)) delays in steps at t_n + c h: rows[(n // piece_steps) % n_rows] +
-    amp sin(2 pi (n + c) / period + phase) (network.Variation). A piece is chosen at the
-    step's start, so a piecewise delay is constant over a step."""
-    row = (n // var.piece_steps) % var.n_rows
-    nominal = jnp.take(var.rows, row, axis=0)
-    wave = var.amp * jnp.sin(2.0 * jnp.pi * (n + c)[None, :] / var.period
-                             + var.phase[:, None])
-    return nominal[:, None] + wave
+def _law(laws, var, n, c):
+    """(N, len(c)) delays in steps at t_n + c h of one sample: the ``steps`` of each delay
+    law of the layout (``laws``, found by kind) on its packed arrays, the sample's own
+    chosen where the batch mixes laws."""
+    taus = [law_class(k).steps(p, n, c, jnp) for k, p in zip(laws, var.packed)]
+    tau = taus[0]
+    for k in range(1, len(taus)):
+        tau = jnp.where(var.law == k, taus[k], tau)
+    return tau
 
 
-def step_delays(var, tab, valid, n):
+def step_delays(laws, var, tab, valid, n):
     """The :class:`~.network.DelayTable` of step n for time-varying delays: the look-up of
     network.delay_table with each stage's own delay tau_i(t_n + c h), so every RK4 stage
     queries the history at t - tau_i(t). Samples whose delays do not vary keep the packed
     table ``tab`` (arrival steps included); a varying one has no arrival-step treatment
     (its arrival costs RK4 one O(h^3) local error: order 3, tests/test_variation_sim.py)."""
-    r, _, base, u = stage_lookup(jnp, _law(var, n, jnp.asarray(STAGES, var.amp.dtype)))
+    r, _, base, u = stage_lookup(jnp, _law(laws, var, n, jnp.asarray(STAGES, tab.u.dtype)))
     exact = jnp.all(r == 0, axis=1) & valid
     new = DelayTable(
         base=base.astype(jnp.int32), u=u, exact=exact, birk=(base[:, 0] == -1) & ~exact,
@@ -38,10 +39,10 @@ def step_delays(var, tab, valid, n):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(var.varies, a, b), new, tab)
 
 
-def step_tau_steps(var, tau_steps, n):
-    """Discrete time: the delays of step n, round half up of rows + amp sin(2 pi n /
-    period + phase) (models.tau_at), for the samples whose delays vary."""
-    tau = _law(var, n, jnp.zeros(1, var.amp.dtype))[:, 0]
+def step_tau_steps(laws, var, tau_steps, fdt, n):
+    """Discrete time: the delays of step n, round half up of the law's value (models.tau_at)
+    for the samples whose delays vary (``fdt``: the float type of the run)."""
+    tau = _law(laws, var, n, jnp.zeros(1, fdt))[:, 0]
     return jnp.where(var.varies, jnp.floor(tau + 0.5).astype(tau_steps.dtype), tau_steps)
 
 
@@ -56,10 +57,11 @@ def at_step(layout: Layout, b, n):
     step's delay table (continuous) or delays (discrete), with switching graphs the
     active graph. Nothing changes for constant delays on a fixed graph."""
     if layout.varying:
-        if layout.time == "discrete":
-            b = b._replace(tau_steps=step_tau_steps(b.variation, b.tau_steps, n))
+        if layout.time.discrete:
+            b = b._replace(tau_steps=step_tau_steps(layout.laws, b.variation, b.tau_steps,
+                                                    b.delays.u.dtype, n))
         else:
-            b = b._replace(delays=step_delays(b.variation, b.delays, b.valid, n))
+            b = b._replace(delays=step_delays(layout.laws, b.variation, b.delays, b.valid, n))
     if layout.switching:
         b = b._replace(graph=step_graph(b.schedule, n))
     return b

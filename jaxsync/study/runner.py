@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import sqlite3
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -44,6 +43,8 @@ def study_fingerprint(scenario: Scenario) -> str:
     # without them has the same fingerprint with every jaxsync version that knows them
     if tuple(st.delay_variation) == (CONSTANT,):
         spec.pop("delay_variation")
+    else:       # each law as the fingerprint has always hashed it (DelayLaw.record)
+        spec["delay_variation"] = [v.record() for v in st.delay_variation]
     if tuple(st.switch_period) == (0.0,):
         spec.pop("switch_period")
     blob = json.dumps({"study": spec, "time": scenario.time, "tau_bar": scenario.tau_bar,
@@ -94,10 +95,11 @@ _EDGES_PER_AGENT = 8
 def _check_memory(scenario: Scenario, d: Design, N: int, bs: int) -> None:
     """Refuse, before the first batch, a size whose batch does not fit in memory."""
     from ..sim.memory import check_fits, estimate
+    from ..sim.pack import ring_slots
     st = scenario.study
     dt = 1.0 if scenario.discrete else st.dt
     tau_max = max(st.delay_scale) * scenario.tau_bar
-    slots = int(math.ceil(tau_max / dt - 1e-9)) + 3
+    slots = ring_slots(tau_max, dt)
     order = max(d.agents[t].order for t in st.agent_types)
     est = estimate(bs, N, order, d.target.n, d.target.p, slots, _EDGES_PER_AGENT * N,
                    st.points or 201, record_y=False, dtype=st.dtype,

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import JaxsyncError
 from ..graphs import generate
-from ..models import DelayVariation, GraphSchedule, Scenario, StudySpec
+from ..models import DelayLaw, GraphSchedule, Scenario, StudySpec
 
 __all__ = ["DrawnNetwork", "SampleKey", "all_keys", "draw_network", "keys_from", "parse_shard",
            "round_up", "sample_seed", "shard_keys", "variation_label"]
@@ -42,13 +42,9 @@ class SampleKey:
     switch_period: float = 0.0       # 0: a fixed graph
 
 
-def variation_label(v: DelayVariation) -> str:
-    """The readable label of a delay variation (the ``variation`` column of a study)."""
-    if v.kind == "sinusoid":
-        return f"sinusoid(amplitude={v.amplitude:g}, period={v.period:g})"
-    if v.kind == "piecewise":
-        return f"piecewise(period={v.period:g}, rows={len(v.delays)})"
-    return "constant"
+def variation_label(v: DelayLaw) -> str:
+    """The readable label of a delay law (the ``variation`` column of a study)."""
+    return v.label()
 
 
 def keys_from(st: StudySpec, start: int, count: int) -> list[SampleKey]:
@@ -81,11 +77,11 @@ class DrawnNetwork(NamedTuple):
     edges: np.ndarray
     delays: np.ndarray
     x0_seed: int
-    variation: DelayVariation | None = None
+    variation: DelayLaw | None = None
     schedule: GraphSchedule | None = None
 
 
-def study_variation(st: StudySpec, key: SampleKey) -> DelayVariation:
+def study_variation(st: StudySpec, key: SampleKey) -> DelayLaw:
     """The study's delay_variation entry that the key's label names."""
     for v in st.delay_variation:
         if variation_label(v) == key.variation:
@@ -98,10 +94,11 @@ def draw_network(scenario: Scenario, key: SampleKey, seed: int) -> DrawnNetwork:
     types uniform over the study's agent types, delays U[0, scale tau_bar] (continuous)
     or uniform integers 0..floor(scale tau_bar) (discrete), the initial states' seed.
 
-    A sinusoid (amplitude a, period P) takes the same uniform draws u into nominal delays
-    a + u (scale tau_bar - 2 a) (continuous; discrete: a + the integer draw scaled alike)
-    and phases U[0, 2 pi) drawn after everything else, so tau_i(t) stays in
-    [0, scale tau_bar]. A switch period P > 0 adds ceil(T / P) - 1 more graphs of the
+    The key's delay law then maps the draws to its nominal delays and per-agent parameters
+    (``DelayLaw.draw``): a sinusoid (amplitude a, period P) takes the same uniform draws u
+    into nominal delays a + u (scale tau_bar - 2 a) (continuous; discrete: a + the integer
+    draw scaled alike) and phases U[0, 2 pi) drawn after everything else, so tau_i(t)
+    stays in [0, scale tau_bar]. A switch period P > 0 adds ceil(T / P) - 1 more graphs of the
     family (from a child seed), one for each later interval of the horizon T."""
     st = scenario.study
     rng = np.random.default_rng(seed)
@@ -113,12 +110,10 @@ def draw_network(scenario: Scenario, key: SampleKey, seed: int) -> DrawnNetwork:
     else:
         delays = rng.uniform(0.0, hi, key.N)
     x0_seed = int(rng.integers(0, 2 ** 31))
-    variation = schedule = None
-    v = study_variation(st, key)
-    if v.kind == "sinusoid":
-        a = v.amplitude
-        delays = a + delays * (hi - 2.0 * a) / hi if hi > 0 else np.full(key.N, a)
-        variation = v._replace(phases=tuple(rng.uniform(0.0, 2.0 * math.pi, key.N)))
+    schedule = None
+    delays, variation = study_variation(st, key).draw(delays, hi, rng)
+    if variation is not None and variation.constant:
+        variation = None
     if key.switch_period > 0:
         count = max(1, int(math.ceil(st.T / key.switch_period - 1e-9)))
         child = np.random.default_rng([seed, 1])
