@@ -29,18 +29,18 @@ from jaxsync.design.certificate import (
 
 from sweep import sweep_margin
 
-# Paper's target (MATH.md section 6).
+# Paper's target (docs/math.md section 6).
 A_PAPER = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 B_PAPER = np.array([[0.0], [0.0], [1.0]])
 
-MARGIN_TABLE = {  # MATH.md section 6, rho -> margins for eps in MARGIN_EPS
+MARGIN_TABLE = {  # docs/math.md section 6, rho -> margins for eps in MARGIN_EPS
     0.6: [0.6435, 0.8186, 1.0016, 1.1945, 1.3319, 1.4888],
     1.0: [0.5333, 0.7218, 0.9219, 1.1355, 1.2908, 1.4731],
     2.0: [0.3372, 0.4982, 0.7051, 0.9686, 1.1786, 1.4327],
 }
 MARGIN_EPS = [1.0, 0.3, 0.1, 0.03, 0.01, 0.001]
 
-DECAY_TABLE = {  # MATH.md section 6, worst case over tau in [0, 0.6]
+DECAY_TABLE = {  # docs/math.md section 6, worst case over tau in [0, 0.6]
     0.6: [-0.063, -0.143, -0.112, -0.069, -0.042],
     1.0: [+0.158, -0.204, -0.241, -0.134, -0.075],
     2.0: [+0.791, +0.253, -0.214, -0.283, -0.170],
@@ -126,7 +126,8 @@ def random_continuous_systems(count, seed, margin=None):
     margin; K has full rank (a random normal matrix plus a positive shift). ``margin``
     (A, K) -> tau: the frequency sweep by default (the reference the Chen-Gu-Nett margin
     is checked against), or another method where only the selection matters."""
-    margin = (lambda A, K: sweep_margin(A, np.eye(A.shape[0]), K)) if margin is None else margin
+    if margin is None:
+        margin = lambda A, K: sweep_margin(A, np.eye(A.shape[0]), K)  # noqa: E731
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < count:
@@ -186,7 +187,8 @@ def test_omega_max_continuous():
 
 def test_omega_max_discrete():
     th = [0.3, 1.1]
-    R = sla.block_diag(*[[[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]] for t in th])
+    R = sla.block_diag(*[[[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]]
+                         for t in th])
     Q = np.linalg.qr(np.random.default_rng(4).standard_normal((4, 4)))[0]
     assert omega_max(Q @ R @ Q.T, "discrete") == pytest.approx(1.1, abs=1e-12)
     assert omega_max(0.9 * R, "discrete") == 0.0
@@ -224,7 +226,7 @@ def test_scalar_margin_special_cases():
 
 
 def test_margin_table_paper_target():
-    """MATH.md section 6 margin table, every entry to 1e-4."""
+    """docs/math.md section 6 margin table, every entry to 1e-4."""
     for rho, row in MARGIN_TABLE.items():
         for eps, ref in zip(MARGIN_EPS, row):
             got = delay_margin_continuous(A_PAPER, paper_loop(rho, eps))
@@ -463,7 +465,8 @@ def test_rightmost_root_zero_delay_and_collocation_size():
     A = rng.standard_normal((4, 4))
     A1 = rng.standard_normal((4, 4))
     lam = np.linalg.eigvals(A + A1)
-    assert rightmost_root_continuous(A, A1, 0.0).real == pytest.approx(lam.real.max(), abs=1e-12)
+    assert rightmost_root_continuous(A, A1, 0.0).real == pytest.approx(lam.real.max(),
+                                                                       abs=1e-12)
     # collocation on 12 and on 48 nodes agree (spectral convergence), and Newton keeps it
     s12 = rightmost_root_continuous(A, A1, 0.7, n_cheb=12, refine=False)
     s48 = rightmost_root_continuous(A, A1, 0.7, n_cheb=48, refine=False)
@@ -475,10 +478,10 @@ def test_rightmost_root_zero_delay_and_collocation_size():
 
 
 def test_decay_table_paper_target():
-    """MATH.md section 6 worst-case rightmost real part over [0, 0.6], to 1e-3.
+    """docs/math.md section 6 worst-case rightmost real part over [0, 0.6], to 1e-3.
 
-    Erratum: entry (rho 4, eps 1) is +1.570 in MATH.md but the worst case is 1.5712,
-    attained at tau = 0.532 between grid points; MATH.md's value is the maximum over
+    Erratum: entry (rho 4, eps 1) is +1.570 in docs/math.md but the worst case is 1.5712,
+    attained at tau = 0.532 between grid points; docs/math.md's value is the maximum over
     the grid tau = 0, 0.05, ..., 0.6 (1.5704).  Both facts are asserted for that entry.
     """
     for rho, row in DECAY_TABLE.items():
@@ -618,7 +621,8 @@ def test_roots_outside_counts_the_lifted_eigenvalues():
     eigenvalues beyond it, on random 2 x 2 and 3 x 3 loops at delays 30 to 150 and radii
     around the spectral radius; it is undecided (None) only for a circle within 1e-3 of a
     root, and the stability test (which then solves the lifted matrix) always agrees."""
-    from jaxsync.design.certificate.discrete import _bivariate_det, _DiscreteLoop, _roots_outside
+    from jaxsync.design.certificate.discrete import (_bivariate_det, _DiscreteLoop,
+                                                     _roots_outside)
     rng = np.random.default_rng(3)
     checked = undecided = 0
     for n in (2, 3):

@@ -48,7 +48,8 @@ def test_eigvals_and_svdvals_are_numpys():
         assert same(svdvals(M), np.linalg.svd(M, compute_uv=False)), k
     assert reals > 50               # the all-real case (a real result) was taken
     # other input goes to np.linalg: integers, float32, lists
-    for M in (np.arange(9).reshape(3, 3), np.eye(3, dtype=np.float32), [[1.0, 2.0], [3.0, 4.0]]):
+    for M in (np.arange(9).reshape(3, 3), np.eye(3, dtype=np.float32),
+              [[1.0, 2.0], [3.0, 4.0]]):
         assert same(eigvals(M), np.linalg.eigvals(M))
         assert same(svdvals(M), np.linalg.svd(M, compute_uv=False))
     R = rng.standard_normal((3, 5))          # svdvals of a rectangular matrix

@@ -93,7 +93,7 @@ def test_paper_agents_exact(name, observer, time):
 
 def test_paper_agents_discrete_structure():
     """The paper's agent 3 has an invariant zero at -1: on the unit circle, so it must be
-    refused in discrete time (MATH.md section 4), while agents 1 and 2 are accepted."""
+    refused in discrete time (docs/math.md section 4), while agents 1 and 2 are accepted."""
     orth = make_target(np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0]], float), BT, CT)
     for name in ("a1", "a2"):
         ca = design_precompensator(make_system(*AGENTS[name]), orth, "discrete", name=name)
@@ -104,8 +104,9 @@ def test_paper_agents_discrete_structure():
 
 
 def test_rank_deficient_decoupling_example():
-    """MATH.md's dynamic-extension example (D rank 1): exact, with the zero -2 as the only
-    fixed mode, and no rank beyond the largest infinite-zero order (2)."""
+    """The rank-deficient decoupling example of docs/math.md section 4 (D rank 1): exact,
+    with the zero -2 as the only fixed mode, and no rank beyond the largest infinite-zero
+    order (2)."""
     A = np.array([[0, 1, 0, 0], [0, -1, 0, -1], [0, 0, 0, 1], [0, 0, -1, 0]], float)
     B = np.array([[1, 0], [0, 0], [1, 0], [0, 1]], float)
     C = np.array([[1, 0, 0, 0], [0, 0, 1, 0]], float)

@@ -79,13 +79,16 @@ def recursion_growth(A, Kl, tau, steps, seed=0):
 
 def ct_residual(A, B, P, eps):
     R = A.T @ P + P @ A - P @ B @ B.T @ P + eps * np.eye(A.shape[0])
-    return np.linalg.norm(R, 2) / (eps + np.linalg.norm(P, 2) * (1 + np.linalg.norm(A, 2)) ** 2)
+    return np.linalg.norm(R, 2) / (eps + np.linalg.norm(P, 2)
+                                   * (1 + np.linalg.norm(A, 2)) ** 2)
 
 
 def dt_residual(A, B, P, eps):
     S = np.eye(B.shape[1]) + B.T @ P @ B
-    R = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A) + eps * np.eye(A.shape[0])
-    return np.linalg.norm(R, 2) / (eps + np.linalg.norm(P, 2) * (1 + np.linalg.norm(A, 2)) ** 2)
+    R = (A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A)
+         + eps * np.eye(A.shape[0]))
+    return np.linalg.norm(R, 2) / (eps + np.linalg.norm(P, 2)
+                                   * (1 + np.linalg.norm(A, 2)) ** 2)
 
 
 # ---------------------------------------------------------------------------------------
@@ -226,12 +229,13 @@ def test_observer_gain():
 
 
 def paper_certificates(tau_bar):
-    """certify() for the MATH.md table grid, gains from scipy directly."""
+    """certify() for the grid of docs/math.md's section 6 tables, gains from scipy directly."""
     out = {}
     for rho in DECAY_RHO:
         for eps in DECAY_EPS:
             P = sla.solve_continuous_are(A_PAPER, B_PAPER, eps * np.eye(3), np.eye(1))
-            out[rho, eps] = certify(A_PAPER, rho * B_PAPER @ B_PAPER.T @ P, tau_bar, "continuous")
+            out[rho, eps] = certify(A_PAPER, rho * B_PAPER @ B_PAPER.T @ P, tau_bar,
+                                    "continuous")
     return out
 
 
@@ -252,10 +256,10 @@ def test_auto_design_paper_target():
     ref = sweep_margin(A_PAPER, B_PAPER, d.K)
     assert d.delay_margin == pytest.approx(ref, abs=1e-4)
     assert d.delay_margin > 0.6
-    # at least as fast as every certified entry of the MATH.md table
+    # at least as fast as every certified entry of docs/math.md's section 6 table
     table = paper_certificates(0.6)
     certified = [c.decay_rate for c in table.values() if c.certified]
-    assert len(certified) == 14  # the negative entries of the MATH.md table
+    assert len(certified) == 14  # the negative entries of docs/math.md's section 6 table
     assert min(certified) == pytest.approx(-0.302, abs=1e-3)
     assert d.decay_rate <= min(certified)
     assert d.decay_rate < 0
@@ -331,7 +335,8 @@ def test_auto_design_random_continuous_targets():
         best = math.inf
         for rho in (0.5, 1.0, 2.0, 4.0):
             for eps in (1.0, 0.1, 0.01, 0.001):
-                P = sla.solve_continuous_are(A, B, eps * np.eye(A.shape[0]), np.eye(B.shape[1]))
+                P = sla.solve_continuous_are(A, B, eps * np.eye(A.shape[0]),
+                                             np.eye(B.shape[1]))
                 c = certify(A, rho * B @ B.T @ P, tb, "continuous")
                 if c.certified:
                     best = min(best, c.decay_rate)
@@ -360,7 +365,8 @@ def test_auto_design_random_discrete_targets():
     < -3 over 6 / |log r| steps, r the certified worst-case spectral radius); at least as
     fast as every certified pair of a 4 x 4 (rho, eps) grid."""
     for A, B, C, tb in random_discrete_targets():
-        assert np.allclose(A @ A.T, np.eye(A.shape[0])) or np.max(np.abs(np.linalg.eigvals(A))) < 1
+        assert (np.allclose(A @ A.T, np.eye(A.shape[0]))
+                or np.max(np.abs(np.linalg.eigvals(A))) < 1)
         d = design_protocol(A, B, C, "discrete", tb)
         assert d.certified, (tb, d.reasons)
         assert d.delay_margin >= tb
@@ -429,7 +435,8 @@ def test_to_json_contract():
     text = json.dumps(js, allow_nan=False)
     back = json.loads(text)
     assert back["rho"] == 1.0 and back["eps"] == 0.1 and back["certified"] is True
-    assert np.allclose(back["F"], d.F) and back["delay_margin"] == pytest.approx(0.9219, abs=1e-4)
+    assert np.allclose(back["F"], d.F)
+    assert back["delay_margin"] == pytest.approx(0.9219, abs=1e-4)
     assert back["delay_margin_infinite"] is False
     # delay-independent stability: the margin is infinite and written as null
     A = np.array([[-1.0, 1.0], [0.0, -1.0]])

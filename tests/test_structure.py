@@ -1,4 +1,4 @@
-"""Structure analysis against independent facts: MATH.md's reference numbers for the
+"""Structure analysis against independent facts: docs/math.md's reference numbers for the
 paper's agents, prescribed structures of random agents (tests/factories.py), and rank
 tests of the Rosenbrock matrix at the zeros."""
 
@@ -13,9 +13,9 @@ from paper import AGENTS, AT, BT, CT
 
 
 def test_paper_agents_structure_matches_math_md():
-    """MATH.md section 4: agent 1 one infinite zero of order 1, right Kronecker index 3, no
-    finite zeros; agents 2, 4 one infinite zero of order 3; agents 3, 5 order 2, invariant
-    zero at -1, right Kronecker index 2; so n_bar_d = 3."""
+    """docs/math.md section 4: agent 1 one infinite zero of order 1, right Kronecker index
+    3, no finite zeros; agents 2, 4 one infinite zero of order 3; agents 3, 5 order 2,
+    invariant zero at -1, right Kronecker index 2; so n_bar_d = 3."""
     st = {k: analyse(make_system(*v)) for k, v in AGENTS.items()}
     assert st["a1"].infinite_zero_orders == (1,)
     assert st["a1"].right_kronecker == (3,)
@@ -32,7 +32,8 @@ def test_paper_agents_structure_matches_math_md():
 
 
 def test_dynamic_extension_example_of_math_md():
-    """MATH.md section 4 example: D = [[1, 0], [1, 0]] is rank 1; orders (1, 2), zero -2."""
+    """docs/math.md section 4 example: D = [[1, 0], [1, 0]] is rank 1; orders (1, 2), zero
+    -2."""
     A = np.array([[0, 1, 0, 0], [0, -1, 0, -1], [0, 0, 0, 1], [0, 0, -1, 0]], float)
     B = np.array([[1, 0], [0, 0], [1, 0], [0, 1]], float)
     C = np.array([[1, 0, 0, 0], [0, 0, 1, 0]], float)
@@ -146,8 +147,9 @@ def test_structure_survives_similarities_of_exact_chains(time):
     """Chains of integrators with simple entries, rotated by random orthogonal or general
     similarities, keep their structure: none is refused as not right-invertible (the
     exact zero patterns of their Markov parameters are where AB08ND's own rank decision
-    goes wrong), and their infinite-zero orders and zeros are the prescribed ones. The rank-deficient variants (two proportional outputs, or two
-    equal input columns) still are refused."""
+    goes wrong), and their infinite-zero orders and zeros are the prescribed ones. The
+    rank-deficient variants (two proportional outputs, or two equal input columns) still
+    are refused."""
     rng = np.random.default_rng(19 if time == "continuous" else 20)
     structures = [(1, 2), (2, 1), (1, 1, 2), (2, 2), (1, 3), (3,)]
     refused = wrong = deficient_accepted = 0

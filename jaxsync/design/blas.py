@@ -2,11 +2,9 @@
 
 The design's matrices are a few rows (a 3 x 3 CARE, Chebyshev-collocation eigenproblems
 of a few dozen rows): OpenBLAS's threads cost more to start and join than such a product
-or factorisation takes (``scipy.linalg.solve_continuous_are`` on the paper's 3 x 3 target:
-25 ms on 2 threads, 2.5 ms on one, 2-core machine). :func:`one_blas_thread` limits every
-loaded BLAS to one thread for the duration of a ``with`` block (or a decorated call) and
-restores the previous counts after it (threadpoolctl), so nothing outside the design work
-is affected.
+or factorisation takes. :func:`one_blas_thread` limits every loaded BLAS to one thread for
+the duration of a ``with`` block (or a decorated call) and restores the previous counts
+after it (threadpoolctl), so nothing outside the design work is affected.
 """
 
 from __future__ import annotations
@@ -23,8 +21,8 @@ def _controller() -> ThreadpoolController:
     """The BLAS libraries the design computes with: NumPy's, SciPy's and slycot's (each
     wheel brings its own OpenBLAS). SciPy and slycot are imported where they compute (a
     cached design loads without them), so they are imported here first: a controller made
-    before would not see their libraries, which would run on all cores. Looking the
-    libraries up costs about 4 ms, so it is done once per process."""
+    before would not see their libraries, which would run on all cores. The libraries are
+    looked up once per process."""
     import scipy.linalg  # noqa: F401
     import slycot  # noqa: F401
     return ThreadpoolController()

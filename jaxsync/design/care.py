@@ -1,5 +1,5 @@
 """The continuous algebraic Riccati equation of the automatic (rho, eps) search, which
-solves about a hundred of them per design (MATH.md section 5).
+solves about a hundred of them per design (docs/math.md section 5).
 
 :func:`solve_care` is SciPy's ``scipy.linalg.solve_continuous_are(a, b, q, r)`` for real
 matrices without the cross term and the descriptor matrix, step by step: SciPy 1.17's

@@ -3,7 +3,7 @@ per-call dispatch.
 
 The automatic (rho, eps) search calls eigenvalues, singular values and linear solves some
 three thousand times on 3 x 3 to 20 x 20 matrices, where ``np.linalg``'s wrappers
-(array-function dispatch, type promotion, shape checks) take two thirds of each call.
+(array-function dispatch, type promotion, shape checks) cost more than the LAPACK work.
 These functions call the same generalized ufuncs (``numpy.linalg._umath_linalg``) with the
 same type signatures and the same error handling for float64 and complex128 arrays, so
 they return ``np.linalg``'s values bit for bit and raise its ``LinAlgError``\\ s

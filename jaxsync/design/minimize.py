@@ -3,9 +3,9 @@
 Both are SciPy's algorithms (``scipy.optimize.minimize(method="Nelder-Mead", bounds=...)``
 and ``scipy.optimize.minimize_scalar(method="bounded")``, SciPy 1.17, BSD licence),
 operation for operation, so they visit the same points and return the same bits
-(tests/test_minimize.py compares them with SciPy's). They live here because importing
-``scipy.optimize`` takes 0.2 s, about what ``import scipy.linalg, slycot`` takes, and the
-design needs nothing else of it.
+(tests/test_minimize.py compares them with SciPy's). They live here so that the design
+does not import ``scipy.optimize`` (an import as heavy as ``scipy.linalg`` and slycot
+together) for these two alone.
 """
 
 from __future__ import annotations

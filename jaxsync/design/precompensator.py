@@ -9,7 +9,7 @@ such that the compensated agent, from v to y, equals the target ``C_t (sI - A_t)
 form has no ``G_h``; it is zero when an observer is used (``C^m != I``) and carries the
 static state feedback when the full state is measured.
 
-Construction (our own formulation of MATH.md section 4, with the same ingredients):
+Construction (our own formulation of docs/math.md section 4, with the same ingredients):
 
 1. *Reference model.* The precompensator runs a copy of the target,
    ``s xbar = A_t xbar + B_t v, y_c = C_t xbar``; since the target has uniform rank n_q,
@@ -24,8 +24,8 @@ Construction (our own formulation of MATH.md section 4, with the same ingredient
    on the way, ``eta = P_U(s) y = M_U x`` (as many as the sum of the infinite-zero
    orders), are the coordinates of the tracking error ``e = y - y_c``: they obey
    ``s eta = F eta + G nu`` with ``nu = P_S(s) e`` assignable through u. This replaces the
-   dynamic extension of MATH.md step 2 and never needs a rank above k* (the minimal
-   construction that note asks for).
+   dynamic extension (integrators put in front of the inputs until the decoupling matrix
+   has full rank, docs/math.md section 4) and never needs a rank above k*.
 3. *Tracking law.* ``D_S u = P_S(s) y_c - M_S x - K_eta (M_U x - P_U(s) y_c) + D_S N u_f``
    gives ``s eta = (F - G K_eta) eta`` (K_eta by LQR), so e -> 0 and y = y_c + e with e
    autonomous: the map v -> y is exactly the target's.
@@ -176,8 +176,8 @@ def structure_algorithm(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Structur
     else:
         raise StructureError("the structure algorithm reached no full-rank decoupling matrix: "
                              "the agent is not right-invertible")
-    return StructureAlgorithm(P_S=P, M_S=M, D_S=D, P_U=np.concatenate(UP), M_U=np.concatenate(UM),
-                              ranks=tuple(ranks))
+    return StructureAlgorithm(P_S=P, M_S=M, D_S=D, P_U=np.concatenate(UP),
+                              M_U=np.concatenate(UM), ranks=tuple(ranks))
 
 
 def error_dynamics(sa: StructureAlgorithm, A: np.ndarray, B: np.ndarray):
@@ -245,7 +245,8 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=complex)
     if m == 0:
         return eigvals(A)
-    Ac, Bc, nc, *_ = slycot.ab01nd(n, m, A.copy(), B.copy(), jobz="N", tol=_staircase_tol(A, B))
+    Ac, Bc, nc, *_ = slycot.ab01nd(n, m, A.copy(), B.copy(), jobz="N",
+                                   tol=_staircase_tol(A, B))
     return eigvals(Ac[nc:, nc:]) if nc < n else np.zeros(0, dtype=complex)
 
 
@@ -279,10 +280,11 @@ def compensated_from_precompensator(agent: LinearSystem, pre: Precompensator):
     return Ac, Bc, Cc
 
 
-def design_precompensator(agent: LinearSystem, target: Target, time: Time | str = Time.CONTINUOUS,
-                          name: str = "agent", target_structure: TargetStructure | None = None,
+def design_precompensator(agent: LinearSystem, target: Target,
+                          time: Time | str = Time.CONTINUOUS, name: str = "agent",
+                          target_structure: TargetStructure | None = None,
                           structure: Structure | None = None) -> CompensatedAgent:
-    """Check the agent (MATH.md section 4 conditions) and build its exact precompensator.
+    """Check the agent (docs/math.md section 4 conditions) and build its exact precompensator.
 
     ``agent`` and ``target``: anything :func:`~jaxsync.models.as_system` accepts."""
     import scipy.linalg as sla
@@ -302,7 +304,8 @@ def design_precompensator(agent: LinearSystem, target: Target, time: Time | str 
     if sa.infinite_zero_orders != st.infinite_zero_orders:
         raise StructureError(
             f"agent '{name}': the structure algorithm found infinite-zero orders "
-            f"{list(sa.infinite_zero_orders)} but SLICOT AB08ND {list(st.infinite_zero_orders)}; "
+            f"{list(sa.infinite_zero_orders)} but SLICOT AB08ND "
+            f"{list(st.infinite_zero_orders)}; "
             f"the model is numerically ill-conditioned: rescale it")
     na = sa.M_U.shape[0]
     if np.linalg.matrix_rank(sa.M_U) != na:
@@ -323,7 +326,8 @@ def design_precompensator(agent: LinearSystem, target: Target, time: Time | str 
     fixed = uncontrollable_modes(Az, Bz)
     if fixed.size != st.invariant_zeros.size:
         raise StructureError(
-            f"agent '{name}': the zero dynamics have {fixed.size} fixed modes but SLICOT AB08ND "
+            f"agent '{name}': the zero dynamics have {fixed.size} fixed modes but SLICOT "
+            f"AB08ND "
             f"found {st.invariant_zeros.size} invariant zeros; the model is numerically "
             f"ill-conditioned: rescale it")
     Kz = stabilizing_gain(Az, Bz, time)
@@ -343,7 +347,8 @@ def design_precompensator(agent: LinearSystem, target: Target, time: Time | str 
         internal = [eigvals(A + B @ Kx)]
     else:
         Lg = observer_gain(A, agent.Cm, time)
-        A_h = np.block([[A + B @ Kx - Lg @ agent.Cm, B @ K_xbar], [np.zeros((nt, n)), target.A]])
+        A_h = np.block([[A + B @ Kx - Lg @ agent.Cm, B @ K_xbar],
+                        [np.zeros((nt, n)), target.A]])
         B_h = np.vstack([Lg, np.zeros((nt, q))])
         E_h = np.vstack([B @ K_v, target.B])
         C_h = np.hstack([Kx, K_xbar])

@@ -1,4 +1,5 @@
-"""Collaborative protocol gains and the automatic choice of (rho, eps) (MATH.md section 5).
+"""Collaborative protocol gains and the automatic choice of (rho, eps) (docs/math.md
+section 5).
 
 Continuous time (paper ``pscp-con``):  v_i = -rho B^T P_eps chi_i with
 
@@ -10,7 +11,7 @@ Discrete time (paper ``pscp3``):  v_i = -rho K_eps chi_i, K_eps = (I + B^T P B)^
 
 F is any observer gain with A - F C Hurwitz (Schur).  In this module the protocol gain
 K = Kv is the p x n matrix with v = -K chi (rho included), and the single-delay loop that
-decides synchronization (MATH.md section 6) has loop matrix Kloop = B K:
+decides synchronization (docs/math.md section 6) has loop matrix Kloop = B K:
 
     x' = A x - B K x(t - tau)       resp.   x(t+1) = A x(t) - B K x(t - tau).
 
@@ -102,6 +103,11 @@ def _dare_residual(A, B, P, eps):
     return norm2(R), float(scale + eps)
 
 
+def _solve_care(A, B, Q, R):
+    """:func:`solve_care`, looked up when called (tests/test_blas.py watches it)."""
+    return solve_care(A, B, Q, R)
+
+
 def _solve_dare(A, B, Q, R):
     import scipy.linalg as sla
     return sla.solve_discrete_are(A, B, Q, R)
@@ -150,17 +156,18 @@ class _Riccati(NamedTuple):
 
 
 _RICCATI = {
-    Time.CONTINUOUS: _Riccati(solve_care, _care_residual, _care_gain, _care_observer,
+    Time.CONTINUOUS: _Riccati(_solve_care, _care_residual, _care_gain, _care_observer,
                               "Hurwitz"),
     Time.DISCRETE: _Riccati(_solve_dare, _dare_residual, _dare_gain, _dare_observer, "Schur"),
 }
 
 
 def low_gain_riccati(A, B, eps: float, time: Time | str) -> np.ndarray:
-    """Low-gain Riccati solution P_eps > 0 (MATH.md section 5).
+    """Low-gain Riccati solution P_eps > 0 (docs/math.md section 5).
 
     continuous (``arespecial-con``):  A^T P + P A - P B B^T P + eps I = 0,
-    discrete   (``arespecial-dis``):  A^T P A - P - A^T P B (I + B^T P B)^{-1} B^T P A + eps I = 0,
+    discrete   (``arespecial-dis``):  A^T P A - P - A^T P B (I + B^T P B)^{-1} B^T P A
+                                      + eps I = 0,
 
     solved with Q = eps I, R = I by :func:`jaxsync.design.care.solve_care` (SciPy's
     solve_continuous_are step by step, without its argument checks) / by
@@ -208,13 +215,14 @@ def low_gain_riccati(A, B, eps: float, time: Time | str) -> np.ndarray:
     if res > _EPS_RESOLUTION * eps or kappa > _COND_WARN:
         warnings.warn(
             f"eps = {eps:.3g} is so small that the Riccati solve is ill-conditioned: residual "
-            f"{res:.2e} is {res / eps:.1%} of eps and cond(P) = {kappa:.2e}; the gain does not "
+            f"{res:.2e} is {res / eps:.1%} of eps and cond(P) = {kappa:.2e}; the gain does "
+            "not "
             "really correspond to this eps, use a larger eps", NumericalWarning, stacklevel=2)
     return P
 
 
 def feedback_gain(A, B, P, rho: float, time: Time | str) -> np.ndarray:
-    """Protocol gain Kv (p x n) with v = -Kv chi (MATH.md section 5).
+    """Protocol gain Kv (p x n) with v = -Kv chi (docs/math.md section 5).
 
     continuous (``pscp-con``):  Kv = rho B^T P;
     discrete   (``pscp3``):     Kv = rho K_eps = rho (I + B^T P B)^{-1} B^T P A.
@@ -225,7 +233,8 @@ def feedback_gain(A, B, P, rho: float, time: Time | str) -> np.ndarray:
 
 
 def loop_matrix(B, Kv) -> np.ndarray:
-    """Loop matrix Kloop = B Kv (n x n) of x' = A x - Kloop x(t - tau) (MATH.md section 6)."""
+    """Loop matrix Kloop = B Kv (n x n) of x' = A x - Kloop x(t - tau) (docs/math.md
+    section 6)."""
     return _mat(B, "B") @ _mat(Kv, "Kv")
 
 
@@ -280,7 +289,8 @@ def _json_float(x):
 
 @dataclass(frozen=True, eq=False)
 class ProtocolDesign:
-    """A collaborative protocol (MATH.md section 5) with its delay certificate (section 6).
+    """A collaborative protocol (docs/math.md section 5) with its delay certificate
+    (section 6).
 
     K is p x n with v = -K chi (rho included: K = rho B^T P continuous, rho K_eps discrete).
     delay_margin: continuous exact margin (``inf`` when delay-independent); discrete integer
@@ -528,8 +538,7 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
 #: The discrete certificate tests every delay up to tau_bar + 200 by the argument principle
 #: at about 8 (n + p tau) samples of an (n+1) x (n+1)-term polynomial each (p = rank B K):
 #: work about 4 p (n + 1)^2 (tau_bar + 200)^2, more where roots lie near the unit circle.
-#: Above this many sample terms (several minutes on one core) the request is refused up
-#: front.
+#: Above this many sample terms the request is refused up front.
 _DISCRETE_WORK_LIMIT = 3e8
 
 
@@ -565,8 +574,8 @@ def design_protocol(A, B, C, time: Time | str, tau_bar, rho=None, eps=None, F=No
     4. Certify with :func:`jaxsync.design.certificate.certify` at full resolution.  An
        automatic choice that cannot be certified raises DesignError; user-given values that
        fail the certificate give certified=False, the reasons, and a UserWarning.
-    ``progress``, if given, is called with a one-line status now and then (long discrete
-    designs take seconds to minutes).
+    ``progress``, if given, is called with a one-line status now and then (a long discrete
+    tau_bar has every delay up to tau_bar + 200 to test).
     """
     time = check_time(time)
     A, B, C = _mat(A, "A"), _mat(B, "B"), _mat(C, "C")
@@ -599,8 +608,9 @@ def design_protocol(A, B, C, time: Time | str, tau_bar, rho=None, eps=None, F=No
         else:
             adm = (f"admissible: tau_bar < pi/(2 omega_max) = {bound:.6g}, i.e. integer "
                    f"tau_bar <= {math.ceil(bound) - 1}")
-        raise DesignError(f"tau_bar = {tb:g} is too large for this target: tau_bar * omega_max "
-                          f"= {tb * om:.6g} >= pi/2 with omega_max = {om:.6g}; {adm}")
+        raise DesignError(f"tau_bar = {tb:g} is too large for this target: tau_bar * "
+                          f"omega_max = {tb * om:.6g} >= pi/2 with omega_max = {om:.6g}; "
+                          f"{adm}")
     if time.discrete:
         _check_discrete_cost(A, B, tb)
     for name, val in (("rho", rho), ("eps", eps)):
@@ -622,8 +632,9 @@ def design_protocol(A, B, C, time: Time | str, tau_bar, rho=None, eps=None, F=No
             raise DesignError(
                 f"no certified (rho, eps) found for tau_bar = {tb:g} (best rho = {rho_c:.4g}, "
                 f"eps = {eps_c:.4g}: {why}); try a smaller tau_bar or give rho and eps")
-        warnings.warn(f"the protocol with rho = {rho_c:.4g}, eps = {eps_c:.4g} is NOT certified "
-                      f"for delays up to tau_bar = {tb:g}: {why}", UserWarning, stacklevel=2)
+        warnings.warn(f"the protocol with rho = {rho_c:.4g}, eps = {eps_c:.4g} is NOT "
+                      f"certified for delays up to tau_bar = {tb:g}: {why}", UserWarning,
+                      stacklevel=2)
     return ProtocolDesign(
         time=time, rho=rho_c, eps=eps_c, F=F, P=P, K=Kv,
         delay_margin=cert.delay_margin, decay_rate=cert.decay_rate, tau_bar=cert.tau_bar,

@@ -35,10 +35,12 @@ def format_report(d) -> str:
         st = ca.structure
         zs = ", ".join(_fmt(z) for z in st.invariant_zeros) or "none"
         lines.append(
-            f"  {name}: n = {st.n}, m = {st.m}; infinite-zero orders {list(st.infinite_zero_orders)}"
+            f"  {name}: n = {st.n}, m = {st.m}; infinite-zero orders "
+            f"{list(st.infinite_zero_orders)}"
             f" (required rank {st.required_rank}); invariant zeros {zs}; right Kronecker "
             f"{list(st.right_kronecker) or 'none'}; precompensator order "
-            f"{ca.precompensator.order}{' (with observer)' if ca.precompensator.observer else ''}")
+            f"{ca.precompensator.order}"
+            f"{' (with observer)' if ca.precompensator.observer else ''}")
     if d.protocol is not None:
         lines.extend(d.protocol.report_lines() if hasattr(d.protocol, "report_lines")
                      else _protocol_lines(d.protocol))
@@ -60,16 +62,18 @@ def variation_lines(scenario: Scenario, d) -> list[str]:
         v = net.variation
         horizon = scenario.simulation.T if scenario.simulation is not None else None
         lo, hi = delay_range(v, net.delays, discrete=scenario.discrete, horizon=horizon)
-        rate = "jumps" if v.rate_bound == float("inf") else f"|dtau/dt| up to {v.rate_bound:.6g}"
+        rate = ("jumps" if v.rate_bound == float("inf")
+                else f"|dtau/dt| up to {v.rate_bound:.6g}")
         if tv is None or tv.margin is None:
             verdict = "no time-varying certificate"
         elif hi <= tv.margin:
-            verdict = f"inside the time-varying certificate (any variation in [0, {tv.margin:.6g}])"
+            verdict = (f"inside the time-varying certificate (any variation in "
+                       f"[0, {tv.margin:.6g}])")
         else:
             verdict = (f"OUTSIDE the time-varying certificate (any variation in "
                        f"[0, {tv.margin:.6g}])")
-        lines.append(f"scenario: {v.kind} delays in [{lo:.6g}, {hi:.6g}] over [0, T] ({rate}): "
-                     f"{verdict}")
+        lines.append(f"scenario: {v.kind} delays in [{lo:.6g}, {hi:.6g}] over [0, T] "
+                     f"({rate}): {verdict}")
     if net.schedule is not None:
         n = len(net.schedule.graphs)
         lines.append(f"scenario: {n} graph{'s' if n != 1 else ''} switching every "

@@ -1,6 +1,6 @@
 """The whole design of a scenario, once, in NumPy/SciPy: structure and precompensator per
-agent type (MATH.md 3-4), then the collaborative protocol and its delay certificate
-(MATH.md 5-6). This is what ``jaxsync design`` prints and writes.
+agent type (docs/math.md sections 3-4), then the collaborative protocol and its delay
+certificate (docs/math.md sections 5-6). This is what ``jaxsync design`` prints and writes.
 """
 
 from __future__ import annotations
@@ -43,12 +43,12 @@ class Design:
                                    dt)
                   for name, ca in self.agents.items()}
         pr = None if self.protocol is None else protocol_statespace(
-            self.target, np.asarray(self.protocol.F, float), np.asarray(self.protocol.K, float),
-            self.time)
+            self.target, np.asarray(self.protocol.F, float),
+            np.asarray(self.protocol.K, float), self.time)
         return ControlSystems(agents=agents, protocol=pr)
 
     def to_json(self) -> dict:
-        """The contract keys of ``jaxsync design --json`` (ARCHITECTURE.md section 2)."""
+        """The contract keys of ``jaxsync design --json`` (docs/formats.md)."""
         out: dict[str, Any] = {}
         if self.protocol is not None:
             out.update(self.protocol.to_json())
@@ -70,7 +70,7 @@ class ControlSystems:
 
 
 def protocol_statespace(target: Target, F: np.ndarray, K: np.ndarray, time):
-    """Agent i's protocol (MATH.md section 5, `pscp-con` / `pscp3`) as a python-control
+    """Agent i's protocol (docs/math.md section 5, `pscp-con` / `pscp3`) as a python-control
     ``StateSpace`` with state (xhat_i, chi_i), inputs (zeta_i, zetahat_i1, zetahat_i2,
     v_i(t - tau_i)) and outputs (v_i, chi_i)::
 
@@ -108,7 +108,8 @@ def agent_json(ca: CompensatedAgent) -> dict:
 
 
 def design_agents(agents: Mapping[str, LinearSystem], target: Target, time: Time | str,
-                  target_structure: TargetStructure | None = None) -> dict[str, CompensatedAgent]:
+                  target_structure: TargetStructure | None = None
+                  ) -> dict[str, CompensatedAgent]:
     """Check every agent type and build its precompensator (raises on the first refusal)."""
     time = check_time(time)
     ts = target_structure or check_target(target, time)

@@ -1,4 +1,5 @@
-"""System structure through SLICOT (AB08ND) and the necessary conditions of MATH.md 3-4.
+"""System structure through SLICOT (AB08ND) and the necessary conditions of docs/math.md
+sections 3-4.
 
 For an agent ``s x = A x + B u, y = C x`` (paper eq. `hete_sys`) the structure is read off
 the system pencil ``[[A - lambda I, B], [C, 0]]``: invariant zeros (finite generalized
@@ -6,13 +7,13 @@ eigenvalues), infinite-zero orders, right and left Kronecker indices and the nor
 of the transfer matrix, computed by ``slycot.ab08nd`` and accepted only where its normal rank
 agrees with an independent one (the transfer matrix at generic points, :func:`normal_rank`).
 
-Conditions checked (paper Assumption 1, plus MATH.md section 4):
+Conditions checked (paper Assumption 1, plus docs/math.md section 4):
 
 * right-invertible: normal rank of ``C (sI - A)^{-1} B`` equals p;
 * ``(A, B)`` stabilizable, ``(C, A)`` and ``(C^m, A)`` detectable (PBH rank tests);
 * largest infinite-zero order <= n_q of the target;
 * every invariant zero in the open left half plane (open unit disc): a zero z0 with
-  Re z0 >= 0 would have to be cancelled, see MATH.md section 4.
+  Re z0 >= 0 would have to be cancelled, see docs/math.md section 4.
 
 The target ``(C, A, B)`` must have rank C = p, be square of uniform rank n_q
 (``C A^k B = 0`` for k < n_q - 1, ``C A^{n_q-1} B`` invertible, n = p n_q), have no
@@ -68,7 +69,7 @@ class Structure:
     @property
     def required_rank(self) -> int:
         """The smallest target n_q this agent can be homogenised to: its largest
-        infinite-zero order (MATH.md section 4; the paper's n_bar_d)."""
+        infinite-zero order (docs/math.md section 4; the paper's n_bar_d)."""
         return max(self.infinite_zero_orders, default=0)
 
 
@@ -224,7 +225,7 @@ def _fmt_zeros(z: np.ndarray) -> str:
 
 def check_agent(name: str, st: Structure, n_q: int, time: Time | str) -> None:
     """Raise :class:`StructureError` (one line) if the agent cannot be homogenised to a
-    target of uniform rank ``n_q`` (MATH.md section 4)."""
+    target of uniform rank ``n_q`` (docs/math.md section 4)."""
     time = check_time(time)
     region = "outside the open unit disc" if time.discrete else \
         "in the closed right half plane"
@@ -247,7 +248,7 @@ def check_agent(name: str, st: Structure, n_q: int, time: Time | str) -> None:
         raise StructureError(
             f"agent '{name}' has invariant zero(s) {_fmt_zeros(bad)} {region} (all zeros: "
             f"{_fmt_zeros(st.invariant_zeros)}); a non-minimum-phase agent cannot be "
-            f"homogenized (MATH.md section 4): change the agent's inputs or outputs")
+            f"homogenized (docs/math.md section 4): change the agent's inputs or outputs")
     if st.required_rank > n_q:
         raise StructureError(
             f"agent '{name}' needs rank {st.required_rank} (its largest infinite-zero order; "
@@ -282,7 +283,8 @@ def uniform_rank(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> int | None:
 
 
 def check_target(target: Target, time: Time | str) -> TargetStructure:
-    """Check the target conditions of MATH.md section 3; raise StructureError if one fails.
+    """Check the target conditions of docs/math.md section 3; raise StructureError if one
+    fails.
 
     ``target``: a Target or anything :func:`~jaxsync.models.as_system` accepts."""
     time = check_time(time)

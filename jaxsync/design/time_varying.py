@@ -1,7 +1,7 @@
 """A sufficient certificate for time-varying delays: the small-gain bound of Kao & Rantzer.
 
 The exact certificate (:mod:`jaxsync.design.certificate`) is for *constant* delays. This
-module certifies the same designed single-delay loop (MATH.md section 6) when the delay
+module certifies the same designed single-delay loop (docs/math.md section 6) when the delay
 varies with time::
 
     continuous:  x'(t)  = A x(t) + B u(t - tau(t)),   u = -Kv x,   0 <= tau(t) <= tau_bar,
@@ -10,8 +10,8 @@ varies with time::
 i.e. x' = A x - K x(t - tau(t)) with the loop matrix K = B Kv of the constant-delay
 certificate, and the delay acting where it sits in the protocol: on the p inputs v_i.
 
-**Which loops.** The reduction of MATH.md section 6 leaves one such loop per agent with its
-own delay tau_i; it does not depend on the graph, so there is no Laplacian-eigenvalue
+**Which loops.** The reduction of docs/math.md section 6 leaves one such loop per agent with
+its own delay tau_i; it does not depend on the graph, so there is no Laplacian-eigenvalue
 region to cover: the copy-error dynamics that carry the eigenvalues of the Laplacian
 contain no delay (the delayed inputs B v_i(t - tau_i) enter the agent and its protocol copy
 alike and cancel in their difference, whether tau_i is constant or not). The certificate
@@ -206,7 +206,8 @@ def _best_theta(A, B, Kv, tau_bar: float, d: float) -> tuple[float, float]:
     return min(cands)
 
 
-def small_gain_holds(A, B, Kv, tau_bar, time: Time | str, rate_bound: float | None = None) -> bool:
+def small_gain_holds(A, B, Kv, tau_bar, time: Time | str,
+                     rate_bound: float | None = None) -> bool:
     """Whether the small-gain condition of the module docstring certifies every delay
     variation in [0, tau_bar] (with |dtau/dt| <= rate_bound < 1 when given; continuous
     time only) for x' = A x + B u(t - tau(t)), u = -Kv x."""
@@ -241,8 +242,9 @@ def time_varying_margin(A, B, Kv, time: Time | str, rate_bound: float | None = N
     HINF_MARGIN)), the supremum of (SG0) made strict; discrete the largest integer tau_bar
     with tau_bar ||(z - 1) T||_inf (1 + HINF_MARGIN) < 1. rate_bound d in [0, 1)
     (continuous only): the unbounded margin (which (SG) with theta = 1 always certifies)
-    when (SG) fails at (1 + PROBE) times it; else bisection on tau_bar between the two and ``upper`` (default twice that; doubled while (SG)
-    still holds there), to the relative BISECTION_RTOL, reporting the lower (certified)
+    when (SG) fails at (1 + PROBE) times it; else bisection on tau_bar between the two and
+    ``upper`` (default twice that; doubled while (SG) still holds there), to the relative
+    BISECTION_RTOL, reporting the lower (certified)
     end. 0 (0 steps: no delay certified) when A - B Kv is not Hurwitz (Schur); inf when
     the gain is 0 (the delay cannot act on the loop).
     """

@@ -68,8 +68,8 @@ def omega_max(A, time: Time | str, tol: float = 1e-6) -> float:
 
     continuous (``omega-max``):  omega_max = max{ omega >= 0 : det(j omega I - A) = 0 },
         and 0 if A is Hurwitz;
-    discrete (``omega-max-d``):  omega_max = max{ omega in [0, pi] : det(e^{j omega} I - A) = 0 },
-        and 0 if A is Schur.
+    discrete (``omega-max-d``):  omega_max = max{ omega in [0, pi] :
+        det(e^{j omega} I - A) = 0 }, and 0 if A is Schur.
 
     An eigenvalue counts as lying on the imaginary axis (unit circle) when
     |Re lambda| <= tol * max(1, ||A||_2)  (resp. | |lambda| - 1 | <= tol * max(1, ||A||_2)).

@@ -175,7 +175,7 @@ def _crossing_candidates(A0, A1, tol: float = 1e-4):
 
 
 def delay_margin_continuous(A, K) -> float:
-    """Exact delay margin of x'(t) = A x(t) - K x(t - tau) (MATH.md section 6).
+    """Exact delay margin of x'(t) = A x(t) - K x(t - tau) (docs/math.md section 6).
 
     Characteristic equation det(s I - A + e^{-s tau} K) = 0.  Returns 0.0 if A - K is not
     Hurwitz (unstable, or marginal, already at tau = 0); otherwise the smallest tau > 0 at
@@ -216,7 +216,8 @@ def _cheb(N: int):
 
 def _kron(X, Y) -> np.ndarray:
     """np.kron(X, Y) of two matrices: the same products X_ij Y_kl, without np.kron's
-    general-purpose set-up (it dominated the small generator matrices' assembly)."""
+    general-purpose set-up, which outweighs the products of the small generator
+    matrices."""
     return (X[:, None, :, None] * Y[None, :, None, :]).reshape(
         X.shape[0] * Y.shape[0], X.shape[1] * Y.shape[1])
 
@@ -395,7 +396,7 @@ def rightmost_root_continuous(A, A1, tau: float, n_cheb: int | None = None,
 def decay_rate_continuous(A, K, tau_bar: float, n_grid: int = 41, n_cheb: int | None = None,
                           refine: bool = True) -> float:
     """Worst-case rightmost real part  max_{tau in [0, tau_bar]} Re s_rightmost(tau)
-    of x'(t) = A x(t) - K x(t - tau)  (MATH.md section 6).
+    of x'(t) = A x(t) - K x(t - tau)  (docs/math.md section 6).
 
     Evaluated on a uniform grid of n_grid delays (always containing 0 and tau_bar), then
     refined by bounded scalar maximisation (Brent) on the two grid cells around the grid

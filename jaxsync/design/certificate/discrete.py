@@ -384,7 +384,7 @@ def spectral_radius_discrete(A, K, tau: int) -> float:
 
 
 def delay_margin_discrete(A, K, tau_limit: int) -> int:
-    """Discrete delay margin of x(t+1) = A x(t) - K x(t - tau) (MATH.md section 6).
+    """Discrete delay margin of x(t+1) = A x(t) - K x(t - tau) (docs/math.md section 6).
 
     For tau = 0, 1, ..., tau_limit the loop is tested for Schur stability (every root of
     det(z^{tau+1} I - z^tau A + K) in the open unit disc: eigenvalues of the lifted matrix
