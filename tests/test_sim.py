@@ -243,13 +243,20 @@ def test_sharded_equals_unsharded(tmp_path):
     assert res["diff"] <= 1e-12 * res["scale"]
 
 
-def test_uncertified_design_diverges_without_spoiling_the_batch(case2, tmp_path):
-    """rho = 1, eps = 3 has delay margin 0.397 (MATH.md section 6): with delays up to 0.5
-    it blows up; it is flagged, and a certified sample in the same batch is untouched."""
-    s, d = case2
+@pytest.fixture(scope="module")
+def uncertified(case2):
+    """Case 2 designed with rho = 1, eps = 3: delay margin 0.397 (docs/math.md section 6)."""
+    s, _ = case2
     s_bad = dataclasses.replace(s, design=dataclasses.replace(s.design, rho=1.0, eps=3.0))
     with pytest.warns(UserWarning, match="(?i)not certified"):
-        d_bad = design(s_bad)
+        return design(s_bad)
+
+
+def test_uncertified_design_diverges_without_spoiling_the_batch(case2, uncertified, tmp_path):
+    """rho = 1, eps = 3 has delay margin 0.397 (docs/math.md section 6): with delays up to
+    0.5 it blows up; it is flagged, and a certified sample in the same batch is untouched."""
+    s, d = case2
+    d_bad = uncertified
     m_bad = assemble(d_bad, s.network.agents, s.network.edges, s.network.delays, seed=0)
     m_ok = assemble(d_bad, s.network.agents, s.network.edges, np.full(5, 0.1), seed=0)
     r = run_batch(pack([m_bad, m_ok], 0.01), 100.0, 0.01, points=101)
@@ -280,6 +287,53 @@ def test_uncertified_design_diverges_without_spoiling_the_batch(case2, tmp_path)
     kk = int(np.argmax(np.isnan(tr["sync_error"])))
     assert kk > 0 and rj["t_diverged"] == pytest.approx(float(tr["t"][kk]))
     assert np.all(np.isnan(tr["y"][kk:])) and np.all(np.isfinite(tr["y"][:kk]))
+
+
+def _trace_sync_error(y):
+    """max over output components of max_i y_i - min_i y_i, per output (NumPy, from y)."""
+    return np.max(np.max(y, axis=1) - np.min(y, axis=1), axis=-1)
+
+
+@pytest.mark.parametrize("kernel_mode", ["jax", "auto"])
+def test_result_codes_name_the_diverging_sample(case2, uncertified, kernel_mode):
+    """BatchResult.status: in one batch the sample with delays beyond the delay margin
+    (up to 0.5 > 0.397) is DIVERGED and its batch-mates are OK (over T = 100) or
+    NOT_SYNCHRONISED (over T = 1), each checked against its recorded trace: the diverging
+    one's y grows beyond 1e4 times its initial size before it is frozen; an OK one's sync
+    error, recomputed from y, is below tol e(0) from t_sync to the end; a
+    NOT_SYNCHRONISED one's is not below it at the end."""
+    from jaxsync.sim.status import Status
+    s, _ = case2
+    ms = [assemble(uncertified, s.network.agents, s.network.edges, dl, seed=0)
+          for dl in (np.full(5, 0.1), s.network.delays, np.full(5, 0.05))]
+    tol = 1e-3
+    r = run_batch(pack(ms, 0.01), 100.0, 0.01, tol=tol, points=101, kernel_mode=kernel_mode)
+    assert r.status.dtype == np.int8
+    assert r.status.tolist() == [Status.OK, Status.DIVERGED, Status.OK]
+    assert r.outcomes == ["OK", "DIVERGED", "OK"]
+    bad = r.y[1]
+    k = int(np.argmax(np.any(np.isnan(bad), axis=(1, 2))))
+    assert k > 0 and np.max(np.abs(bad[k - 1])) > 1e4 * np.max(np.abs(bad[0]))
+    for i in (0, 2):
+        e = _trace_sync_error(r.y[i])
+        j = int(np.searchsorted(r.t, r.t_sync[i]))
+        assert r.t_sync[i] < r.t[-1] and np.all(e[j:] < tol * e[0]) and e[j - 1] >= tol * e[0]
+    short = run_batch(pack(ms, 0.01), 1.0, 0.01, tol=tol, points=11, kernel_mode=kernel_mode)
+    e = _trace_sync_error(short.y[0])
+    assert e[-1] >= tol * e[0]
+    assert short.status[0] == Status.NOT_SYNCHRONISED and short.outcomes[0] == "NOT_SYNCHRONISED"
+
+
+def test_result_codes_classify():
+    """status.classify on hand-made flags: diverged wins over a finite t_sync; t_sync at
+    the last output is UNCONFIRMED, t_sync = 0 (e(0) = 0) OK, NaN NOT_SYNCHRONISED."""
+    from jaxsync.sim.status import Status, classify, status_names
+    div = np.array([False, False, False, False, True])
+    t_sync = np.array([3.0, 10.0, 0.0, np.nan, 2.0])
+    codes = classify(div, t_sync, 10.0)
+    assert codes.tolist() == [Status.OK, Status.UNCONFIRMED, Status.OK,
+                              Status.NOT_SYNCHRONISED, Status.DIVERGED]
+    assert status_names(codes) == ["OK", "UNCONFIRMED", "OK", "NOT_SYNCHRONISED", "DIVERGED"]
 
 
 def discrete_scenario():

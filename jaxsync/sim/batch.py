@@ -29,11 +29,12 @@ from . import kernel, programs
 from .integrate import outputs
 from .network import BatchArrays, Layout, Packed, Params
 from .scan import GROWTH, TRACE_COUNT, Advanced, Carry, Outputs, _run_chunk, chunk
+from .status import Status, classify, status_names
 from .steps import CompiledRK4, Step, jax_step
 
 __all__ = ["GROWTH", "TRACE_COUNT", "Advanced", "BatchResult", "Carry", "Outputs",
            "Prepared", "advance", "check_run", "divisor_stride", "init_carry", "n_devices",
-           "prepare", "run_batch"]
+           "prepare", "run_batch", "Status"]
 
 jax.config.update("jax_enable_x64", True)
 apply_jax_options()     # the compilation cache, if asked for before JAX was imported
@@ -43,7 +44,16 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, eq=False)
 class BatchResult:
-    """NumPy results of a batch (leading axis: sample)."""
+    """NumPy results of a batch (leading axis: sample).
+
+    ``status`` is each sample's result code, a :class:`~jaxsync.sim.status.Status` as an
+    integer (int8): ``OK`` (synchronised, t_sync finite and confirmed by a later output),
+    ``UNCONFIRMED`` (below tol e(0) only at the last output), ``NOT_SYNCHRONISED``
+    (finite, not below tol e(0) at the end) or ``DIVERGED`` (the divergence test fired:
+    a state not finite or beyond GROWTH times its initial size; sync error and y NaN
+    from ``t_diverged``). :attr:`outcomes` names them. It is the Python API's view: the
+    result files keep their ``converged`` / ``diverged`` keys.
+    """
 
     t: np.ndarray                 # (K,) output times, t = 0 included
     sync_error: np.ndarray        # (S, K)
@@ -56,9 +66,15 @@ class BatchResult:
     n_agents: list
     wall: float                   # seconds spent stepping (the compiled chunks' calls)
     steps: int
+    status: np.ndarray            # (S,) int8 result codes (status.Status)
     compile: float = 0.0          # seconds spent tracing and compiling (or loading) them
     backend: str = "jax"          # what ran the steps n >= 2: "kernel" or "jax"
     backend_reason: str = ""      # why (kernel.supports, or why the kernel did not build)
+
+    @property
+    def outcomes(self) -> list[str]:
+        """The name of each sample's :attr:`status` (e.g. ``["OK", "DIVERGED"]``)."""
+        return status_names(self.status)
 
 
 class Prepared(NamedTuple):
@@ -251,7 +267,7 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk.
 
     ``kernel_mode`` (default: ``$JAXSYNC_KERNEL``, else ``auto``): ``auto`` runs the
-    continuous-time steps n >= 2 in the compiled CPU kernel (kernel.py) where it builds,
+    continuous-time steps n >= 2 in the compiled CPU kernel (sim/kernel/) where it builds,
     ``jax`` never, ``c`` always (an error where it cannot be built). ``kernel_threads``
     (default: ``$JAXSYNC_THREADS``, else the CPU cores over the devices the batch is
     sharded on): the threads each kernel call uses, over samples, or over one sample's
@@ -330,5 +346,6 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div, t_diverged=t_div,
                        sync_error_initial=e[:, 0], sync_error_final=e[:, -1],
                        n_agents=list(packed.n_agents), wall=wall, steps=n_steps,
+                       status=classify(div, t_sync, t[-1]),
                        compile=compile_s, backend=step.backend,
                        backend_reason=reason)

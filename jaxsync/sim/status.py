@@ -1,0 +1,49 @@
+"""Result codes of a simulated sample: what became of each trajectory of a batch, one
+integer per sample (BatchResult.status), so that one bad trajectory is reported by name.
+
+They are decided from what the scan records (docs/math.md section 7): its divergence flag
+(a state not finite, or beyond GROWTH times its initial size, at an output: the test of
+scan.scan_outputs and of the compiled kernel), and t_sync, the first output time from
+which the sync error stays below ``tol e(0)``. A non-finite state and a growing one are
+one flag in the scan (the compiled kernel reports only the flag), so they are one code,
+DIVERGED; the initial states are finite (network.assemble refuses others).
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+
+class Status(enum.IntEnum):
+    """What became of one sample."""
+
+    #: synchronised: the sync error stays below tol e(0) from t_sync on, and a later output
+    #: than t_sync confirms it (or e(0) = 0)
+    OK = 0
+    #: below tol e(0) only at the last output point: no later point confirms it
+    UNCONFIRMED = 1
+    #: finite throughout, but the sync error is not below tol e(0) at the end
+    NOT_SYNCHRONISED = 2
+    #: the divergence test fired: the state was not finite or grew beyond GROWTH times its
+    #: initial size (or 1); from then on its sync error and y are NaN
+    DIVERGED = 3
+
+
+def classify(diverged: np.ndarray, t_sync: np.ndarray, t_end: float) -> np.ndarray:
+    """The :class:`Status` of every sample (int8, shape of ``diverged``) from its
+    divergence flag, its t_sync (NaN: never) and the last output time ``t_end``."""
+    diverged = np.asarray(diverged, bool)
+    t_sync = np.asarray(t_sync, float)
+    code = np.full(diverged.shape, Status.NOT_SYNCHRONISED, np.int8)
+    synced = np.isfinite(t_sync)
+    code[synced] = Status.OK
+    code[synced & (t_sync >= t_end)] = Status.UNCONFIRMED
+    code[diverged] = Status.DIVERGED
+    return code
+
+
+def status_names(codes) -> list[str]:
+    """The :class:`Status` names of result codes (e.g. ``["OK", "DIVERGED"]``)."""
+    return [Status(int(c)).name for c in np.ravel(codes)]
