@@ -1,7 +1,7 @@
 """Independent reference solvers for the closed loop of ``model.json``.
 
 Nothing here imports ``jaxsync``: this is the check the package's simulator is tested
-against. The equations are MATH.md section 5 (paper eqs. `pscp-con`, `pscp3`), written
+against. The equations are docs/math.md section 5 (paper eqs. `pscp-con`, `pscp3`), written
 out agent by agent, as plainly as possible:
 
 continuous time, zeta_i = sum_j a_ij (y_i - y_j),
@@ -165,21 +165,25 @@ def _mat(v, name: str) -> np.ndarray:
 def _parse(model: dict) -> _Network:
     """Read and check a ``model.json`` dict (shapes, indices, weights)."""
     pr = model["protocol"]
-    A, B, C = _mat(pr["A"], "protocol.A"), _mat(pr["B"], "protocol.B"), _mat(pr["C"], "protocol.C")
+    A, B = _mat(pr["A"], "protocol.A"), _mat(pr["B"], "protocol.B")
+    C = _mat(pr["C"], "protocol.C")
     F, K = _mat(pr["F"], "protocol.F"), _mat(pr["K"], "protocol.K")
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     if A.shape != (n, n) or B.shape != (n, m) or C.shape != (p, n):
         raise ValueError("protocol: A must be n x n, B n x m, C p x n")
     if F.shape != (n, p) or K.shape != (m, n):
-        raise ValueError(f"protocol: F must be {n} x {p} and K {m} x {n}, got {F.shape}, {K.shape}")
+        raise ValueError(f"protocol: F must be {n} x {p} and K {m} x {n}, "
+                         f"got {F.shape}, {K.shape}")
     agents = []
     for k, a in enumerate(model["agents"]):
         Ai, Bi, Ci = _mat(a["A"], f"agents[{k}].A"), _mat(a["B"], f"agents[{k}].B"), \
             _mat(a["C"], f"agents[{k}].C")
         x0 = np.array(a["x0"], dtype=float).reshape(-1)
         ni = Ai.shape[0]
-        if Ai.shape != (ni, ni) or Bi.shape != (ni, m) or Ci.shape != (p, ni) or x0.shape != (ni,):
-            raise ValueError(f"agents[{k}]: need A {ni}x{ni}, B {ni}x{m}, C {p}x{ni}, x0 ({ni},)")
+        if Ai.shape != (ni, ni) or Bi.shape != (ni, m) or Ci.shape != (p, ni) \
+                or x0.shape != (ni,):
+            raise ValueError(f"agents[{k}]: need A {ni}x{ni}, B {ni}x{m}, C {p}x{ni}, "
+                             f"x0 ({ni},)")
         agents.append(_Agent(Ai, Bi, Ci, x0))
     N = len(agents)
     graphs, switch_period = None, 0.0
@@ -268,7 +272,8 @@ def _variation(v, delays: np.ndarray) -> dict | None:
         if not np.array_equal(rows[0], delays):
             raise ValueError("delays must be delay_variation.delays[0] (the delays at t = 0)")
         return {"kind": "piecewise", "period": period, "rows": rows}
-    raise ValueError(f"delay_variation.kind must be constant, sinusoid or piecewise, got {kind!r}")
+    raise ValueError(f"delay_variation.kind must be constant, sinusoid or piecewise, "
+                     f"got {kind!r}")
 
 
 # --------------------------------------------------------------------------- method of steps
@@ -586,10 +591,11 @@ def solve_dde_linear_varying(A0, A1, tau_fn, x0_history_fn, T: float, t_out, tau
                                     breakpoint_order, max_segment, min_segment)
 
 
-# --------------------------------------------------------------------------- continuous network
+# ------------------------------------------------------------------------ continuous network
 
 def _layout(net: _Network):
-    """Slices of x_i, xhat_i, chi_i in the flat state z = [x_0..x_{N-1}, xhat_0, chi_0, ...]."""
+    """Slices of x_i, xhat_i, chi_i in the flat state z = [x_0..x_{N-1}, xhat_0, chi_0,
+    ...]."""
     xs, off = [], 0
     for ag in net.agents:
         xs.append(slice(off, off + ag.A.shape[0]))

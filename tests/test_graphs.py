@@ -240,7 +240,8 @@ def test_ring_path_star_structure(N):
         {(t, (t + 1) % N) for t in range(N)}
     path = generate("path", N, rng)
     assert len(path) == N - 1
-    assert set(map(tuple, path[:, :2].astype(int).tolist())) == {(t, t + 1) for t in range(N - 1)}
+    assert set(map(tuple, path[:, :2].astype(int).tolist())) == {(t, t + 1)
+                                                                  for t in range(N - 1)}
     star = generate("star", N, rng)
     assert len(star) == N - 1 and np.all(star[:, 0] == 0)
     assert sorted(star[:, 1].astype(int).tolist()) == list(range(1, N))

@@ -10,7 +10,8 @@ from .network import Scenario, StudySpec
 
 
 def check_scenario(scenario: Any, who: str) -> "Scenario":
-    """``scenario`` if it is a loaded :class:`Scenario`, else a ScenarioError naming ``who``."""
+    """``scenario`` if it is a loaded :class:`Scenario`, else a ScenarioError naming
+    ``who``."""
     if not isinstance(scenario, Scenario):
         raise ScenarioError(f"{who}: got {type(scenario).__name__}, not a Scenario; load one "
                             f"with load_scenario(path) or scenario_from_dict(dict)")

@@ -54,7 +54,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: is a folder, not a file; give the scenario's "
                             f".toml file") from None
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot be read ({exc.strerror}); check permissions") from None
+        raise ScenarioError(f"{path}: cannot be read ({exc.strerror}); "
+                            f"check permissions") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -107,7 +108,8 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -
 
     agents_tbl = data["agents"]
     if not isinstance(agents_tbl, Mapping) or not agents_tbl:
-        raise _fail(src, "[agents]", "defines no agent types", "add at least one [agents.NAME]")
+        raise _fail(src, "[agents]", "defines no agent types",
+                    "add at least one [agents.NAME]")
     agents: dict[str, LinearSystem] = {}
     for name, tbl in agents_tbl.items():
         where = f"[agents.{name}]"
@@ -194,7 +196,8 @@ def _network(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: b
     for k, t in enumerate(types):
         if not isinstance(t, str):
             raise _fail(src, where, f"agents[{k}] = {t!r} is not an agent type name",
-                        f"write the names of agent types in quotes, one of {', '.join(agents)}")
+                        f"write the names of agent types in quotes, one of "
+                        f"{', '.join(agents)}")
         if t not in agents:
             close = difflib.get_close_matches(str(t), list(agents), n=1)
             hint = f"did you mean '{close[0]}'?" if close else \
@@ -376,7 +379,8 @@ def _check_study_variations(src: str, st: StudySpec, tau_bar: float) -> None:
         v.check_in_study(src, f"[study] delay_variation[{k}]", min(st.delay_scale), tau_bar)
 
 
-def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: bool) -> StudySpec:
+def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem],
+           discrete: bool) -> StudySpec:
     where = "[study]"
     if not isinstance(tbl, Mapping):
         raise _fail(src, where, "is not a table", "write [study] (see docs/formats.md)")
@@ -387,7 +391,8 @@ def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: boo
     families = tuple(_list(src, where, "families", tbl["families"]))
     for f in families:
         if not isinstance(f, str):
-            raise _fail(src, where, f"families entry {f!r} is not a name", "quote family names")
+            raise _fail(src, where, f"families entry {f!r} is not a name",
+                        "quote family names")
     sizes = tuple(_int(src, where, "sizes entry", s, minimum=2)
                   for s in _list(src, where, "sizes", tbl["sizes"]))
     samples = _int(src, where, "samples", tbl["samples"], minimum=1)
@@ -407,7 +412,8 @@ def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: boo
     lo = _number(src, where, "weights lo", weights[0], positive=True)
     hi = _number(src, where, "weights hi", weights[1], positive=True)
     if hi < lo:
-        raise _fail(src, where, f"weights = {weights!r} has hi < lo", "give [lo, hi] with lo <= hi")
+        raise _fail(src, where, f"weights = {weights!r} has hi < lo",
+                    "give [lo, hi] with lo <= hi")
     T = _number(src, where, "T", tbl.get("T", 80.0), positive=True, integer=discrete)
     if discrete and "dt" in tbl:
         raise _fail(src, where, "dt is given but time is discrete", "remove dt")

@@ -59,7 +59,8 @@ class LinearSystem:
 
 @dataclass(frozen=True, eq=False)
 class Target:
-    """The common target model ``s xbar = A xbar + B v, y = C xbar`` (docs/math.md section 3)."""
+    """The common target model ``s xbar = A xbar + B v, y = C xbar`` (docs/math.md
+    section 3)."""
 
     A: np.ndarray
     B: np.ndarray
@@ -113,7 +114,8 @@ def _matrix(src: str, where: str, key: str, value: Any) -> np.ndarray:
         raise _fail(src, where, f"{key} is not a numeric matrix",
                     "write it as a list of equally long rows of numbers") from None
     if arr.ndim != 2 or arr.size == 0:
-        raise _fail(src, where, f"{key} must be a non-empty 2-D matrix (got shape {arr.shape})",
+        raise _fail(src, where,
+                    f"{key} must be a non-empty 2-D matrix (got shape {arr.shape})",
                     "write it as a list of rows, e.g. [[0], [1]] for a column")
     if not np.all(np.isfinite(arr)):
         raise _fail(src, where, f"{key} has non-finite entries (nan or inf)",
@@ -201,7 +203,8 @@ def as_system(model: Any, *, name: str = "agent", time: str | None = None) -> Li
         if time is not None:
             is_discrete = dt not in (0, None)
             if is_discrete != check_time(time).discrete:
-                raise _fail("<model>", where, f"is a {'discrete' if is_discrete else 'continuous'}"
+                raise _fail("<model>", where,
+                            f"is a {'discrete' if is_discrete else 'continuous'}"
                             f"-time StateSpace but the scenario is {time}",
                             "convert it (e.g. control.c2d) or change 'time'")
         return make_system(model.A, model.B, model.C, where=where)

@@ -149,7 +149,8 @@ class NetworkModel:
                 graphs=tuple(np.array(g, float).reshape(-1, 3) for g in d["graphs"]),
                 switch_period=float(d["switch_period"]))
         return NetworkModel(time=d["time"], types=tuple(types), type_models=type_models,
-                            x0=tuple(x0), A=np.array(pr["A"], float), B=np.array(pr["B"], float),
+                            x0=tuple(x0), A=np.array(pr["A"], float),
+                            B=np.array(pr["B"], float),
                             C=np.array(pr["C"], float), F=np.array(pr["F"], float),
                             K=np.array(pr["K"], float),
                             edges=np.array(d["edges"], float).reshape(-1, 3),

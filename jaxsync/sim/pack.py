@@ -156,7 +156,8 @@ def _arrival_weights(beta: np.ndarray) -> np.ndarray:
     w(t_n + theta h) = P(theta - 1 + beta) for theta >= 1 - beta and 0 before, P the cubic
     Hermite of v on its first interval [0, h] in monomial form, coefficients
     c = T (v(0), h v'(0), v(h), h v'(h)). Its moments
-    mu_k = int_0^1 (1 - theta)^k / k! w dtheta = sum_j c_j j! beta^(k+j+1) / (k+j+1)! (k = 0, 1, 2)
+    mu_k = int_0^1 (1 - theta)^k / k! w dtheta = sum_j c_j j! beta^(k+j+1) / (k+j+1)!
+    (k = 0, 1, 2)
     fix the stage inputs (w_2, w_3, w_4) = G mu, w_1 = 0, so that RK4 integrates the
     input's first three moments exactly (for a linear system RK4's update depends on its
     stage inputs through q_0 = (w_1 + 2 w_2 + 2 w_3 + w_4) / 6, q_1 = (w_1 + w_2 + w_3) / 6,
