@@ -1,8 +1,9 @@
-"""The compiled CPU kernel (the package jaxsync/sim/kernel/) against the JAX step it accelerates
-(integrate.rk4_step, itself checked against independent DDE solves in test_sim.py): the
-same trajectories to rounding, for every kind of delay, padded batches, float32 and
-sharded batches; its history weights; which backend a run reports and why; its generated
-C++; what happens without a compiler; and processes building one kernel at once."""
+"""The compiled CPU kernel (the package jaxsync/sim/kernel/) against the JAX step it
+accelerates (integrate.rk4_step, itself checked against independent DDE solves in
+test_sim.py): the same trajectories to rounding, for every kind of delay, padded batches,
+float32 and sharded batches; its history weights; which backend a run reports and why;
+its generated C++; what happens without a compiler; and processes building one kernel at
+once."""
 
 import logging
 import subprocess
@@ -19,15 +20,15 @@ from jaxsync.design.scenario_design import design
 from jaxsync.errors import KernelBuildError, ScenarioError
 from jaxsync.sim import kernel
 from jaxsync.sim.kernel import policy
-
-# the module of kernel.build (the package's attribute ``build`` is the function)
-kbuild = sys.modules["jaxsync.sim.kernel.build"]
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import assemble, delay_table, pack
 
 from designs import shared_design
 from devices import run_on_cpu_devices
 from test_sim import discrete_scenario, paper
+
+# the module of kernel.build (the package's attribute ``build`` is the function)
+kbuild = sys.modules["jaxsync.sim.kernel.build"]
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +111,7 @@ def test_kernel_equals_jax_step_nonzero_protocol_states(case2):
 
 # Targets of relative degree 1 (two outputs, two inputs) and 2: their compensated agents
 # have C B != 0 or C A B != 0, the input terms b_j w of the kernel's stages 1 to 3
-# (kernel._type_stage) that the paper's agents (relative degree 3) do not have.
+# (type_stage in csrc/rk4_stages.h) that the paper's agents (relative degree 3) do not have.
 _OTHER_TARGETS = {
     "rd1": """[target]
 A = [[0, 1], [-1, 0]]
@@ -483,7 +484,8 @@ def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
     t = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", kernel_threads=4, shard=False)
     np.testing.assert_array_equal(np.isnan(t.sync_error), np.isnan(a.sync_error))
     np.testing.assert_array_equal(t.t_sync, a.t_sync)
-    assert np.all(np.isnan(t.y[0, k_bad:])) and np.max(np.abs(t.y[1] - a.y[1])) <= 1e-12 * scale
+    assert np.all(np.isnan(t.y[0, k_bad:]))
+    assert np.max(np.abs(t.y[1] - a.y[1])) <= 1e-12 * scale
     c = run_batch(pk, 100.0, 0.01, points=101, kernel_mode="c", record_y=False)
     assert c.y is None
     np.testing.assert_allclose(c.sync_error, b.sync_error, rtol=1e-12, atol=0)

@@ -3,14 +3,15 @@
 // the JAX scan through XLA's FFI (kernel.kernel_outputs) by way of the binding's library
 // (rk4_binding.cc), which calls jaxsync_entry below.
 //
-// This file is the part every closed loop shares. kernel/ generates the rest per closed
-// loop into three includes: jaxsync_args.h (the struct Args of the FFI arguments, from
-// kernel.FFI_ARGS, shared with the binding), jaxsync_model.h (the model's sizes and
-// precision) and jaxsync_stages.h (the per-type stage loops, the matrices as literals).
-// It includes no XLA header: the binding is a library of its own, built once for all
-// closed loops with as many agent types. Layouts: per sample, structure of arrays
-// ([component][agent]) inside a call, the ring buffer buf[agent][slot] = (v, h v')
-// agent-major.
+// This file and rk4_stages.h (the RK4 stages: the loops over agents and blocks, the
+// weights, the dispatch over agent types) are the part every closed loop shares. The
+// kernel package generates the rest per closed loop into two includes: jaxsync_args.h
+// (the struct Args of the FFI arguments, from kernel.FFI_ARGS, shared with the binding)
+// and jaxsync_model.h (the model: its sizes, precision and per-type matrices as
+// straight-line functions, kernel/codegen.py). It includes no XLA header: the binding is
+// a library of its own, built once for all closed loops with as many agent types.
+// Layouts: per sample, structure of arrays ([component][agent]) inside a call, the ring
+// buffer buf[agent][slot] = (v, h v') agent-major.
 
 #include <algorithm>
 #include <atomic>
@@ -26,6 +27,12 @@
 
 #include "rk4_shared.h"
 #include "jaxsync_args.h"
+
+// the template helpers and the generated model functions, inlined into the stage loops
+#define JAXSYNC_INLINE static inline __attribute__((always_inline))
+#define JAXSYNC_MODEL static inline __attribute__((always_inline))
+// agent type K's model (specialised in jaxsync_model.h)
+template <int K> struct Agent;
 #include "jaxsync_model.h"
 
 // Per sample: the tables and scratch every stage loop reads (Ctx), and per agent type the
@@ -38,7 +45,7 @@ template <typename T> struct Ctx {
   const int32_t* base; const T* hw; const int32_t* flag;
   const T* u; const int32_t* arrive; const T* aw;
   T* buf; T* W; T* Z; const T* G;   // Z: the graph columns this stage writes
-  T* S;                              // the agents' stage scratch (see kernel._type_stage)
+  T* S;                              // the agents' stage scratch (see type_stage)
   const T* Zr;                       // those the previous stage wrote (its delayed inputs)
   const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
   const int32_t* bq; const T* uq;  // base, u at c = 1/2, 1 (see Team)
@@ -106,7 +113,7 @@ static inline void delay_one(const Ctx<T>& c, int64_t n, int64_t nm, int64_t i) 
 // delay_one for agents i0 <= i < i1, component j (buf and zw offset by j): one loop of
 // gathers from the ring buffer (its own function: the __restrict parameters tell GCC that
 // the gathers do not alias the stores). Tables: base bq and u (Team); the Hermite weights
-// are computed from u as kernel.tables computes hw (loading them was 2% slower).
+// are computed from u as kernel.tables computes hw (fewer loads than reading them).
 template <typename T, int CI>
 __attribute__((noinline)) static void lookup(
     const T* __restrict buf, const int32_t* __restrict bq, const T* __restrict uq,
@@ -181,7 +188,7 @@ static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
   }
 }
 
-#include "jaxsync_stages.h"
+#include "rk4_stages.h"
 
 // G_i = deg_i Z_i - sum_{e in row i} a_e Z_{src_e} for rows i0 <= i < i1 (into G's rows
 // i - i0: one block of a stage): rows of NZP columns (padding is 0)
@@ -254,7 +261,7 @@ struct Barrier {
 
 // What the threads of one team share while they run one sample: the scratch arrays
 // (state and next state per type; state, stage state and RK4 sum for xhat, chi; the
-// agents' stage scratch S (see kernel._type_stage); delayed inputs W; two
+// agents' stage scratch S (see type_stage in rk4_stages.h); delayed inputs W; two
 // sets of graph columns Z, written by one stage and read by the next one's graph sum;
 // outputs Y; the receiver-sorted edges' row starts; the per-agent look-up tables) and the
 // flag. The graph sums are per thread and block (run_sample's gblk).

@@ -29,12 +29,14 @@ The package, one concern per module:
   :func:`plan`, :func:`supports`);
 * ``ffi``: the FFI schema (:data:`FFI_ARGS`), what a call reads and returns, the kernel's
   history tables and the call (:func:`kernel_outputs`);
-* ``codegen``: the closed loop's part of the C++ (sizes, precision, per-type model code);
+* ``codegen``: the closed loop's part of the C++ (sizes, precision, per-type model
+  functions; the loops and RK4 stages that call them are csrc/rk4_stages.h);
 * ``build``: the sources, their compilation, the cache and the registration
   (:func:`build`).
 """
 
-from .build import (BINDING, BINDING_FLAGS, FLAGS, SHARED_H, TEMPLATE, KernelSources,
+from .build import (BINDING, BINDING_FLAGS, FLAGS, SHARED_H, STAGES_H, TEMPLATE,
+                    KernelSources,
                     Sources, build, cpu_tag, sources, template, warn_unavailable)
 from .build import _WARNED, _cache_dir, _key  # noqa: F401 (the tests read them)
 from .codegen import BLK, WIDTH
@@ -43,7 +45,8 @@ from .ffi import (CALLS, FFI_ARGS, FfiArg, KernelCall, KernelInputs, KernelOut,
 from .policy import MIN_AGENTS, MODES, Plan, Request, Support, mode, plan, supports, threads
 
 __all__ = ["BINDING", "BINDING_FLAGS", "BLK", "CALLS", "FFI_ARGS", "FLAGS", "MIN_AGENTS",
-           "MODES", "SHARED_H", "TEMPLATE", "WIDTH", "FfiArg", "KernelCall", "KernelInputs",
-           "KernelOut", "KernelSources", "KernelTable", "Plan", "Request", "Sources",
-           "Support", "Target", "build", "cpu_tag", "kernel_outputs", "mode", "plan",
-           "sources", "supports", "tables", "template", "threads", "warn_unavailable"]
+           "MODES", "SHARED_H", "STAGES_H", "TEMPLATE", "WIDTH", "FfiArg", "KernelCall",
+           "KernelInputs", "KernelOut", "KernelSources", "KernelTable", "Plan", "Request",
+           "Sources", "Support", "Target", "build", "cpu_tag", "kernel_outputs", "mode",
+           "plan", "sources", "supports", "tables", "template", "threads",
+           "warn_unavailable"]

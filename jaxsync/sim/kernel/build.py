@@ -34,10 +34,8 @@ from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
-import numpy as np
-
 from ...errors import KernelBuildError
-from .codegen import model_h, stages_h
+from .codegen import model_h
 from .ffi import PRECISION, Target, args_h, ffi_h
 
 _REGISTERED: dict[str, Target] = {}   # model key -> its built kernel
@@ -51,8 +49,10 @@ _WARNED = {"done": False}
 _CSRC_PACKAGE = __package__.rpartition(".")[0]
 
 #: the model-independent C++ files (package data: csrc/ of jaxsync.sim): the model's
-#: library's source, the header both libraries share and the binding's source
+#: library's source and its RK4 stages, the header both libraries share and the binding's
+#: source
 TEMPLATE = "csrc/rk4_kernel.cc"
+STAGES_H = "csrc/rk4_stages.h"
 SHARED_H = "csrc/rk4_shared.h"
 BINDING = "csrc/rk4_binding.cc"
 
@@ -70,8 +70,8 @@ class Sources(NamedTuple):
 
 class KernelSources(NamedTuple):
     """The two libraries of one closed loop's kernel in one precision: the model's
-    (``rk4_kernel.cc`` with the generated ``jaxsync_args.h``, ``jaxsync_model.h`` and
-    ``jaxsync_stages.h``) and the FFI binding's (``rk4_binding.cc`` with
+    (``rk4_kernel.cc`` with the template ``rk4_stages.h`` and the generated
+    ``jaxsync_args.h`` and ``jaxsync_model.h``) and the FFI binding's (``rk4_binding.cc`` with
     ``jaxsync_args.h`` and ``jaxsync_ffi.h``), which depends on the number of agent types
     and the precision only."""
 
@@ -93,16 +93,14 @@ def sources(params, dtype: str = "float64") -> KernelSources:
     precision (``float64`` or ``float32``)."""
     if dtype not in PRECISION:
         raise ValueError(f"dtype {dtype!r}: the kernel is built for float64 or float32")
-    n = np.shape(params.A)[0]
-    q, py = np.shape(params.K)[0], np.shape(params.C)[0]
-    orders = [np.asarray(a).shape[0] for a in params.Ak]
+    nt = len(params.Ak)
     shared = ("rk4_shared.h", _package_file(SHARED_H))
-    args = ("jaxsync_args.h", args_h(len(orders)))
-    model = Sources((("rk4_kernel.cc", template()), shared, args,
-                     ("jaxsync_model.h", model_h(n, q, py, orders, dtype)),
-                     ("jaxsync_stages.h", stages_h(params))))
+    args = ("jaxsync_args.h", args_h(nt))
+    model = Sources((("rk4_kernel.cc", template()), shared,
+                     ("rk4_stages.h", _package_file(STAGES_H)), args,
+                     ("jaxsync_model.h", model_h(params, dtype))))
     binding = Sources((("rk4_binding.cc", _package_file(BINDING)), shared, args,
-                       ("jaxsync_ffi.h", ffi_h(len(orders), dtype))))
+                       ("jaxsync_ffi.h", ffi_h(nt, dtype))))
     return KernelSources(model=model, binding=binding)
 
 
