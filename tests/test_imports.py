@@ -128,26 +128,32 @@ def test_the_checker_sees_the_graph():
     assert any("numpy" in g[m] for m in g if _within(m, "jaxsync.design.certificate"))
 
 
+def _one_module(root: Path, name: str) -> Path:
+    """``jaxsync/<name>.py``, or where ``name`` is a package, its first module."""
+    single = root / f"{name}.py"
+    return single if single.exists() else _modules_below(root, name)[0]
+
+
 def test_a_reversed_import_fails(tmp_path):
     """A copy of the package with one import each way reversed: every rule reports."""
     root = tmp_path / "jaxsync"
     shutil.copytree(PKG, root, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.toml"))
     design = _modules_below(root, "design")[0]
+    sim = _modules_below(root, "sim")[0]
+    plots = root / "io" / "plots.py"
     export = root / "io" / "export.py"
+    graphs = _one_module(root, "graphs")
     late = "def _late():\n    " + _import_line(root, design, "sim.batch")
     for path, line in [(design, late),
-                       (root / "sim" / "metrics.py", "import matplotlib  # noqa: F401"),
-                       (root / "io" / "plots.py", _import_line(root, root / "io" / "plots.py",
-                                                               "tune")),
+                       (sim, "import matplotlib  # noqa: F401"),
+                       (plots, _import_line(root, plots, "tune")),
                        (export, _import_line(root, export, "study.store")),
-                       (root / "graphs.py", _import_line(root, root / "graphs.py",
-                                                         "study.sampling"))]:
+                       (graphs, _import_line(root, graphs, "study.sampling"))]:
         with open(path, "a") as fh:
             fh.write("\n\n" + line + "\n")
     bad = violations(import_graph(root))
-    design_mod = _module_name(root, design)
-    assert any(f"{design_mod} imports jaxsync.sim.batch" in b for b in bad)
-    assert any("jaxsync.sim.metrics imports matplotlib" in b for b in bad)
+    assert any(f"{_module_name(root, design)} imports jaxsync.sim.batch" in b for b in bad)
+    assert any(f"{_module_name(root, sim)} imports matplotlib" in b for b in bad)
     assert any("jaxsync.io.plots imports jaxsync.tune: plots" in b for b in bad)
     assert any("jaxsync.io.plots imports jaxsync.tune: io" in b for b in bad)
     assert any("jaxsync.io.export imports jaxsync.study.store: io" in b for b in bad)
