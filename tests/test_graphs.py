@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxsync import graphs
+from jaxsync.graphs import edges as edges_mod, families, reach as reach_mod
 from jaxsync.errors import ScenarioError
 from jaxsync.graphs import FAMILIES, as_edges, check_spanning_tree, generate, has_spanning_tree
 
@@ -99,7 +100,7 @@ _PARAM_STRATS = {
 
 @st.composite
 def family_case(draw):
-    fam = draw(st.sampled_from(FAMILIES))
+    fam = draw(st.sampled_from(tuple(FAMILIES)))
     N = draw(st.integers(2, 60))
     params = draw(_PARAM_STRATS.get(fam, st.just({})))
     seed = draw(st.integers(0, 2**32 - 1))
@@ -142,7 +143,7 @@ def test_repair_adds_the_fewest_edges(fam, params):
     N = 30
     repaired = 0
     for seed in range(20):
-        raw_j, raw_i = graphs._BUILDERS[fam](N, np.random.default_rng(seed), **params)
+        raw_j, raw_i = FAMILIES[fam].generator(N, np.random.default_rng(seed), **params)
         raw = np.column_stack([raw_j, raw_i])
         e = generate(fam, N, np.random.default_rng(seed), **params)
         assert bfs_root(e, N) is not None
@@ -180,8 +181,8 @@ def test_has_spanning_tree_known(name, N, edges, expected):
     assert (bfs_root(edges, N) is not None) == expected      # the reference agrees
     assert has_spanning_tree(edges, N) == expected
     assert (len(graphs.unreached(edges, N)) == 0) == expected
-    j, i = graphs._ji(*graphs._graph(edges, N))
-    assert graphs._reaches_all(j, i, N) == expected        # check_spanning_tree's search
+    j, i = edges_mod._ji(*edges_mod._graph(edges, N))
+    assert reach_mod._reaches_all(j, i, N) == expected        # check_spanning_tree's search
 
 
 def test_has_spanning_tree_and_unreached_match_brute_force():
@@ -199,7 +200,7 @@ def test_has_spanning_tree_and_unreached_match_brute_force():
         truth = best == N
         seen[truth] += 1
         assert has_spanning_tree(e, N) == truth
-        assert graphs._reaches_all(j, i, N) == truth
+        assert reach_mod._reaches_all(j, i, N) == truth
         u = graphs.unreached(e, N)
         assert len(u) == N - best
         # the complement of u is the reach set of some agent of largest reach
@@ -252,7 +253,7 @@ def test_ring_path_star_structure(N):
 def test_k_out_in_degree_exact_before_repair(N, k):
     kk = min(k, N - 1)
     for seed in range(5):
-        j, i = graphs._k_out(N, np.random.default_rng(seed), k=k)
+        j, i = families._k_out(N, np.random.default_rng(seed), k=k)
         raw = np.column_stack([j, i, np.ones(len(j))])
         check_simple(raw, N)
         assert np.all(indeg(raw, N) == kk)
@@ -269,7 +270,7 @@ def test_k_out_subsets_are_uniform():
     N, k, trials = 5, 2, 3000
     counts = {}
     for s in range(trials // N):
-        j, i = graphs._k_out(N, np.random.default_rng(s), k=k)
+        j, i = families._k_out(N, np.random.default_rng(s), k=k)
         for a in range(N):
             key = (a, tuple(sorted(j[i == a].tolist())))
             counts[key] = counts.get(key, 0) + 1

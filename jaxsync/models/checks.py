@@ -29,9 +29,10 @@ def check_network(scenario: "Scenario", command: str) -> None:
 def check_study(scenario: "Scenario", command: str) -> "StudySpec":
     """The ``[study]`` table that ``jaxsync study`` and ``tune`` (``command``: study,
     run_study, tune, run_tuning) sample from, or one ScenarioError line: the file has none,
-    or it names graph families that :mod:`jaxsync.graphs` does not draw. Checked by the
-    command line before it imports JAX, and by run_study and run_tuning."""
-    from ..graphs import FAMILIES
+    or it names graph families that are not registered in :mod:`jaxsync.graphs` (the
+    closest registered name suggested). Checked by the command line before it imports
+    JAX, and by run_study and run_tuning."""
+    from ..graphs import FAMILIES, family_hint
     st = scenario.study
     if st is None:
         cmd = command.removeprefix("run_").replace("tuning", "tune")
@@ -39,8 +40,8 @@ def check_study(scenario: "Scenario", command: str) -> "StudySpec":
                             "a study file (families, sizes, samples, delay_scale)")
     bad = [f for f in st.families if f not in FAMILIES]
     if bad:
-        raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; use "
-                            f"some of {', '.join(FAMILIES)}")
+        raise ScenarioError(f"{scenario.source}: [study] families {bad} are not known; "
+                            f"{family_hint(bad[0])}")
     return st
 
 
