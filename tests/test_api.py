@@ -155,9 +155,9 @@ def test_design_functions_take_control_systems_and_tuples():
 
 
 def test_exported_statespaces_are_the_simulated_closed_loop(case1):
-    """The exported compensated agents have the target's transfer function (MATH.md 4), and
-    the network closed from the exported agents and protocol (zero delays, the Laplacian,
-    matrix exponential) gives the outputs jaxsync's RK4 simulation gives."""
+    """The exported compensated agents have the target's transfer function (docs/math.md
+    section 4), and the network closed from the exported agents and protocol (zero delays,
+    the Laplacian, matrix exponential) gives the outputs jaxsync's RK4 simulation gives."""
     s, d = case1
     cs = d.to_control()
     t = s.target

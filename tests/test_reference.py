@@ -294,7 +294,7 @@ def test_paper_case2_matches_fine_rk4_short_horizon():
 
 def test_paper_case2_runtime_and_convergence():
     """N = 5, T = 100 (runtime printed, not asserted). The design (rho = 1, eps = 0.1) has
-    delay margin 0.92 > 0.5 (MATH.md section 6), so the ring must synchronize."""
+    delay margin 0.92 > 0.5 (docs/math.md section 6), so the ring must synchronize."""
     model = target_copies_model(5, CASE2_EDGES, [0.1, 0.2, 0.3, 0.4, 0.5], seed=0)
     t = np.linspace(0.0, 100.0, 1001)
     t0 = time.perf_counter()

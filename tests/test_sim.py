@@ -146,7 +146,8 @@ def test_arrival_weights_integrate_the_piecewise_input():
         np.testing.assert_allclose(q, mu, rtol=1e-11, atol=1e-13)
 
 
-@pytest.mark.parametrize("delays", [[0.1, 0.2, 0.3, 0.4, 0.5], [0.0, 0.003, 0.0071, 0.35, 0.6]])
+@pytest.mark.parametrize("delays", [[0.1, 0.2, 0.3, 0.4, 0.5],
+                                    [0.0, 0.003, 0.0071, 0.35, 0.6]])
 def test_convergence_order_at_least_4(case2, delays):
     """Self-convergence from halved steps: log2 of successive difference ratios >= 4.
     (Both delay sets are packed for delays up to tau_bar = 0.6: one layout per step, so
@@ -321,7 +322,22 @@ def test_result_codes_name_the_diverging_sample(case2, uncertified, kernel_mode)
     short = run_batch(pack(ms, 0.01), 1.0, 0.01, tol=tol, points=11, kernel_mode=kernel_mode)
     e = _trace_sync_error(short.y[0])
     assert e[-1] >= tol * e[0]
-    assert short.status[0] == Status.NOT_SYNCHRONISED and short.outcomes[0] == "NOT_SYNCHRONISED"
+    assert short.status[0] == Status.NOT_SYNCHRONISED
+    assert short.outcomes[0] == "NOT_SYNCHRONISED"
+
+
+def test_progress_reports_compiling_and_each_chunk(case2):
+    """run_batch's progress (progress.as_progress): a callable of one line is told when the
+    chunk program is compiled and after each chunk, with the simulated time of each."""
+    s, d = case2
+    m = assemble(d, s.network.agents, s.network.edges, s.network.delays, seed=0)
+    lines = []
+    run_batch(pack([m], 0.01), 0.4, 0.01, points=5, chunk_outputs=2, progress=lines.append,
+              label="probe")
+    assert lines[0] == "probe: compiling" and len(lines) == 3
+    assert lines[1].startswith("probe: chunk 1/2, t = 0.2 of 0.4, ")
+    assert lines[2].startswith("probe: chunk 2/2, t = 0.4 of 0.4, ")
+    assert all("agent-steps/s (compiled in " in x for x in lines[1:])
 
 
 def test_result_codes_classify():

@@ -160,7 +160,7 @@ def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: 
 
 
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
-             points: int | None = None, progress: bool = False,
+             points: int | None = None, progress=False,
              traces: bool = True, design_cache: bool = False) -> SimulationResult:
     """Design (unless given; from the design cache, design/cache.py, with
     ``design_cache``) and simulate ``scenario``'s [network] over [simulation];

@@ -12,7 +12,6 @@ the batch is sharded over all of them.
 from __future__ import annotations
 
 import logging
-import sys
 import time as _time
 from dataclasses import dataclass
 from functools import partial
@@ -25,6 +24,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ..cache import apply_jax_options
 from ..errors import KernelBuildError
+from ..models.time import check_time
+from ..progress import Progress, as_progress
 from . import kernel, programs
 from .integrate import outputs
 from .network import BatchArrays, Layout, Packed, Params
@@ -157,9 +158,8 @@ def init_carry(layout: Layout, params: Params, b: BatchArrays) -> tuple[BatchArr
     return b, jax_step(layout.time).init(layout, params, b)
 
 
-# init_carry as one compiled program: run op by op it traced and compiled some forty small
-# programs (about 0.8 s of a whole ``jaxsync simulate``); the persistent compilation cache
-# then keeps the one program between processes
+# init_carry as one compiled program (run op by op it would trace and compile some forty
+# small programs); the persistent compilation cache then keeps it between processes
 _init_carry_jit = jax.jit(init_carry, static_argnums=0)
 
 
@@ -189,7 +189,7 @@ def _backend(packed: Packed, kernel_mode: str | None, S: int, n_dev: int,
     m = kernel.mode(kernel_mode)
     req = kernel.Request(time=packed.layout.time, platform=jax.default_backend(), mode=m)
     ok, reason = kernel.supports(packed.layout, packed.params, req)
-    if m == "c" and req.time == "continuous" and req.platform != "cpu":
+    if m == "c" and check_time(req.time).continuous and req.platform != "cpu":
         raise ValueError("kernel_mode='c': the compiled kernel runs on CPU devices only")
     step = jax_step(packed.layout.time)
     if ok:
@@ -223,7 +223,7 @@ def check_run(packed: Packed, T: float, dt: float | None, tol: float, points: in
     from .network import _positive
     if not isinstance(packed, Packed):
         raise ScenarioError(f"run_batch: got {type(packed).__name__}; give pack([...], dt)")
-    discrete = packed.layout.time == "discrete"
+    discrete = check_time(packed.layout.time).discrete
     T = _positive("run_batch: T", T)
     if dt is not None:
         dt = _positive("run_batch: dt", dt)
@@ -261,7 +261,8 @@ def _put_outputs(y: np.ndarray, k0: int, block: np.ndarray, packed: Packed) -> N
 
 def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e-3,
               points: int = 1001, record_y: bool = True, dtype: str = "float64",
-              chunk_outputs: int = 200, progress: bool = False, shard: bool = True,
+              chunk_outputs: int = 200, progress: bool | Progress = False,
+              shard: bool = True,
               label: str = "simulate", kernel_mode: str | None = None,
               kernel_threads: int | None = None) -> BatchResult:
     """Simulate every sample of ``packed`` over [0, T] in one compiled program per chunk.
@@ -274,7 +275,9 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     agents where there are fewer samples than threads (kernel.plan). What ran, and why, is
     ``BatchResult.backend`` and ``backend_reason`` (and a debug line of the
     ``jaxsync.sim.batch`` logger). ``dt`` defaults to the step ``packed`` was packed for;
-    another one is refused."""
+    another one is refused. ``progress`` (progress.as_progress: a bool, a Progress or a
+    callable of one line) is told when the chunk program is compiled and after each chunk.
+    """
     h, n_steps = check_run(packed, T, dt, tol, points, dtype, chunk_outputs)
     layout = packed.layout
     S = len(packed.n_agents)
@@ -303,9 +306,9 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     # The chunk program is compiled (or found: in this process, jaxsync's program cache
     # or JAX's persistent cache; programs.py) before the first chunk, so the progress
     # line's rate and ``wall`` count the stepping only.
+    progress = as_progress(progress)
     t0 = _time.perf_counter()
-    if progress:
-        print(f"\r{label}: compiling", end="", file=sys.stderr, flush=True)
+    progress(f"{label}: compiling")
     program = programs.compiled(_run_chunk, (layout, stride, per, record_y, h, params, b,
                                              carry, step, tables), static=(0, 1, 2, 3, 4, 8),
                                 options=step.options)
@@ -321,13 +324,11 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
         if record_y:
             _put_outputs(y, 1 + done, np.asarray(rec.y), packed)
         done += per
-        if progress:
-            rate = S * layout.n_agents * min(done, K) * stride / max(wall, 1e-9)
-            print(f"\r{label}: chunk {c + 1}/{n_chunks}, t = {min(done, K) * stride * h:.6g}"
-                  f" of {n_steps * h:.6g}, {rate:.3g} agent-steps/s (compiled in "
-                  f"{compile_s:.2g} s)", end="", file=sys.stderr, flush=True)
-    if progress:
-        print(file=sys.stderr)
+        rate = S * layout.n_agents * min(done, K) * stride / max(wall, 1e-9)
+        progress(f"{label}: chunk {c + 1}/{n_chunks}, t = {min(done, K) * stride * h:.6g} of "
+                 f"{n_steps * h:.6g}, {rate:.3g} agent-steps/s (compiled in "
+                 f"{compile_s:.2g} s)")
+    progress.close()
     e = np.concatenate(es, axis=1)[:S]
     div = np.asarray(carry.div)[:S]
     last_bad = np.asarray(carry.last_bad)[:S]       # last output index with e >= tol * e(0)

@@ -4,7 +4,7 @@ axis is added by ``vmap`` in batch.py).
 Continuous time: classical RK4 on `pscp-con` + compensated agents. The delayed inputs
 ``w_i(t) = v_i(t - tau_i)``, ``v_i = -K chi_i``, come from a ring buffer holding v and v' at
 the step grid t_k = k h; between grid points they are cubic Hermite interpolants (so RK4
-keeps its order: linear interpolation would limit it to 2, MATH.md section 7). Where a
+keeps its order: linear interpolation would limit it to 2, docs/math.md section 7). Where a
 stage needs history inside the current step (delays below one step) the Hermite cubic
 of the last step is extrapolated (an O(h^4) approximation); at stage 1 with
 0 < tau <= h, where v'(t_n) is not known yet, the cubic through v(t_{n-2}), v(t_{n-1}),
@@ -216,7 +216,8 @@ def rk4_step(layout: Layout, params, b, state, buf, n, h):
 
 
 def discrete_step(layout: Layout, params, b, state, buf, n):
-    """`pscp3` and the compensated agents, t -> t + 1, integer delays; ``buf[:, k % L] = v(k)``:
+    """`pscp3` and the compensated agents, t -> t + 1, integer delays;
+    ``buf[:, k % L] = v(k)``:
     x_i(t+1) = A_i x_i + B_i w_i, xhat(t+1) = A xhat + B zh2 + F (zeta - C xhat),
     chi(t+1) = A chi + B w + A xhat - A zh1, w_i(t) = v_i(t - tau_i) (0 before t = tau_i)."""
     x, xhat, chi = state

@@ -1,4 +1,4 @@
-"""Metrics computed inside the scan (ARCHITECTURE.md section 2).
+"""Metrics computed inside the scan (docs/math.md section 7; in the files: docs/formats.md).
 
 * sync error ``e(t) = max_{i,j} |y_i - y_j|_inf`` over the sample's real (unpadded) agents;
 * ``t_sync``: the first step time after which e stays below ``tol * e(0)`` (NaN if never);
@@ -21,5 +21,6 @@ def sync_error(y, valid):
 
 def state_size(state):
     """Largest absolute entry of a state pytree."""
-    return jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) if leaf.size else jnp.zeros((), leaf.dtype)
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) if leaf.size
+                              else jnp.zeros((), leaf.dtype)
                               for leaf in jax.tree_util.tree_leaves(state)]))

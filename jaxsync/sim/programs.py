@@ -1,14 +1,14 @@
 """The simulation's compiled programs, kept between processes.
 
 JAX's persistent compilation cache is keyed by the lowered program, so a warm run traces
-and lowers each program before it can find it (about 0.3 s of a whole ``jaxsync
-simulate`` at N = 2,000). This module keys a program by what it is made from instead, so a
-hit skips tracing, lowering and JAX's cache look-up and loads the serialized executable
-(``jax.experimental.serialize_executable``):
+and lowers each program before it can find it. This module keys a program by what it is
+made from instead, so a hit skips tracing, lowering and JAX's cache look-up and loads the
+serialized executable (``jax.experimental.serialize_executable``):
 
 * the jitted function (module and name) and its static arguments (their ``repr``: the
-  layout, stride, outputs per chunk, step, kernel call, all NamedTuples of plain values),
-  and the XLA options it is compiled with;
+  layout, stride, outputs per chunk, time step and the step of steps.py with its kernel
+  call, all NamedTuples or frozen dataclasses of plain values), and the XLA options it is
+  compiled with;
 * every dynamic argument's tree structure, shape, dtype, weak type and sharding;
 * the source of the jaxsync package (every ``.py`` file: a changed line is a new key),
   the JAX and jaxlib versions, every JAX configuration value, ``XLA_FLAGS``, the devices
@@ -149,9 +149,9 @@ def _store(path: Path, exe: Any) -> None:
 
 #: XLA options of the programs that run the compiled kernel (CPU): XLA's classic fusion
 #: emitters in place of its MLIR ones. The kernel's chunk program holds the JAX step for
-#: steps 0 and 1 (about 150 fusions); with them a kernel run compiles in about 0.65x the
-#: time, with the same bits and the same steps (bench/compile_options.py). The JAX step's
-#: own programs keep the MLIR emitters: their code steps 1.09x to 1.18x faster there.
+#: steps 0 and 1 (many small fusions), which the classic emitters compile sooner, with the
+#: same bits and the same steps; the JAX step's own programs keep the MLIR emitters, whose
+#: code steps faster there (bench/compile_options.py measures both).
 KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
