@@ -35,6 +35,13 @@ Optional ``model.json`` keys (``delays`` stays: the nominal delays):
     graph floor(t / P) mod len(graphs) is active on [k P, (k + 1) P) (discrete: steps,
     P an integer); ``edges``, when given, must be graphs[0] (as a weighted adjacency).
 
+Any other law, continuous time: ``simulate_reference_continuous(..., tau=fn)`` with a
+callable ``fn(t) -> (N,)`` delays replaces ``delays`` and ``delay_variation`` (which is then
+not read, whatever its kind); each fn(t)[i] continuous with t - tau_i(t) strictly
+increasing; its breakpoints are the roots of t - tau_i(t) = b (brentq), and
+``tau_kinks``, the times where some tau_i is not differentiable, are sources of
+breakpoints like the switch times.
+
 In every case w_i(t) = v_i(t - tau_i(t)), and w_i(t) = 0 while t - tau_i(t) < 0 (before
 the first arrival; with piecewise delays that can happen again after a delay grows).
 
@@ -69,6 +76,7 @@ sin(pi / 2) = 1.0, round up.)
 Public API
 ----------
 ``simulate_reference_continuous(model, T, t_out)``  y at ``t_out``, shape (K, N, p)
+    (``tau=fn``: the delays of a callable, ``tau_range``, ``tau_kinks``)
 ``simulate_reference_discrete(model, T)``           y at t = 0..T, shape (T+1, N, p)
 ``sync_error(y)``                                   max_ij |y_i - y_j|_inf per time
 ``solve_dde_linear(A0, A1, tau, history, T, t_out)`` x' = A0 x + A1 x(t - tau)
@@ -162,7 +170,7 @@ def _mat(v, name: str) -> np.ndarray:
     return a
 
 
-def _parse(model: dict) -> _Network:
+def _parse(model: dict, variation: bool = True) -> _Network:
     """Read and check a ``model.json`` dict (shapes, indices, weights)."""
     pr = model["protocol"]
     A, B = _mat(pr["A"], "protocol.A"), _mat(pr["B"], "protocol.B")
@@ -208,7 +216,7 @@ def _parse(model: dict) -> _Network:
     delays = np.array(model["delays"], dtype=float).reshape(-1)
     if delays.shape != (N,) or np.any(delays < 0) or not np.all(np.isfinite(delays)):
         raise ValueError(f"delays: need {N} finite values >= 0")
-    variation = _variation(model.get("delay_variation"), delays)
+    variation = _variation(model.get("delay_variation"), delays) if variation else None
     px = model.get("protocol_x0") or {}
     xhat0 = np.array(px.get("xhat", np.zeros((N, n))), dtype=float).reshape(N, n)
     chi0 = np.array(px.get("chi", np.zeros((N, n))), dtype=float).reshape(N, n)
@@ -648,6 +656,31 @@ def _delay_laws(net: _Network) -> list:
     return laws
 
 
+def _callable_laws(tau, N: int, T: float, tau_range) -> list:
+    """One :class:`_SmoothLaw` per agent from the callable ``tau(t) -> (N,)`` delays (one
+    call per time: the last value is kept for the other agents). ``tau_range``: (lo, hi),
+    scalars or (N,), bounding tau_i(t) on [0, T]; None: the range of tau on 4001 points of
+    [0, T], widened by 1 % (the bounds set only the segment length and the root bracket)."""
+    last: list = [None, None]
+
+    def at(t: float) -> np.ndarray:
+        if last[0] != t:
+            v = np.asarray(tau(t), float).reshape(-1)
+            if v.shape != (N,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ValueError(f"tau({t}) must be {N} finite delays >= 0, got {v}")
+            last[0], last[1] = t, v
+        return last[1]
+
+    if tau_range is None:
+        grid = np.array([at(float(t)).copy() for t in np.linspace(0.0, T, 4001)])
+        lo, hi = grid.min(axis=0), grid.max(axis=0)
+        pad = 0.01 * (hi - lo) + 1e-12 * (hi > 0)
+        lo, hi = np.maximum(lo - pad, 0.0), hi + pad
+    else:
+        lo, hi = (np.broadcast_to(np.asarray(x, float), (N,)) for x in tau_range)
+    return [_SmoothLaw(lambda t, i=i: float(at(t)[i]), lo[i], hi[i]) for i in range(N)]
+
+
 def _switch_times(net: _Network, T: float) -> list:
     """Times in (0, T) where a graph or a piecewise delay vector switches: k P."""
     out = []
@@ -669,16 +702,22 @@ def simulate_reference_continuous(model: dict, T: float, t_out, rtol: float = 1e
                                   atol: float = 1e-13, method: str = "DOP853",
                                   breakpoint_order: int = 3,
                                   max_segment: float | None = None,
-                                  min_segment: float = 0.02) -> np.ndarray:
+                                  min_segment: float = 0.02, tau=None, tau_range=None,
+                                  tau_kinks=()) -> np.ndarray:
     """y_i(t) of the continuous-time closed loop at the times ``t_out`` (0 <= t <= T),
     shape (len(t_out), N, p).
+
+    ``tau``: a callable t -> (N,) delays tau_i(t), in place of the model's ``delays`` and
+    ``delay_variation`` (module docstring), with optional bounds ``tau_range`` (lo, hi)
+    and the times ``tau_kinks`` where some tau_i is not differentiable.
 
     ``max_segment`` caps the segment length further (for tests); segments never exceed the
     smallest positive delay anyway. With ``delay_variation`` or ``graphs`` (module
     docstring, "Time-varying delays and switching graphs"), segments are not made shorter
     than ``min_segment``: where a delay is shorter (a sinusoid touching 0), the segment is
     iterated to a fixed point instead."""
-    net = _parse(model)
+    tau_fn = tau
+    net = _parse(model, variation=tau_fn is None)
     if net.time != "continuous":
         raise ValueError("simulate_reference_continuous needs a continuous-time model")
     layout = _layout(net)
@@ -689,7 +728,7 @@ def simulate_reference_continuous(model: dict, T: float, t_out, rtol: float = 1e
     for i in range(N):
         z0[xs[i]], z0[xh[i]], z0[ch[i]] = net.agents[i].x0, net.xhat0[i], net.chi0[i]
 
-    if net.variation is None and net.graphs is None:
+    if tau_fn is None and net.variation is None and net.graphs is None:
         def rhs(t, z, hist, seg):
             mid = 0.5 * (seg[0] + seg[1])
             past = {}                                # one history look-up per distinct delay
@@ -708,7 +747,10 @@ def simulate_reference_continuous(model: dict, T: float, t_out, rtol: float = 1e
         Z = _method_of_steps(rhs, z0, float(T), tau, t_out, rtol, atol, method,
                              breakpoint_order, max_segment)
     else:
-        laws = _delay_laws(net)
+        laws = _delay_laws(net) if tau_fn is None else _callable_laws(tau_fn, N, float(T),
+                                                                      tau_range)
+        sources = _switch_times(net, float(T)) + [float(s) for s in tau_kinks
+                                                   if 0.0 < s < T]
 
         def rhs(t, z, hist, seg):
             mid = 0.5 * (seg[0] + seg[1])
@@ -722,9 +764,8 @@ def simulate_reference_continuous(model: dict, T: float, t_out, rtol: float = 1e
                     w.append(-K @ hist(max(law.read(t, mid), 0.0))[ch[i]])
             return _network_dz(net, layout, z, w, net.in_edges_at(mid))
 
-        Z = _method_of_steps_varying(rhs, z0, float(T), laws, _switch_times(net, float(T)),
-                                     t_out, rtol, atol, method, breakpoint_order, max_segment,
-                                     min_segment)
+        Z = _method_of_steps_varying(rhs, z0, float(T), laws, sources, t_out, rtol, atol,
+                                     method, breakpoint_order, max_segment, min_segment)
     return np.stack([np.stack([net.agents[i].C @ zk[xs[i]] for i in range(N)]) for zk in Z])
 
 
