@@ -334,9 +334,11 @@ def generate(family: str, N: int, rng: Any, weights: Any = (1.0, 1.0),
 
     ``weights = (lo, hi)``: each a_ij ~ U[lo, hi] (default (1, 1): unit weights; lo == hi
     gives constant weights; a single number w means (w, w)).  ``rng``: a
-    ``numpy.random.Generator`` (or a seed).  Whenever a random draw lacks a directed
-    spanning tree it is repaired by adding the fewest edges (:func:`_repair`); the
-    result is checked before it is returned.  Edges are sorted by receiver, then sender.
+    ``numpy.random.Generator`` (or a seed).  Whenever a random draw of a built-in family
+    lacks a directed spanning tree it is repaired by adding the fewest edges
+    (:func:`_repair`; a registered family with ``repair=True`` too); a draw of any other
+    family without one is refused. The result is checked before it is returned.  Edges
+    are sorted by receiver, then sender. Registered families: :func:`register_family`.
     """
     fam = _FAMILIES.get(family) if isinstance(family, str) else None
     if fam is None:
