@@ -297,8 +297,9 @@ def plot_tuning(result: dict, evs: dict, bnd, out: str | Path) -> list[Path]:
     """tune_loss.png (training loss and (rho, eps) per step), tune_sync_error.png (median
     and 10-90 % band of e/e0 on the validation samples), tune_grid.png (validation t_sync
     median over (rho, log eps), certified boundary, the four designs and the path), from the
-tuning result (tuning.json's dict), the evaluations with their sync errors ``_e`` on the
-times ``_t``, and the certified boundary ``bnd = (rho, eps_max(rho))``."""
+tuning result (tuning.json's dict), the evaluations (:class:`jaxsync.tune.Evaluation`)
+with their sync errors on their times, and the certified boundary ``bnd = (rho,
+eps_max(rho))``."""
     out = Path(out)
     hist = result["history"]
     paths = []
@@ -323,15 +324,15 @@ times ``_t``, and the certified boundary ``bnd = (rho, eps_max(rho))``."""
 
     fig, ax = plt.subplots(figsize=(8, 5))
     for name, ev in evs.items():
-        r = ev["_e"] / ev["_e"][:, :1]
+        r = ev.sync_error / ev.sync_error[:, :1]
         r = np.where(np.isfinite(r) & (r > 0), r, np.nan)
         med = np.nanmedian(r, axis=0)
         lo, hi = np.nanquantile(r, 0.1, axis=0), np.nanquantile(r, 0.9, axis=0)
-        ts = ev["t_sync_median"]
-        lbl = (f"{name}: rho={ev['rho']:.3g}, eps={ev['eps']:.3g}, t_sync med "
+        ts = ev.t_sync_median
+        lbl = (f"{name}: rho={ev.rho:.3g}, eps={ev.eps:.3g}, t_sync med "
                f"{'never' if ts is None else f'{ts:.3g}'}")
-        line, = ax.semilogy(ev["_t"], med, label=lbl)
-        ax.fill_between(ev["_t"], lo, hi, color=line.get_color(), alpha=0.2)
+        line, = ax.semilogy(ev.t, med, label=lbl)
+        ax.fill_between(ev.t, lo, hi, color=line.get_color(), alpha=0.2)
     tol = result["settings"]["study"]["tol"]
     ax.axhline(tol, color="k", ls=":", lw=0.8)
     ax.set_xlabel(_time_label(result["time"]))
