@@ -1,5 +1,5 @@
 """The contenders of bench/accuracy.py, each built from ``model.json`` alone
-(ARCHITECTURE.md section 2; MATH.md section 5 equations):
+(docs/formats.md; the equations of docs/math.md section 5):
 
 * :class:`JitcddeModel` - jitcdde (symbolic right-hand side compiled to C, adaptive
   Bogacki-Shampine 3(2) with Hermite-interpolated past);

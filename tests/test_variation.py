@@ -1,5 +1,4 @@
-"""Scenario and study keys for time-varying delays and switching graphs (ARCHITECTURE.md
-section 2): parsing into named values, the delay laws tau_at and delay_range, every refusal
+"""Scenario and study keys for time-varying delays and switching graphs (docs/formats.md): parsing into named values, the delay laws tau_at and delay_range, every refusal
 with its message, and the one "not supported yet" refusal of simulate / study / tune."""
 
 import copy

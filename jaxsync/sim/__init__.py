@@ -1,1 +1,1 @@
-"""JAX simulation of the designed network (MATH.md sections 5 and 7)."""
+"""JAX simulation of the designed network (docs/math.md sections 5 and 7)."""
