@@ -1,5 +1,6 @@
-"""Scenario and study keys for time-varying delays and switching graphs (docs/formats.md): parsing into named values, the delay laws tau_at and delay_range, every refusal
-with its message, and the one "not supported yet" refusal of simulate / study / tune."""
+"""Scenario and study keys for time-varying delays and switching graphs (docs/formats.md):
+parsing into named values, the delay laws tau_at and delay_range, every refusal with its
+message, and the one "not supported yet" refusal of simulate / study / tune."""
 
 import copy
 import math
