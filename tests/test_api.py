@@ -185,7 +185,8 @@ def test_exported_statespaces_are_the_simulated_closed_loop(case1):
     M[xs, xs] = sla.block_diag(*[a.A for a in ags])
     M[xs, ws] = sla.block_diag(*[a.B for a in ags]) @ V
     Bz, B1, B2, Bd = np.split(pr.B, np.cumsum([p, n, p]), axis=1)
-    M[ws, ws] = np.kron(np.eye(N), pr.A) + np.kron(np.eye(N), B1) @ np.kron(L, np.eye(n)) @ Chi \
+    M[ws, ws] = np.kron(np.eye(N), pr.A) \
+        + np.kron(np.eye(N), B1) @ np.kron(L, np.eye(n)) @ Chi \
         + np.kron(np.eye(N), B2) @ np.kron(L, np.eye(p)) @ V + np.kron(np.eye(N), Bd) @ V
     M[ws, xs] = np.kron(np.eye(N), Bz) @ np.kron(L, np.eye(p)) @ Y
     x0 = np.concatenate([*m.x0, np.zeros(N * nw)])

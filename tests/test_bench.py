@@ -25,7 +25,8 @@ BENCH = Path(__file__).resolve().parent.parent / "bench"
 def _module(name):
     if str(BENCH) not in sys.path:
         sys.path.insert(0, str(BENCH))     # the scripts import their helpers as `common`
-    spec = importlib.util.spec_from_file_location(f"jaxsync_bench_{name}", BENCH / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(f"jaxsync_bench_{name}",
+                                                  BENCH / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)

@@ -36,7 +36,8 @@ def test_base_loads(tmp_path):
 
 
 @pytest.mark.parametrize("old,new,needles", [
-    ('B = [[0], [0], [1]]\nC = [[1, 0, 0]]\n[network]', 'B = [[0], [1]]\nC = [[1, 0, 0]]\n[network]',
+    ('B = [[0], [0], [1]]\nC = [[1, 0, 0]]\n[network]',
+     'B = [[0], [1]]\nC = [[1, 0, 0]]\n[network]',
      ["[agents.a2]", "B has 2 rows but A is 3x3"]),
     ('A = [[0, 1, 0], [0, 0, 1], [0, 0, 0]]', 'A = [[0, 1, 0], [0, 0, 1], [0, nan, 0]]',
      ["[agents.a2]", "non-finite"]),
@@ -45,9 +46,11 @@ def test_base_loads(tmp_path):
     ('[[0, 1, 1.0], [1, 2, 1.0]]', '[[0, 1, 1.0], [1, 3, 1.0]]',
      ["[network]", "index i = 3 is out of range for N = 3", "0..2"]),
     ('[[0, 1, 1.0], [1, 2, 1.0]]', '[[0, 1, 1.0], [2, 2, 1.0]]', ["self loop"]),
-    ('[[0, 1, 1.0], [1, 2, 1.0]]', '[[0, 1, 1.0], [1, 2, 0.0]]', ["weight 0.0 <= 0", "positive"]),
+    ('[[0, 1, 1.0], [1, 2, 1.0]]', '[[0, 1, 1.0], [1, 2, 0.0]]',
+     ["weight 0.0 <= 0", "positive"]),
     ('[[0, 1, 1.0], [1, 2, 1.0]]', '[[0, 1, 1.0], [1, 2, -2]]', ["weight -2.0 <= 0"]),
-    ('delays = [0.1, 0.2, 0.3]', 'delays = [0.1, -0.2, 0.3]', ["delays[1]", "must not be negative"]),
+    ('delays = [0.1, 0.2, 0.3]', 'delays = [0.1, -0.2, 0.3]',
+     ["delays[1]", "must not be negative"]),
     ('delays = [0.1, 0.2, 0.3]', 'delays = [0.1, 0.2]', ["delays has 2 entries for N = 3"]),
     ('tau_bar = 0.6', 'tau_bar = -1', ["tau_bar", "must not be negative"]),
     ('tau_bar = 0.6', 'tau_bar_ = 0.6', ["unknown key 'tau_bar_'", "did you mean 'tau_bar'"]),

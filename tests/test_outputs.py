@@ -74,7 +74,8 @@ def test_result_file_that_is_a_folder_is_refused_before_simulating(tmp_path, cap
 def test_design_json_checked_first(tmp_path, capsys):
     refused(capsys, ["design", SCEN / "paper_case1.toml", "--json", tmp_path],
             "is a folder; give a file name")
-    refused(capsys, ["design", SCEN / "paper_case1.toml", "--json", tmp_path / "no" / "d.json"],
+    refused(capsys,
+            ["design", SCEN / "paper_case1.toml", "--json", tmp_path / "no" / "d.json"],
             "does not exist")
     assert listing(tmp_path) == set()
 
@@ -173,7 +174,8 @@ def test_second_writer_is_refused_while_the_lock_is_held(tmp_path, capsys, small
     try:
         refused(capsys, ["study", small_study, "--out", out, "--quiet"],
                 "another jaxsync study process holds its lock")
-        with pytest.raises(ScenarioError, match="another jaxsync study process holds its lock"):
+        with pytest.raises(ScenarioError,
+                           match="another jaxsync study process holds its lock"):
             run_study(s, out, progress=False)
     finally:
         held.close()
@@ -208,13 +210,15 @@ def test_uncertified_design_is_warned_about_once(tmp_path, capsys):
         "T = 100.0", "T = 1.0\npoints = 5")
     f = tmp_path / "unc.toml"
     f.write_text(text)
-    assert main(["simulate", str(f), "--out", str(tmp_path / "o"), "--quiet", "--no-plot"]) == 0
+    assert main(["simulate", str(f), "--out", str(tmp_path / "o"), "--quiet",
+                 "--no-plot"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert sum("certified" in line.lower() for line in err) == 1, err
 
 
 def test_t_sync_at_the_last_output_point_is_not_confirmed(tmp_path, capsys):
-    base = (SCEN / "paper_case1.toml").read_text().replace("T = 100.0", "T = 20.0\npoints = 11")
+    base = (SCEN / "paper_case1.toml").read_text().replace("T = 100.0",
+                                                           "T = 20.0\npoints = 11")
     s = load_scenario(_write(tmp_path / "a.toml", base))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -242,7 +246,8 @@ def _write(path: Path, text: str) -> Path:
 
 def test_outputs_plot_is_titled_and_has_one_time_label(tmp_path, short_case1, monkeypatch):
     figs = []
-    monkeypatch.setattr(jaxsync.io.plots, "save_figure", lambda fig, path, dpi: figs.append(fig))
+    monkeypatch.setattr(jaxsync.io.plots, "save_figure",
+                        lambda fig, path, dpi: figs.append(fig))
     s = load_scenario(short_case1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -311,7 +316,8 @@ def test_no_traces_records_the_sync_error_only(tmp_path, capsys, short_case1):
 def _figure(N=4, K=301):
     from jaxsync.io.figure_data import OutputsFigure
     t = np.linspace(0.0, 30.0, K)
-    y = np.sin(t[:, None, None] + np.arange(N)[None, :, None]) * np.exp(-0.05 * t)[:, None, None]
+    y = (np.sin(t[:, None, None] + np.arange(N)[None, :, None])
+         * np.exp(-0.05 * t)[:, None, None])
     return OutputsFigure(name="fig", N=N, time="continuous", max_delay=0.5,
                          types=tuple("ab"[i % 2] for i in range(N)), outcome="converged",
                          t_sync=12.5, t=t, y=y, sync_error=np.exp(-0.3 * t))

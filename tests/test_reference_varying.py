@@ -265,7 +265,8 @@ def test_scalar_delay_touching_zero_matches_fine_rk4():
                                  2 * a)[:, 0]
     errs = []
     for h in (2e-3, 1e-3):
-        xr = rk4_dde([[0.0]], [[-k]], tau, lambda s: np.ones(1), T, h)[::int(round(0.04 / h)), 0]
+        stride = int(round(0.04 / h))
+        xr = rk4_dde([[0.0]], [[-k]], tau, lambda s: np.ones(1), T, h)[::stride, 0]
         errs.append(np.max(np.abs(x - xr)))
     assert errs[1] < 1e-11 and errs[0] > 4 * errs[1]
     # the fixed-point iteration's segment length does not matter
@@ -456,7 +457,8 @@ def test_discrete_variation_matches_hand_loop(extra):
         assert len({ti for i, ti in used if i == 0}) >= 2
     # and the variation matters
     y_const = simulate_reference_discrete(
-        {k: v for k, v in m.items() if k not in ("delay_variation", "graphs", "switch_period")},
+        {k: v for k, v in m.items()
+         if k not in ("delay_variation", "graphs", "switch_period")},
         T)
     assert rel_err(y_const, y_ref) > 1e-6
 

@@ -332,7 +332,8 @@ def test_cli_refusal(tmp_path, cmd, data):
                           str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "not supported by" in lines[0]
+    assert (len(lines) == 1 and lines[0].startswith("error: ")
+            and "not supported by" in lines[0])
     assert not (tmp_path / "o").exists()
 
 

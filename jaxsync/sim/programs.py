@@ -142,7 +142,8 @@ def _store(path: Path, exe: Any) -> None:
         # the devices it runs on, in the order of its device assignment
         ids = [d.id for d in exe._executable._unloaded_executable.device_list]
         write_atomic(path, pickle.dumps((data, in_tree, out_tree, ids)))
-    except Exception as e:   # noqa: BLE001 (a program that cannot be stored is compiled next time)
+    # any failure is only a missed cache entry: the program is compiled again next time
+    except Exception as e:   # noqa: BLE001
         warnings.warn(f"jaxsync: the compiled program could not be stored in the cache "
                       f"({type(e).__name__}: {e})", RuntimeWarning, stacklevel=3)
 
