@@ -106,8 +106,8 @@ def _texts() -> list[Path]:
 
 
 #: the folders a cited path may start with (the repository's and the package's own)
-_FOLDERS = {"jaxsync", "tests", "bench", "docs", "scripts", "studies", "design", "sim", "study",
-            "io", "models", "tune", "kernel", "certificate", "csrc"}
+_FOLDERS = {"jaxsync", "tests", "bench", "docs", "scripts", "studies", "design", "sim",
+            "study", "io", "models", "tune", "kernel", "certificate", "csrc"}
 
 
 def _cited(name: str) -> bool:
