@@ -15,7 +15,9 @@ Each checker also runs on a small counter-example, to show it can fail.
 from __future__ import annotations
 
 import ast
+import io
 import re
+import tokenize
 import tomllib
 from pathlib import Path
 
@@ -135,14 +137,34 @@ def _rel(f: Path) -> str:
     return str(f.relative_to(REPO)) if f.is_relative_to(REPO) else f.name
 
 
+def _prose(f: Path) -> list[tuple[int, str]]:
+    """(line number, text) of what a reader reads as prose: a document's every line; a
+    Python file's comments and docstrings (its other strings are data, e.g. the name of a
+    file a test writes)."""
+    text = f.read_text(errors="replace")
+    if f.suffix != ".py":
+        return list(enumerate(text.splitlines(), 1))
+    tokens = tokenize.generate_tokens(io.StringIO(text).readline)
+    out = [(tok.start[0], tok.string) for tok in tokens if tok.type == tokenize.COMMENT]
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if (body and isinstance(body[0], ast.Expr)
+                    and isinstance(body[0].value, ast.Constant)
+                    and isinstance(body[0].value.value, str)):
+                first = body[0].lineno
+                out += [(first + k, line) for k, line in
+                        enumerate(body[0].value.value.splitlines())]
+    return sorted(out)
+
+
 def broken_references(files: list[Path]) -> list[str]:
     names = {str(p.relative_to(REPO)) for p in REPO.rglob("*")
              if ".git" not in p.parts and ".venv" not in p.parts}
     stems = {Path(n).name for n in names}
     bad = []
     for f in files:
-        text = f.read_text(errors="replace")
-        for k, line in enumerate(text.splitlines(), 1):
+        for k, line in _prose(f):
             if _FOREIGN.search(line):
                 bad.append(f"{_rel(f)}:{k}: cites a document outside the "
                            f"repository: {line.strip()[:80]}")
@@ -161,8 +183,15 @@ def test_every_cited_file_exists_in_the_repository():
 
 def test_the_reference_checker_sees_a_missing_file(tmp_path):
     f = tmp_path / "note.md"
-    f.write_text("See MATH.md section 5 and docs/nowhere.md; jaxsync/models/time.py is real.\n")
-    bad = broken_references([f])
+    f.write_text("See MATH.md section 5 and docs/nowhere.md; "
+                 "jaxsync/models/time.py is real.\n")
+    g = tmp_path / "mod.py"
+    g.write_text('"""Steps as in sim/nowhere.py."""\n\nNAME = "written_by_a_test.py"  # cf. '
+                 'bench/gone.py\n')
+    bad = broken_references([f, g])
+    assert any("mod.py:1: sim/nowhere.py does not exist" in b for b in bad)
+    assert any("mod.py:3: bench/gone.py does not exist" in b for b in bad)
+    assert not any("written_by_a_test.py" in b for b in bad)
     assert any("outside the repository" in b for b in bad)
     assert any("docs/nowhere.md does not exist" in b for b in bad)
     assert not any("time.py does not exist" in b for b in bad)
