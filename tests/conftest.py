@@ -52,24 +52,19 @@ def pytest_configure(config):
         config.option.dist = "worksteal"
 
 
-#: the modules in the order they run. With ``-n 2`` work stealing starts each worker on one
-#: half of this list by test count: the first half is the simulations of the paper's Case 2
-#: (test_kernel to test_outputs share its design and compiled programs), the second the
-#: studies (test_dask, test_shards, test_study: one tiny study, one design) and the design
-#: code; each half ends with its many short tests, which are what an idle worker takes.
-ORDER = ["test_kernel", "test_sim", "test_variation_sim", "test_bench", "test_reference",
-         "test_reference_varying", "test_api", "test_outputs", "test_imports", "test_blas",
-         "test_graphs",
-         "test_dask", "test_shards", "test_study", "test_tune", "test_certificate", "test_cli",
-         "test_protocol", "test_compile_cache", "test_design_cache", "test_structure",
-         "test_precompensator", "test_time_varying", "test_variation", "test_edges",
-         "test_models"]
+def _group(item) -> tuple:
+    """A module's place in the run: modules marked ``shares(resource)`` (a costly design and
+    its compiled programs, made once per process) by resource, so that each sits on one
+    worker with the others sharing it; then the rest, in collection order."""
+    mark = item.get_closest_marker("shares")
+    return (0, mark.args[0]) if mark is not None else (1, "")
 
 
 def pytest_collection_modifyitems(session, config, items):
-    rank = {name: i for i, name in enumerate(ORDER)}
-    # a stable sort: the tests of a module keep their order; a module not listed runs last
-    items.sort(key=lambda item: rank.get(item.path.stem, len(ORDER)))
+    # a stable sort: the tests of a module keep their order. With -n 2 work stealing
+    # starts each worker on one half of the list and an idle worker takes tests from the
+    # end of the other's queue, the many short unmarked ones
+    items.sort(key=_group)
 
 
 class TinyStudy(NamedTuple):

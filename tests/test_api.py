@@ -19,6 +19,9 @@ from jaxsync.sim.network import assemble, pack
 from designs import shared_design
 from paper import AGENTS, AT, BT, CT
 
+#: run beside the modules sharing Case 1's design and compiled programs (conftest.py)
+pytestmark = pytest.mark.shares("paper-case-1")
+
 
 @pytest.fixture(scope="module")
 def case1():

@@ -72,6 +72,7 @@ def test_error_measure(bench):
     assert e["rel_error"] == pytest.approx(0.3 / 4.0)
 
 
+@pytest.mark.slow
 def test_gpu_script_runs_unchanged_on_two_cpu_devices(tmp_path):
     """bench/gpu_all.py (the whole GPU measurement; no GPU in CI) in its smoke mode on two
     XLA CPU devices: it runs through every part, and its multi-device part finds the

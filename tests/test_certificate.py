@@ -236,6 +236,7 @@ def test_margin_table_paper_target():
     assert 1.5 < m < math.pi / 2
 
 
+@pytest.mark.slow
 def test_margin_matches_frequency_sweep_random():
     """60 random systems (n = 2..4, A - K Hurwitz, finite margin): Chen-Gu-Nett margin ==
     dense frequency sweep to 1e-4; also 20 more draws including delay-independent ones."""
@@ -257,6 +258,7 @@ def test_margin_matches_frequency_sweep_random():
     assert n_inf >= 3  # the delay-independent case is exercised
 
 
+@pytest.mark.slow
 def test_margin_matches_simulation_random():
     """Simulation (RK4, step tau/32, method of steps) of the random systems: growth of
     the envelope over the run is < -3 (decays by > e^3) at 0.98 of the margin and > +3 at
@@ -645,6 +647,7 @@ def test_roots_outside_counts_the_lifted_eigenvalues():
     assert checked == 90 and undecided <= 5
 
 
+@pytest.mark.slow
 def test_long_delay_radius_and_worst_case_bound_the_lifted_ones():
     """Beyond the eigenvalue sizes the spectral radius (delay 200) and the worst case over
     delays 0..tau_bar are upper bounds within a relative 2e-5 of the lifted matrices'
@@ -664,6 +667,7 @@ def test_long_delay_radius_and_worst_case_bound_the_lifted_ones():
         assert delay_margin_discrete(A, K, tau_bar) == expect
 
 
+@pytest.mark.slow
 def test_clustered_roots_of_a_low_gain_double_integrator():
     """A low-gain loop on a discrete double integrator has a pair of roots creeping to the
     unit circle as the delay grows (radii 1 - 1.8e-6 .. 1 - 1e-8 at delays 415 to 418):

@@ -167,6 +167,7 @@ def _devices(env_extra, code=None):
                           env=env, timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_makes_one_cpu_device_per_core_unless_told():
     import os
     cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
@@ -197,6 +198,7 @@ sys.exit(rc)
 """
 
 
+@pytest.mark.slow
 def test_design_and_refusals_never_import_jax(tmp_path, monkeypatch):
     """``design`` and every command refusing its input finish without importing JAX or the
     kernel builder (a bad scenario, a study file to simulate, a scenario to study or tune,

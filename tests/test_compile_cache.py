@@ -62,6 +62,7 @@ def _trajectories(path):
         return {k: z[k] for k in z.files}
 
 
+@pytest.mark.slow
 def test_cli_compiles_once_then_reads_its_program_cache(tmp_path):
     """Two processes compile the simulation's programs into an empty cache at once and
     leave a valid one: a third traces and compiles nothing (jaxsync's program cache, then

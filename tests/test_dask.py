@@ -19,6 +19,9 @@ from jaxsync.study.runner import run_study
 from designs import shared_design
 from test_shards import rows
 
+#: run beside the modules sharing the tiny study's design and whole run (conftest.py)
+pytestmark = pytest.mark.shares("tiny-study")
+
 
 @pytest.fixture(scope="module")
 def reference(tiny_whole):
@@ -53,6 +56,7 @@ def one_error_line(capsys) -> str:
     return err[0]
 
 
+@pytest.mark.slow
 def test_local_cluster_study_equals_the_in_process_study(reference, cluster, tmp_path):
     f, want, ref_dir = reference
     out = tmp_path / "o"
@@ -81,6 +85,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
+@pytest.mark.slow
 def test_dask_with_shard_runs_that_shard(reference, cluster, tmp_path):
     f, (want, want_t), _ = reference
     sc = jaxsync.load_scenario(f)
@@ -116,6 +121,7 @@ def test_an_interrupted_dask_study_resumes(reference, cluster, tmp_path, monkeyp
     assert rows(out) == want
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_study_loses_and_duplicates_nothing(reference, cluster,
                                                                 tmp_path, monkeypatch):
     f, want, _ = reference

@@ -36,6 +36,9 @@ from designs import shared_design
 from reference import simulate_reference_continuous
 from test_sim import rel_err
 
+#: run beside the modules sharing Case 2's design and compiled programs (conftest.py)
+pytestmark = pytest.mark.shares("paper-case-2")
+
 
 # --------------------------------------------------------------------------- the toy law
 
@@ -178,6 +181,7 @@ def tri_reference(x):
     return 2.0 / math.pi * np.arcsin(np.sin(2.0 * math.pi * x))
 
 
+@pytest.mark.slow
 def test_a_registered_delay_law_simulates_like_the_reference(triangle, monkeypatch):
     """Case 2 with tau_i(t) = delays[i] + 0.07 tri(t / 1.9 + i / 5) (rate bound 0.147), from a
     scenario dict, through jaxsync.simulate on the JAX step: within 1e-6 of the reference

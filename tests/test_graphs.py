@@ -323,6 +323,7 @@ def test_barabasi_albert_attachment_and_heavy_tail():
     assert (deg_ba >= thr).sum() >= 20 and (deg_er >= thr).sum() == 0
 
 
+@pytest.mark.slow
 def test_random_tree_plus_tree_is_uniform():
     """extra = 0: a spanning arborescence, uniform over the N^(N-1) = 64 rooted labelled
     trees on N = 4 agents (Cayley); chi-square over 64 cells."""
@@ -362,6 +363,7 @@ def test_deterministic_and_weights(fam):
 
 
 @pytest.mark.parametrize("fam", FAMILIES)
+@pytest.mark.slow
 def test_100k_agents_generation_time(fam):
     N = 100_000
     t0 = time.perf_counter()

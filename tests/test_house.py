@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import io
+import os
 import re
 import tokenize
 import tomllib
@@ -159,8 +160,11 @@ def _prose(f: Path) -> list[tuple[int, str]]:
 
 
 def broken_references(files: list[Path]) -> list[str]:
-    names = {str(p.relative_to(REPO)) for p in REPO.rglob("*")
-             if ".git" not in p.parts and ".venv" not in p.parts}
+    names = set()
+    for top, subdirs, here in os.walk(REPO):
+        # the repository's own tree, not the virtual environment or git's store
+        subdirs[:] = [d for d in subdirs if not d.startswith(".") and d != "__pycache__"]
+        names.update(str((Path(top) / f).relative_to(REPO)) for f in here + subdirs)
     stems = {Path(n).name for n in names}
     bad = []
     for f in files:

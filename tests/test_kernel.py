@@ -27,6 +27,9 @@ from designs import shared_design
 from devices import run_on_cpu_devices
 from test_sim import discrete_scenario, paper
 
+#: run beside the modules sharing Case 2's design and compiled programs (conftest.py)
+pytestmark = pytest.mark.shares("paper-case-2")
+
 # the module of kernel.build (the package's attribute ``build`` is the function)
 kbuild = sys.modules["jaxsync.sim.kernel.build"]
 
@@ -75,6 +78,7 @@ def _assert_kernel_equals_jax(pk, T, points):
     np.testing.assert_allclose(b.sync_error, a.sync_error, rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_kernel_builds_here():
     """The test machine has a C++ compiler: the kernel must build (else the other tests
     would compare the JAX step with itself)."""
@@ -83,6 +87,7 @@ def test_kernel_builds_here():
     assert kernel.build(pack([m], 0.01).params).name.startswith("jaxsync_rk4_")
 
 
+@pytest.mark.slow
 def test_kernel_equals_jax_step(case2):
     """A padded batch of three networks (N = 7, 23, 40; delays 0, 0.003, 0.0071, 0.01,
     0.3, 0.6 and random), T = 6: the kernel's trajectories equal the JAX step's to 1e-12
@@ -93,6 +98,7 @@ def test_kernel_equals_jax_step(case2):
     _assert_kernel_equals_jax(pk, 6.0, 61)
 
 
+@pytest.mark.slow
 def test_kernel_equals_jax_step_nonzero_protocol_states(case2):
     """Non-zero protocol initial states (w_i jumps at its arrival, inside the kernel's
     steps for tau > 2 h): still the JAX step's trajectories to 1e-12 of their scale."""
@@ -142,6 +148,7 @@ C = [[1, 1, 0]]
 
 
 @pytest.mark.parametrize("name,markov", [("rd1", 0), ("rd2", 1)])
+@pytest.mark.slow
 def test_kernel_equals_jax_step_other_relative_degrees(name, markov, tmp_path):
     """Compensated agents of relative degree 1 (p = q = 2) and 2: the kernel's outputs
     equal the JAX step's to 1e-12 of their scale, for every kind of delay."""
@@ -164,6 +171,7 @@ def test_kernel_equals_jax_step_other_relative_degrees(name, markov, tmp_path):
 
 
 @pytest.mark.parametrize("points", [101, 34])
+@pytest.mark.slow
 def test_kernel_any_stride(case2, points):
     """Output strides of 1 and 3 steps (the JAX steps 0, 1 and the kernel split inside a
     stride, or the kernel called for 0 steps): the JAX step's outputs to 1e-12."""
@@ -176,6 +184,7 @@ def test_kernel_any_stride(case2, points):
     assert np.nanmax(np.abs(a.y - b.y)) <= 1e-12 * np.nanmax(np.abs(a.y))
 
 
+@pytest.mark.slow
 def test_kernel_float32(case2):
     """float32: the kernel and the JAX step agree to 1e-4 of the scale (both round at
     about 6e-8 per operation; measured 2e-6)."""
@@ -233,6 +242,7 @@ def test_stage4_and_next_stage1_share_their_lookup():
     assert np.all((u[nxt, 0] >= 0) & (u[nxt, 0] < 1))
 
 
+@pytest.mark.slow
 def test_kernel_sharded_equals_jax(tmp_path):
     """Over 2 XLA CPU devices (shard_map around the kernel) the batch equals the JAX
     step's, unsharded, to 1e-12 (3 samples: padded to 4)."""
@@ -277,6 +287,7 @@ def test_no_compiler_falls_back_or_fails_clearly(case2, monkeypatch, tmp_path):
         run_batch(pk, 1.0, 0.01, points=11)     # off: no build attempted, no warning
 
 
+@pytest.mark.slow
 def test_gain_is_an_input_not_a_rebuild(case2):
     """The tuner changes only K: a second K reuses the same compiled kernel (one target),
     and its trajectories are those of the JAX step with that K."""
@@ -376,6 +387,7 @@ def _threads_equal_jax_step(pk, T, threads):
 
 @pytest.mark.parametrize("sizes,threads,plan", [([400], 3, (3, 3)), ([300, 260], 4, (4, 2)),
                                                 ([7, 23, 40], 2, (2, 1))])
+@pytest.mark.slow
 def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch):
     """The kernel's threads: one sample's agents split in 3 (each type's agents unevenly,
     one barrier per stage; 3 threads on this 2-core machine also tests a descheduled
@@ -391,6 +403,7 @@ def test_kernel_threads_equal_jax_step(case2, sizes, threads, plan, monkeypatch)
 
 
 @pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.slow
 def test_kernel_blocks_equal_jax_step(case2, threads, monkeypatch):
     """Each stage runs in blocks of kernel.BLK = 128 agents of one type and thread: a
     network of 1,500 agents (300, 600, 600 per type: full blocks and a partial one) on one
@@ -418,6 +431,7 @@ def test_kernel_threads_option_errors(case2, monkeypatch):
     assert kernel.threads(1) == 3
 
 
+@pytest.mark.slow
 def test_padded_slots_hold_nothing_of_the_previous_sample(case2):
     """The samples of a call share the kernel's scratch. Sample A (types a, b, b, b) whose
     state overflows to Inf, then sample B (b, b, b: its slot 0 padded, the padded edges of
@@ -445,6 +459,7 @@ def test_padded_slots_hold_nothing_of_the_previous_sample(case2):
     np.testing.assert_allclose(b.sync_error[1], alone.sync_error[0], rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_kernel_divergence_equals_jax_step(case2, monkeypatch):
     """An uncertified design (rho = 1, eps = 3: delay margin 0.397) with delays up to 0.5
     diverges; the kernel does the per-output divergence test, freeze and sync error

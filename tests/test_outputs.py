@@ -21,6 +21,9 @@ from jaxsync.study.runner import run_study
 
 from designs import shared_design
 
+#: run beside the modules sharing Case 1's design and compiled programs (conftest.py)
+pytestmark = pytest.mark.shares("paper-case-1")
+
 SCEN = resources.files("jaxsync") / "scenarios"
 
 
@@ -80,6 +83,7 @@ def test_design_json_checked_first(tmp_path, capsys):
     assert listing(tmp_path) == set()
 
 
+@pytest.mark.slow
 def test_failed_save_leaves_the_previous_files(tmp_path, capsys, short_case1, monkeypatch):
     out = tmp_path / "out"
     assert main(["simulate", str(short_case1), "--out", str(out), "--quiet"]) == 0

@@ -125,6 +125,7 @@ def test_rank_deficient_decoupling_example():
 
 
 @pytest.mark.parametrize("time", ["continuous", "discrete"])
+@pytest.mark.slow
 def test_random_agents_exact(time):
     """200 random agents per time (400 in all): state dimension up to 8, p in {1, 2, 3},
     m >= p, prescribed infinite-zero orders <= n_q and prescribed stable zeros, about a

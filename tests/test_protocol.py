@@ -322,6 +322,7 @@ def random_continuous_targets():
     return out
 
 
+@pytest.mark.slow
 def test_auto_design_random_continuous_targets():
     """Certified; the sweep margin agrees and exceeds tau_bar; at least as fast as every
     certified pair of a 4 x 4 (rho, eps) grid."""

@@ -24,6 +24,9 @@ from reference import (
     sync_error,
 )
 
+#: run beside the modules sharing Case 2's design and compiled programs (conftest.py)
+pytestmark = pytest.mark.shares("paper-case-2")
+
 K_PAPER = (BT.T @ sla.solve_continuous_are(AT, BT, 0.1 * np.eye(3), np.eye(1)))  # rho = 1
 CASE2_EDGES = [[4, 0, 1.0], [0, 1, 1.0], [1, 2, 1.0], [2, 3, 1.0], [3, 4, 1.0]]
 
@@ -292,6 +295,7 @@ def test_paper_case2_matches_fine_rk4_short_horizon():
     assert np.max(np.abs(y - y_rk[idx])) < 1e-9
 
 
+@pytest.mark.slow
 def test_paper_case2_runtime_and_convergence():
     """N = 5, T = 100 (runtime printed, not asserted). The design (rho = 1, eps = 0.1) has
     delay margin 0.92 > 0.5 (docs/math.md section 6), so the ring must synchronize."""

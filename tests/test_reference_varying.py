@@ -324,6 +324,7 @@ def test_network_matches_fine_rk4(case):
 
 
 @pytest.mark.parametrize("case", ["sinusoid", "piecewise"])
+@pytest.mark.slow
 def test_halving_rtol_changes_little(case):
     """With jumps at the first arrivals (chi(0) != 0) and switching graphs."""
     extra = dict(NETWORK_CASES[case], graphs=[E3, E3B], switch_period=0.7)

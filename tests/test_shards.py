@@ -21,6 +21,9 @@ from jaxsync.study.runner import run_study
 
 from designs import shared_design
 
+#: run beside the modules sharing the tiny study's design and whole run (conftest.py)
+pytestmark = pytest.mark.shares("tiny-study")
+
 TINY = """
 [study]
 families = ["ring", "erdos_renyi"]
@@ -82,6 +85,7 @@ def test_shards_partition_the_keys():
     assert shard_keys(keys, None) == keys
 
 
+@pytest.mark.slow
 def test_merged_shards_equal_the_whole_study(studies, tmp_path):
     whole, sc, (s0, s1, s2) = studies
     whole_s, whole_t = rows(whole)

@@ -23,6 +23,9 @@ from paper import DISCRETE_HEAD
 from reference import (simulate_reference_continuous, simulate_reference_discrete,
                        sync_error as ref_sync_error)
 
+#: run beside the modules sharing Case 2's design and compiled programs (conftest.py)
+pytestmark = pytest.mark.shares("paper-case-2")
+
 
 def paper(case=2):
     with resources.as_file(resources.files("jaxsync") / "scenarios" /
@@ -40,6 +43,7 @@ def rel_err(y, yref):
     return np.max(np.abs(y - yref)) / np.max(np.abs(yref))
 
 
+@pytest.mark.slow
 def test_case2_against_reference_dde(case2):
     """Paper Case 2 at the default dt = 0.01: outputs agree with an adaptive (rtol 1e-11)
     method-of-steps solve to 5e-7 of their scale over the whole horizon (measured 4.6e-8)."""
@@ -53,6 +57,7 @@ def test_case2_against_reference_dde(case2):
                                atol=5e-7 * np.max(np.abs(yref)))
 
 
+@pytest.mark.slow
 def test_zero_and_substep_delays_against_reference(case2):
     """Delays 0, below one step (0.003, 0.0071) and off-grid (0.3456): still 5e-7
     over T = 6, ten arrivals of the largest delay."""
@@ -76,6 +81,7 @@ def _orders_against_reference(m, T, hs, points=31):
     return np.array(errs), np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
 
 
+@pytest.mark.slow
 def test_substep_delays_converge_with_order_4_against_reference(case2):
     """Delays inside the first step (before and after its midpoint) and just above one
     step: the first-step and arrival-step treatment (integrate.py) keeps RK4's order 4
@@ -91,6 +97,7 @@ def test_substep_delays_converge_with_order_4_against_reference(case2):
     assert errs[1] < 5e-7, errs
 
 
+@pytest.mark.slow
 def test_nonzero_protocol_initial_states_converge_with_order_2(case2):
     """With non-zero protocol initial states w_i jumps at its arrival; the moment-matched
     arrival steps and the left limit at on-grid arrivals give order 2 (module doc of
@@ -148,6 +155,7 @@ def test_arrival_weights_integrate_the_piecewise_input():
 
 @pytest.mark.parametrize("delays", [[0.1, 0.2, 0.3, 0.4, 0.5],
                                     [0.0, 0.003, 0.0071, 0.35, 0.6]])
+@pytest.mark.slow
 def test_convergence_order_at_least_4(case2, delays):
     """Self-convergence from halved steps: log2 of successive difference ratios >= 4.
     (Both delay sets are packed for delays up to tau_bar = 0.6: one layout per step, so
@@ -189,6 +197,7 @@ def random_network(rng, N, types, tau_bar, time="continuous"):
     return [types[k] for k in rng.integers(0, len(types), N)], e, delays
 
 
+@pytest.mark.slow
 def test_batch_equals_separate_runs_and_no_recompilation(case2):
     """16 samples with N in 2..9, random graphs and delays: the batch equals 16 separate
     runs to 1e-12, and a second batch of the same shapes is not traced again."""
@@ -227,6 +236,7 @@ def test_batch_equals_separate_runs_and_no_recompilation(case2):
     assert sim_batch.TRACE_COUNT["chunk"] == before
 
 
+@pytest.mark.slow
 def test_sharded_equals_unsharded(tmp_path):
     """With three host devices the sharded batch equals the unsharded one: 5 samples (padded
     to 6) and 2 samples (fewer than the devices, padded to 3)."""
@@ -253,6 +263,7 @@ def uncertified(case2):
         return design(s_bad)
 
 
+@pytest.mark.slow
 def test_uncertified_design_diverges_without_spoiling_the_batch(case2, uncertified, tmp_path):
     """rho = 1, eps = 3 has delay margin 0.397 (docs/math.md section 6): with delays up to
     0.5 it blows up; it is flagged, and a certified sample in the same batch is untouched."""
@@ -296,6 +307,7 @@ def _trace_sync_error(y):
 
 
 @pytest.mark.parametrize("kernel_mode", ["jax", "auto"])
+@pytest.mark.slow
 def test_result_codes_name_the_diverging_sample(case2, uncertified, kernel_mode):
     """BatchResult.status: in one batch the sample with delays beyond the delay margin
     (up to 0.5 > 0.397) is DIVERGED and its batch-mates are OK (over T = 100) or
@@ -387,6 +399,7 @@ def test_model_json_roundtrip(case2):
     np.testing.assert_array_equal(m2.K, m.K)
 
 
+@pytest.mark.slow
 def test_simulate_command_files(tmp_path):
     with resources.as_file(resources.files("jaxsync") / "scenarios" / "paper_case1.toml") as f:
         out = subprocess.run([sys.executable, "-m", "jaxsync", "simulate", str(f), "--out",
@@ -408,6 +421,7 @@ def test_simulate_command_files(tmp_path):
     assert (tmp_path / "outputs.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_step_too_large_is_reported(case2):
     """dt = 0.1 puts the observer mode of A - F C (|lambda| = 28.98, the paper's F) outside
     RK4's stability interval: simulate warns, and the run indeed blows up."""
@@ -443,6 +457,7 @@ def test_simulate_refuses_graph_without_spanning_tree(tmp_path):
     assert "agents [0, 1]" in line and "agent 2 reaches 3 of 5" in line
 
 
+@pytest.mark.slow
 def test_float32_option_tracks_float64(case2):
     """float32 is a throughput option: same trajectories to single-precision accuracy."""
     s, d = case2

@@ -109,6 +109,7 @@ def test_bad_targets_refused(A, B, C, time, needle):
     assert needle in msg and "\n" not in msg
 
 
+@pytest.mark.slow
 def test_ab08nd_rank_failures_are_caught():
     """On 1000 random agents (seed 7; index 161 is a square (3, 3) agent on which plain
     AB08ND reports normal rank 1) every structure is recovered exactly."""
@@ -143,6 +144,7 @@ def _chain_agent(rng, orders, n_zeros):
 
 
 @pytest.mark.parametrize("time", ["continuous", "discrete"])
+@pytest.mark.slow
 def test_structure_survives_similarities_of_exact_chains(time):
     """Chains of integrators with simple entries, rotated by random orthogonal or general
     similarities, keep their structure: none is refused as not right-invertible (the

@@ -21,6 +21,9 @@ from jaxsync.study.runner import export_csv, run_study
 
 from designs import shared_design
 
+#: run beside the modules sharing the tiny study's design and whole run (conftest.py)
+pytestmark = pytest.mark.shares("tiny-study")
+
 SMALL = """
 [study]
 families = ["erdos_renyi", "star", "k_out"]
@@ -118,6 +121,7 @@ def test_the_meter_shows_the_last_count_in_a_log():
     assert shown[1].startswith("study: 10/10 samples, ") and shown[1].endswith("ETA 0 s")
 
 
+@pytest.mark.slow
 def test_resume_after_kill_equals_uninterrupted(small_run, tmp_path):
     """A study killed mid-way (SIGKILL after the first committed batches) and rerun by the
     command line gives the same table as the uninterrupted run: rows kept, none
@@ -159,6 +163,7 @@ def test_resume_after_kill_equals_uninterrupted(small_run, tmp_path):
     assert r.returncode == 2 and "different study" in r.stderr
 
 
+@pytest.mark.slow
 def test_summary_and_plots(small_run, tmp_path):
     s, out, summary, _ = small_run
     rows, _ = table(out / "results.sqlite")
@@ -222,6 +227,7 @@ def test_batch_plan_splits_evenly():
         assert b * size >= n > (b - 1) * size and size <= (bs or 400)
 
 
+@pytest.mark.slow
 def test_every_batch_of_a_size_is_one_compiled_program_and_batching_changes_nothing(
         tmp_path, monkeypatch):
     """All batches of one N share a padded layout and sample count: after a size's first

@@ -162,11 +162,13 @@ def _check_loss_gradient(prob, thetas):
         assert abs(float(d_rho_v[k]) - g[0]) <= 1e-10 * abs(g[0])
 
 
+@pytest.mark.slow
 def test_loss_gradient_continuous(cont_problem):
     thetas = np.log(np.array([[2.17, 0.054], [1.0, 0.2]]))
     _check_loss_gradient(cont_problem, thetas)
 
 
+@pytest.mark.slow
 def test_loss_gradient_discrete(disc_problem):
     # (the automatic design sits at eps = 1e-8, where the Riccati solve itself no longer
     # resolves eps: finite differences of it are noise there, so test at moderate eps)
@@ -257,6 +259,7 @@ def test_project_certified_transformation():
 
 # --------------------------------------------------------------------------- the loop
 
+@pytest.mark.slow
 def test_tuning_certified_and_deterministic(cont_problem):
     """Big steps from (1, 0.01) leave the certified set: every iterate must have been
     projected back (independent certificate), and a rerun (also of a rebuilt problem)
@@ -277,6 +280,7 @@ def test_tuning_certified_and_deterministic(cont_problem):
             assert getattr(a, key) == getattr(b, key) == getattr(c, key)
 
 
+@pytest.mark.slow
 def test_run_tuning_contract(tmp_path):
     s = small_scenario("continuous", 40.0, points=81)
     opts = tn.TuneOptions(T_loss=8.0, steps=2, grid_rho=(1.5, 2.5), grid_eps=(0.03, 0.07, 1.0))

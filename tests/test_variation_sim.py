@@ -17,6 +17,9 @@ from reference import simulate_reference_continuous, simulate_reference_discrete
 from designs import shared_design
 from test_sim import discrete_scenario, paper, rel_err
 
+#: run beside the modules sharing Case 2's design and compiled programs (conftest.py)
+pytestmark = pytest.mark.shares("paper-case-2")
+
 
 @pytest.fixture(scope="module")
 def case2():
@@ -51,6 +54,7 @@ def _errors(m, T, hs, points):
     return errs if isinstance(m, list) else errs[:, 0]
 
 
+@pytest.mark.slow
 def test_sinusoidal_delays_match_the_reference_with_order_3(case2):
     """tau_i(t) = tau_i + 0.08 sin(pi t + 2 pi i / 5): within 1e-5 of the reference at
     dt = 0.01 (measured 7.5e-8), and the error falls at least as h^3 (measured about h^4:
@@ -61,6 +65,7 @@ def test_sinusoidal_delays_match_the_reference_with_order_3(case2):
     assert np.all(orders >= 3.0), (errs, orders)
 
 
+@pytest.mark.slow
 def test_piecewise_delays_and_switching_graphs_match_the_reference(case2):
     """Piecewise delays (rows switching every 0.5, a zero delay among them), switching
     graphs (every 0.7, on the grid of dt = 0.01) and both with a sinusoid: within 1e-5 of
@@ -105,6 +110,7 @@ def test_discrete_variations_equal_the_exact_recursion():
         assert r.backend == "jax"
 
 
+@pytest.mark.slow
 def test_a_mixed_batch_equals_its_samples_run_one_by_one(case2):
     """Constant, sinusoidal, piecewise and switching samples (different N too) in one
     padded batch give each sample's own run: the varying ones to rounding, the constant
@@ -130,6 +136,7 @@ def test_a_mixed_batch_equals_its_samples_run_one_by_one(case2):
         np.testing.assert_allclose(batch.sync_error[k], one.sync_error[0], rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_zero_variation_on_the_grid_is_the_constant_path(case2):
     """A sinusoid of amplitude 0 and one-row piecewise delays, with delays on the step
     grid (no arrival inside a step), take the per-step look-up and give the constant-delay
@@ -180,6 +187,7 @@ def test_bad_schedules_are_refused(case2):
         _model(case2, variation=DelayVariation("sinusoid", amplitude=0.09, period=0.5))
 
 
+@pytest.mark.slow
 def test_a_study_group_inside_the_time_varying_certificate_synchronises(tmp_path):
     """Sinusoidal delays (amplitude 0.1, period 2) with every tau_i(t) in [0, tau_bar],
     tau_bar = 0.6 below the Case 2 design's time-varying margin 0.7436: the Kao-Rantzer
