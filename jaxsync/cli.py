@@ -20,7 +20,7 @@ from .cpus import cores    # os alone: the device count is set before JAX starts
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from .design.cache import cached_design
-    from .design.scenario_design import format_report, variation_lines
+    from .design.report import format_report, variation_lines
     from .models import load_scenario
     from .io.outfiles import check_out_file, write_text
 

@@ -7,7 +7,8 @@ from importlib import resources
 from pathlib import Path
 
 
-from .design.scenario_design import design, format_report
+from .design.report import format_report
+from .design.scenario_design import design
 from .models import load_scenario
 from .io.outfiles import check_out_dir, write_text
 from .io.plots import plot_cases

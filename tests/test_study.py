@@ -17,7 +17,8 @@ import pytest
 
 import jaxsync
 from jaxsync.study.sampling import all_keys, draw_network, sample_seed
-from jaxsync.study.runner import export_csv, run_study
+from jaxsync.io.export import export_csv
+from jaxsync.study.runner import run_study
 
 from designs import shared_design
 

@@ -338,7 +338,8 @@ def test_cli_refusal(tmp_path, cmd, data):
 
 
 def test_design_report_places_the_scenario_against_the_time_varying_certificate():
-    from jaxsync.design.scenario_design import design, variation_lines
+    from jaxsync.design.report import variation_lines
+    from jaxsync.design.scenario_design import design
     sc = scenario_from_dict(case2(delay_variation={"kind": "sinusoid", "amplitude": 0.1,
                                                    "period": 4.0}))
     d = design(sc)

@@ -16,9 +16,6 @@ from .blas import single_blas_thread
 from .precompensator import CompensatedAgent, design_precompensator
 from .structure import TargetStructure, analyse, check_target
 
-# the report's text, importable from here as before (cli, reproduce, tests)
-from .report import format_report as format_report, variation_lines as variation_lines
-
 
 @dataclass(frozen=True, eq=False)
 class Design:

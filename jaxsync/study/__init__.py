@@ -23,7 +23,4 @@ def __getattr__(name):
     if name == "merge_studies":
         from .shards import merge_studies
         return merge_studies
-    if name == "export_csv":        # its home is jaxsync.io.export
-        from ..io.export import export_csv
-        return export_csv
     raise AttributeError(f"module 'jaxsync.study' has no attribute {name!r}")

@@ -28,7 +28,6 @@ from ..models import (CONSTANT, Scenario, StudySpec, check_scenario, check_simul
 from ..progress import Progress, as_progress
 from .batches import (DrawnSample, batch_plan, draw_group, edge_count, group_layout,
                       simulate_chunk)
-from ..io.export import export_csv  # noqa: F401  (its home; importable here too)
 from ..io.outfiles import STUDY_FILES, check_out_dir, new_folder
 from ..io.results import write_study_summary
 from .sampling import SampleKey, all_keys, shard_keys
