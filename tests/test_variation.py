@@ -89,6 +89,11 @@ def test_sinusoid_parses_into_a_named_value_with_default_phases():
     lo, hi = delay_range(v, d, horizon=1.0)
     assert lo == pytest.approx(tau_at(v, d, t_dense).min(), abs=1e-9)
     assert hi == pytest.approx(tau_at(v, d, t_dense).max(), abs=1e-9)
+    # its model.json entry before the phases are written out (assemble writes them):
+    # "phases": null, read back as the default phases
+    entry = v.to_json()
+    assert entry == {"kind": "sinusoid", "amplitude": 0.1, "period": 4.0, "phases": None}
+    assert type(v).from_json(entry) == v
 
 
 def test_sinusoid_phases_and_discrete_rounding():

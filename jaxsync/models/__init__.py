@@ -19,7 +19,7 @@ from __future__ import annotations
 from .checks import check_network, check_scenario, check_simulable, check_study
 from .delays import (CONSTANT, Constant, DelayLaw, DelayVariation, LawError, Piecewise,
                      Sinusoid, delay_range, law_class, law_kinds, max_delay, register_law,
-                     tau_at, unregister_law, variation_phases)
+                     tau_at, unregister_law)
 from .files import load_scenario, scenario_from_dict
 from .network import DesignOverrides, GraphSchedule, Network, Scenario, Simulation, StudySpec
 from .systems import MAX_ENTRY, LinearSystem, Target, as_system, as_target, make_system, \
@@ -34,5 +34,5 @@ __all__ = [
     "check_network", "check_scenario", "check_simulable", "check_study", "check_time",
     "delay_range", "law_class", "law_kinds", "load_scenario", "make_system", "make_target",
     "max_delay", "register_law", "scenario_from_dict", "tau_at", "unregister_law",
-    "variation_phases", "whole_steps",
+    "whole_steps",
 ]

@@ -29,7 +29,7 @@ from typing import Any, ClassVar, Mapping, NamedTuple
 import numpy as np
 
 from ..errors import ScenarioError
-from .values import _fail, _list, _number, grid_steps
+from .values import _fail, _list, _number, check_whole_delays, grid_steps
 
 #: the steps between switches of a sample that never switches (beyond any horizon)
 NEVER = 2 ** 30
@@ -381,13 +381,18 @@ class Sinusoid(DelayLaw):
                         f"give an amplitude of at most {low / 2:g} or larger delay_scale")
 
     def to_json(self) -> dict:
+        """Its ``delay_variation`` entry: ``model.json``'s sinusoid has its phases written
+        out (``for_network``); a law without them writes ``"phases": null`` (the default
+        2 pi i / N), which :meth:`from_json` reads back as None."""
+        phases = None if self.phases is None else [float(x) for x in self.phases]
         return {"kind": "sinusoid", "amplitude": float(self.amplitude),
-                "period": float(self.period), "phases": [float(x) for x in self.phases]}
+                "period": float(self.period), "phases": phases}
 
     @classmethod
     def from_json(cls, d) -> "Sinusoid":
+        phases = d.get("phases")
         return cls(amplitude=float(d["amplitude"]), period=float(d["period"]),
-                   phases=tuple(float(x) for x in d["phases"]))
+                   phases=None if phases is None else tuple(float(x) for x in phases))
 
     def for_network(self, delays, discrete) -> "Sinusoid":
         N = len(delays)
@@ -543,10 +548,8 @@ class Piecewise(DelayLaw):
         if rows.shape[1] != N:
             raise ScenarioError(f"assemble: piecewise delays need rows of {N} delays and a "
                                 f"period > 0")
-        if discrete and np.any(rows != np.round(rows)):
-            flat = int(np.flatnonzero(rows.ravel() != np.round(rows.ravel()))[0])
-            raise ScenarioError(f"delays[{flat % N}] = {rows.ravel()[flat]:g} is not a whole "
-                                f"number of steps (discrete time); give integer delays")
+        if discrete:
+            check_whole_delays(rows, N)
         if not np.array_equal(rows[0], delays):
             raise ScenarioError("assemble: the piecewise variation's first row must equal "
                                 "the delays (those at t = 0)")
@@ -575,7 +578,7 @@ class Piecewise(DelayLaw):
 _BUILTIN = frozenset(_LAWS)
 
 
-# ---------------------------------------------------------------------- the old names
+# ------------------------------------------------- functions of a law or None (constant)
 
 def DelayVariation(kind: str, **params: Any) -> DelayLaw:
     """The law of ``kind`` with ``params`` (``DelayVariation("sinusoid", amplitude=0.1,
@@ -589,11 +592,6 @@ def DelayVariation(kind: str, **params: Any) -> DelayLaw:
 
 def _law(variation: DelayLaw | None) -> DelayLaw:
     return CONSTANT if variation is None else variation
-
-
-def variation_phases(variation: Sinusoid, N: int) -> np.ndarray:
-    """The sinusoid's phases: ``phases`` when given, else 2 pi i / N, i = 0..N-1."""
-    return variation.phases_for(N)
 
 
 def tau_at(variation: DelayLaw | None, delays, t, *, discrete: bool = False) -> np.ndarray:

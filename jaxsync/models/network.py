@@ -92,9 +92,9 @@ class StudySpec:
     points: int | None = None
     dtype: str = "float64"
     batch_size: int | None = None
-    #: the delay-variation axis (``constant`` only by default). A sinusoid adds to the
-    #: sampled delays, which can lie below its amplitude: how a study keeps the delays
-    #: non-negative is for the simulator to define when it supports the axis.
+    #: the delay-variation axis (``constant`` only by default); each law draws a sample's
+    #: nominal delays and its own parameters (DelayLaw.draw) and refuses the delay_scale
+    #: it cannot use (DelayLaw.check_in_study)
     delay_variation: tuple[DelayLaw, ...] = (CONSTANT,)
     #: the switch-period axis (0: a fixed graph, the default)
     switch_period: tuple[float, ...] = (0.0,)

@@ -11,6 +11,8 @@ import difflib
 import math
 from typing import Any, Mapping
 
+import numpy as np
+
 from ..errors import ScenarioError
 
 
@@ -66,6 +68,16 @@ def whole_steps(T: float, dt: float) -> int | None:
     n = round(r)
     return int(n) if n >= 1 and abs(r - n) <= 1e-9 * max(1.0, r) else None
 
+
+def check_whole_delays(delays: Any, N: int) -> None:
+    """Refuse discrete-time delays that are not whole steps: ``delays`` (N,) or rows of N
+    (a piecewise law's), the first offender named by its agent."""
+    flat = np.ravel(np.asarray(delays, dtype=float))
+    bad = np.flatnonzero(flat != np.round(flat))
+    if len(bad):
+        k = int(bad[0])
+        raise ScenarioError(f"delays[{k % N}] = {flat[k]:g} is not a whole number of steps "
+                            f"(discrete time); give integer delays")
 
 
 def grid_steps(period: float, h: float, what: str) -> int:
