@@ -41,7 +41,8 @@ from common import ensure_cpu_devices, paper_mix_network  # noqa: E402  (and sys
 
 import jaxsync  # noqa: E402
 from jaxsync.design.scenario_design import design  # noqa: E402
-from jaxsync.sim.network import NetworkModel, delay_table, pack  # noqa: E402
+from jaxsync.sim.network import NetworkModel, pack  # noqa: E402
+from jaxsync.sim.pack import delay_table  # noqa: E402
 
 
 HERE = Path(__file__).parent

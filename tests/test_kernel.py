@@ -21,7 +21,8 @@ from jaxsync.errors import KernelBuildError, ScenarioError
 from jaxsync.sim import kernel
 from jaxsync.sim.kernel import policy
 from jaxsync.sim.batch import run_batch
-from jaxsync.sim.network import assemble, delay_table, pack
+from jaxsync.sim.network import assemble, pack
+from jaxsync.sim.pack import delay_table
 
 from designs import shared_design
 from devices import run_on_cpu_devices

@@ -16,6 +16,7 @@ from jaxsync.design.scenario_design import design
 from jaxsync.sim import batch as sim_batch
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import NetworkModel, assemble, pack
+from jaxsync.sim.status import Status, classify
 
 from designs import shared_design
 from devices import run_on_cpu_devices
@@ -129,14 +130,14 @@ def test_delay_below_snap_tolerance_is_zero(case2):
 
 
 def test_arrival_weights_integrate_the_piecewise_input():
-    """network._arrival_weights against quadrature: with w_1 = 0 and (w_2, w_3, w_4) from
+    """pack._arrival_weights against quadrature: with w_1 = 0 and (w_2, w_3, w_4) from
     the weights, RK4's input moments q_0, q_1, q_2 equal int_0^1 (1 - theta)^k / k! w of
     the input that is 0 before the arrival and the Hermite cubic of v after it."""
     from math import factorial
 
     from scipy.integrate import quad
 
-    from jaxsync.sim.network import _arrival_weights
+    from jaxsync.sim.pack import _arrival_weights
     rng = np.random.default_rng(0)
     for beta in (0.03, 0.37, 0.5, 0.91):
         S = rng.normal(size=4)                      # v(0), h v'(0), v(h), h v'(h)
@@ -175,6 +176,7 @@ def test_paper_cases_synchronise(case):
     s = paper(case)
     res = jaxsync.simulate(s)
     assert not res.diverged and res.converged
+    assert res.status is Status.OK and res.outcome == "converged"
     assert res.sync_error[-1] < 1e-6 * res.sync_error[0]
     assert res.y.shape == (res.t.size, s.network.N, 1) and res.t[0] == 0 and res.t[-1] == 100
 
@@ -437,6 +439,21 @@ def test_step_too_large_is_reported(case2):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert jaxsync.simulate(dataclasses.replace(s, simulation=ok), design=d).converged
+
+
+def test_a_horizon_too_short_gives_its_status(case2):
+    """Case 2 over T = 2: the sync error at the end is far above tol e(0) (checked on the
+    recorded error itself), so the sample is NOT_SYNCHRONISED, as classify says, and the
+    outcome says it in words; the result code stays out of result.json."""
+    s, d = case2
+    sim = dataclasses.replace(s.simulation, T=2.0, points=21)
+    res = jaxsync.simulate(dataclasses.replace(s, simulation=sim), design=d)
+    e = res.sync_error
+    assert np.all(np.isfinite(e)) and e[-1] > 10 * res.tol * e[0]
+    assert res.status is Status.NOT_SYNCHRONISED
+    assert res.status == classify(res.diverged, res.t_sync, res.t[-1])
+    assert res.outcome == "not converged within T" and not res.converged
+    assert "status" not in res.result_json()
 
 
 def test_simulate_refuses_graph_without_spanning_tree(tmp_path):

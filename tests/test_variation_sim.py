@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from jaxsync.models import DelayVariation, GraphSchedule
+from jaxsync.models import DelayVariation, GraphSchedule, Time
 from jaxsync.sim.batch import run_batch
 from jaxsync.sim.network import NetworkModel, assemble, pack
 
@@ -171,6 +171,19 @@ def test_model_json_records_the_schedule_and_round_trips(case2):
     back = NetworkModel.from_json(json.loads(fh.getvalue()))
     assert back.variation == m.variation and back.schedule.switch_period == 0.7
     np.testing.assert_array_equal(back.schedule.graphs[1], G2)
+    assert back.time is Time.CONTINUOUS and m.time is Time.CONTINUOUS
+
+
+def test_model_json_of_an_unregistered_delay_law_is_refused(case2):
+    """A model.json whose delay_variation kind is not registered is refused in one line
+    naming the kind and register_law (not read as constant delays)."""
+    from jaxsync import ScenarioError
+    d = json.loads(json.dumps(_model(case2, variation=SINE).to_json()))
+    d["delay_variation"]["kind"] = "no-such-law"
+    with pytest.raises(ScenarioError, match=r"kind 'no-such-law' is not a known delay law "
+                       r"\(known: constant, sinusoid, piecewise.*register_law") as e:
+        NetworkModel.from_json(d)
+    assert "\n" not in str(e.value)
 
 
 def test_bad_schedules_are_refused(case2):

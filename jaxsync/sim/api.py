@@ -18,9 +18,9 @@ from ..design.report import distinct
 from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario, check_network, check_scenario, max_delay
-from ..models.time import check_time
 from .network import NetworkModel, assemble, pack
 from .pack import ring_slots
+from .status import Status
 
 
 class UncertifiedWarning(UserWarning):
@@ -43,6 +43,9 @@ class SimulationResult:
     dt: float
     tol: float
     wall: float
+    #: the sample's result code (status.classify of diverged, t_sync and the last output
+    #: time): what :attr:`outcome` says in words
+    status: Status
     t_diverged: float = math.nan   # first output time after the divergence (NaN: none)
     name: str = "scenario"
 
@@ -52,14 +55,14 @@ class SimulationResult:
 
     @property
     def outcome(self) -> str:
-        """One phrase for the command line and the plot: diverged, converged (with t_sync),
-        or below tol only at the last output point: then no later point confirms that the
-        error stays there."""
-        if self.diverged:
+        """One phrase for the command line and the plot, the words of :attr:`status`:
+        diverged, not converged, below tol only at the last output point (then no later
+        point confirms that the error stays there), or converged."""
+        if self.status == Status.DIVERGED:
             return "DIVERGED"
-        if not self.converged:
+        if self.status == Status.NOT_SYNCHRONISED:
             return "not converged within T"
-        if self.t_sync >= self.t[-1]:
+        if self.status == Status.UNCONFIRMED:
             return (f"below tol only at the last output point t = {self.t_sync:g} (not "
                     f"confirmed: no later point; simulate longer)")
         return "converged"
@@ -76,7 +79,7 @@ class SimulationResult:
                 "certified": bool(self.design.protocol.certified),
                 "delay_margin": self.design.protocol.to_json()["delay_margin"],
                 "max_delay": max_delay(self.model.variation, self.model.delays,
-                                       discrete=check_time(self.model.time).discrete,
+                                       discrete=self.model.time.discrete,
                                        horizon=self.T),
                 "tau_bar": self.design.tau_bar}
 
@@ -93,8 +96,8 @@ def certificate_warnings(d: Design, delays: np.ndarray, uncertified: bool = True
         big, bound = distinct(float(np.max(delays)), float(d.tau_bar))
         msgs.append(f"delays up to {big} exceed tau_bar = {bound}: outside the certificate")
     elif pr.certified and pr.delay_margin is not None and (
-            np.max(delays) > pr.delay_margin if check_time(d.time).discrete   # integer margin:
-            else np.max(delays) >= pr.delay_margin):                  # 0..margin stable
+            np.max(delays) > pr.delay_margin if d.time.discrete   # integer margin:
+            else np.max(delays) >= pr.delay_margin):     # 0..margin stable
         big, margin = distinct(float(np.max(delays)), float(pr.delay_margin))
         msgs.append(f"delays up to {big} reach the delay margin {margin}")
     return msgs
@@ -112,7 +115,7 @@ def fastest_mode(d: Design, model: NetworkModel) -> float:
     A, C = d.target.A, d.target.C
     lam = [np.max(np.abs(np.linalg.eigvals(A - pr.F @ C)))]
     lam += [np.max(np.abs(np.linalg.eigvals(ca.A))) for ca in d.agents.values()]
-    if check_time(model.time).discrete:
+    if model.time.discrete:
         return float(max(lam))
     graphs = model.schedule.graphs if model.schedule is not None else (model.edges,)
     for e in graphs:
@@ -124,7 +127,7 @@ def fastest_mode(d: Design, model: NetworkModel) -> float:
 
 def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
     """A warning when dt is too large for RK4 on the fastest mode (continuous time)."""
-    if check_time(model.time).discrete:
+    if model.time.discrete:
         return None
     lam = fastest_mode(d, model)
     if dt * lam > RK4_LIMIT:
@@ -203,5 +206,5 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
                             y=res.y[0] if traces else None,
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
                             diverged=bool(res.diverged[0]), T=float(sim.T), dt=float(dt),
-                            tol=sim.tol, wall=res.wall, t_diverged=float(res.t_diverged[0]),
-                            name=scenario.name)
+                            tol=sim.tol, wall=res.wall, status=Status(int(res.status[0])),
+                            t_diverged=float(res.t_diverged[0]), name=scenario.name)

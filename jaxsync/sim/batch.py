@@ -2,7 +2,7 @@
 axis sharded over ``jax.devices()``, long horizons in equal time chunks (scan.py), each
 step by the :class:`~jaxsync.sim.steps.Step` chosen once per run (:func:`_backend`).
 
-The compiled chunk depends only on the :class:`~jaxsync.sim.network.Layout` (shapes),
+The compiled chunk depends only on the :class:`~jaxsync.sim.pack.Layout` (shapes),
 the chunk length and the step, so a second batch with the same shapes reuses it
 (tests/test_sim.py checks that nothing is traced twice). Across hosts the same code runs after
 ``jax.distributed.initialize()``: ``jax.devices()`` then lists every host's devices and
@@ -28,7 +28,7 @@ from ..models.time import check_time
 from ..progress import Progress, as_progress
 from . import kernel, programs
 from .integrate import outputs
-from .network import BatchArrays, Layout, Packed, Params
+from .pack import BatchArrays, Layout, Packed, Params
 from .scan import GROWTH, TRACE_COUNT, Advanced, Carry, Outputs, _run_chunk, chunk
 from .status import Status, classify, status_names
 from .steps import CompiledRK4, Step, jax_step
@@ -220,7 +220,7 @@ def check_run(packed: Packed, T: float, dt: float | None, tol: float, points: in
     number of steps (the scan runs whole steps)."""
     from ..errors import ScenarioError
     from ..models import whole_steps
-    from .network import _positive
+    from .pack import _positive
     if not isinstance(packed, Packed):
         raise ScenarioError(f"run_batch: got {type(packed).__name__}; give pack([...], dt)")
     discrete = check_time(packed.layout.time).discrete

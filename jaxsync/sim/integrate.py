@@ -22,7 +22,7 @@ the order):
   local error per agent (with non-zero ones w_i itself jumps: O(h)). For n >= 1 the
   stage inputs w_2, w_3, w_4 (w_1 = 0) are set so that RK4 integrates the first three
   moments of the piecewise input (0, then the Hermite cubic of v_i on [0, h]) exactly,
-  weights in network._arrival_weights; for the linear closed loop the kink then adds
+  weights in pack._arrival_weights; for the linear closed loop the kink then adds
   O(h^6) to the step's usual O(h^5) error, a jump O(h^4) (the fourth moment is not
   matched). For
   n = 0 (0 < tau < h) v_i on the step is not known yet: w_2 is its Taylor line
@@ -49,7 +49,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .network import Layout
+from .pack import Layout
 
 
 class StepState(NamedTuple):
@@ -71,7 +71,7 @@ class Stepped(NamedTuple):
 
 
 def graph_diff(X, g):
-    """``sum_j a_ij (X_i - X_j)`` for every agent i of the :class:`~.network.Graph` g, as a
+    """``sum_j a_ij (X_i - X_j)`` for every agent i of the :class:`~.pack.Graph` g, as a
     segment sum over its edge list."""
     agg = jax.ops.segment_sum(g.w[:, None] * X[g.src], g.dst,
                               num_segments=X.shape[0], indices_are_sorted=True)
@@ -143,7 +143,7 @@ def _axpy(a, X, Y):
 
 
 def _first_moments(beta, v0, m0, q):
-    """Moments mu_0, mu_1 (as in network._arrival_weights) of the first step's input for an
+    """Moments mu_0, mu_1 (as in pack._arrival_weights) of the first step's input for an
     arrival at t = (1 - beta) h, with v(phi h) ~ v0 + m0 phi + q phi^2 on the step."""
     mu0 = v0 * beta + m0 * beta ** 2 / 2 + q * beta ** 3 / 3
     mu1 = v0 * beta ** 2 / 2 + m0 * beta ** 3 / 6 + q * beta ** 4 / 12

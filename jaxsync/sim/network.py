@@ -7,7 +7,7 @@
 Anyone can re-simulate it from ``model.json`` with docs/math.md section 5.
 
 :func:`assemble` builds and checks one; :func:`pack` checks a batch of them and lays it out
-for the simulator (:mod:`.pack`, whose names are re-exported here).
+for the simulator (:func:`~.pack.pack_batch`; the packing's types live in :mod:`.pack`).
 """
 
 from __future__ import annotations
@@ -19,21 +19,19 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..errors import ScenarioError
-from ..models import DelayLaw, GraphSchedule, check_time, law_class
-from .pack import (STAGES, BatchArrays, DelayTable, Graph, Layout, Packed, Params, Schedule,
-                   Variation, delay_table, pack_batch, stage_lookup)
-from .pack import _arrival_weights, _positive  # noqa: F401  (tests' and batch.run_batch's)
+from ..models import DelayLaw, GraphSchedule, Time, check_time, law_class, law_kinds
+from ..models.values import check_whole_delays
+# Packed is re-exported for users (README: ``from jaxsync.sim.network import assemble, pack``
+# returns one); the package's own modules import the packing's names from .pack
+from .pack import Packed, pack_batch
 
-__all__ = ["NetworkModel", "assemble", "initial_states", "pack",
-           # the packing's names, re-exported (defined in .pack)
-           "STAGES", "BatchArrays", "DelayTable", "Graph", "Layout", "Packed", "Params",
-           "Schedule", "Variation", "delay_table", "pack_batch", "stage_lookup"]
+__all__ = ["NetworkModel", "Packed", "assemble", "initial_states", "pack"]
 
 @dataclass(frozen=True, eq=False)
 class NetworkModel:
     """The exact closed loop of one network (the content of ``model.json``)."""
 
-    time: str
+    time: Time                                   # check_time'd in __post_init__
     types: tuple[str, ...]                       # agent type name per agent
     type_models: dict                            # name -> (A_c, B_c, C_c) compensated agent
     x0: tuple[np.ndarray, ...]                   # per agent, compensated initial state
@@ -51,6 +49,9 @@ class NetworkModel:
     variation: Any = None
     #: models.GraphSchedule (None: the fixed graph ``edges``; with one, edges = graphs[0])
     schedule: Any = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "time", check_time(self.time))
 
     @property
     def N(self) -> int:
@@ -142,6 +143,11 @@ class NetworkModel:
         variation = schedule = None
         dv = d.get("delay_variation")
         law = law_class(dv.get("kind")) if dv is not None else None
+        if dv is not None and law is None:
+            raise ScenarioError(
+                f"model.json: delay_variation kind {dv.get('kind')!r} is not a known delay "
+                f"law (known: {', '.join(law_kinds())}); register it with "
+                f"jaxsync.models.delays.register_law before reading the model")
         if law is not None and not law.constant:
             variation = law.from_json(dv)
         if "graphs" in d:
@@ -207,9 +213,10 @@ def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.nd
         check_spanning_tree(edges, N, name="assemble: the graph")
     # a law may take nominal delays that are not whole steps (a discrete sinusoid rounds
     # them per step)
-    delays = _delays(delays, N, design.time,
+    time = check_time(design.time)
+    delays = _delays(delays, N, time,
                      whole=not isinstance(variation, DelayLaw) or variation.whole_delays)
-    variation = _variation(variation, delays, design.time)
+    variation = _variation(variation, delays, time)
     schedule = _schedule(schedule, edges, N)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ScenarioError(f"assemble: seed = {seed!r} is not an integer >= 0")
@@ -223,7 +230,7 @@ def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.nd
     x0 = initial_states([design.agents[t].order for t in types], seed)
     N, n = len(types), design.target.n
     return NetworkModel(
-        time=design.time, types=tuple(types), type_models=type_models, x0=x0,
+        time=time, types=tuple(types), type_models=type_models, x0=x0,
         A=design.target.A, B=design.target.B, C=design.target.C,
         F=np.asarray(pr.F, float), K=np.asarray(pr.K, float),
         edges=np.asarray(edges, float).reshape(-1, 3), delays=np.asarray(delays, float),
@@ -232,7 +239,7 @@ def assemble(design: Any, types: Sequence[str], edges: np.ndarray, delays: np.nd
         variation=variation, schedule=schedule)
 
 
-def _variation(v: Any, delays: np.ndarray, time: Any) -> DelayLaw | None:
+def _variation(v: Any, delays: np.ndarray, time: Time) -> DelayLaw | None:
     """The law of this network (None for constant delays), its per-agent parameters
     written out and checked against ``delays`` by the law itself (``for_network``:
     tau_i(t) >= 0, a sinusoid's phases, piecewise rows of N delays whose first row is
@@ -242,7 +249,7 @@ def _variation(v: Any, delays: np.ndarray, time: Any) -> DelayLaw | None:
     if not isinstance(v, DelayLaw):
         raise ScenarioError(f"assemble: variation is a {type(v).__name__}; give a "
                             f"jaxsync.models delay law (Sinusoid, Piecewise, ...) or None")
-    return v.for_network(delays, check_time(time).discrete)
+    return v.for_network(delays, time.discrete)
 
 
 def _schedule(sch: Any, edges: np.ndarray, N: int) -> GraphSchedule | None:
@@ -259,7 +266,7 @@ def _schedule(sch: Any, edges: np.ndarray, N: int) -> GraphSchedule | None:
     return GraphSchedule(graphs=graphs, switch_period=float(sch.switch_period))
 
 
-def _delays(delays: Any, N: int, time: str, whole: bool = True) -> np.ndarray:
+def _delays(delays: Any, N: int, time: Time, whole: bool = True) -> np.ndarray:
     """One finite delay >= 0 per agent (whole steps in discrete time unless ``whole`` is
     False), else ScenarioError."""
     try:
@@ -274,10 +281,8 @@ def _delays(delays: Any, N: int, time: str, whole: bool = True) -> np.ndarray:
         k = int(bad[0])
         raise ScenarioError(f"delays[{k}] = {d[k]:g} is not a finite delay >= 0; input delays "
                             f"are non-negative")
-    if whole and check_time(time).discrete and np.any(d != np.round(d)):
-        k = int(np.flatnonzero(d != np.round(d))[0])
-        raise ScenarioError(f"delays[{k}] = {d[k]:g} is not a whole number of steps "
-                            f"(discrete time); give integer delays")
+    if whole and time.discrete:
+        check_whole_delays(d, N)
     return d
 
 

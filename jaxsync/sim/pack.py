@@ -18,7 +18,7 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from ..errors import ScenarioError
-from ..models import Time, check_time, delay_range
+from ..models import Time, delay_range
 from ..models.delays import NEVER, law_class
 from ..models.values import grid_steps
 
@@ -243,7 +243,7 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
     smallest that fit.
     """
     m0 = models[0]
-    time = check_time(m0.time)
+    time = m0.time
     dt = 1.0 if time.discrete else _positive("pack: dt", dt)
     names = tuple(dict.fromkeys(t for m in models for t in m.types)) if type_names is None \
         else tuple(type_names)

@@ -1,7 +1,7 @@
 """Differentiable low-gain Riccati solutions P_eps and protocol gains for tuning.
 
-The one place where ``sim/`` calls SciPy (docs/math.md section 2): the Riccati solve
-is a ``jax.pure_callback`` into ``scipy.linalg.solve_continuous_are`` /
+The one place where ``sim/`` calls SciPy (docs/where-things-live.md, "Import rules"): the
+Riccati solve is a ``jax.pure_callback`` into ``scipy.linalg.solve_continuous_are`` /
 ``solve_discrete_are`` with a hand-written derivative (``jax.custom_jvp``), so P_eps works
 under ``jit``, ``vmap`` and forward- and reverse-mode differentiation.
 

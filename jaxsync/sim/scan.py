@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from .integrate import StepState, outputs
 from .metrics import state_size, sync_error
-from .network import BatchArrays, Layout, Params
+from .pack import BatchArrays, Layout, Params
 
 #: a state beyond GROWTH times its initial size (or 1) counts as diverged
 GROWTH = 1e8

@@ -23,8 +23,8 @@ def _law(laws, var, n, c):
 
 
 def step_delays(laws, var, tab, valid, n):
-    """The :class:`~.network.DelayTable` of step n for time-varying delays: the look-up of
-    network.delay_table with each stage's own delay tau_i(t_n + c h), so every RK4 stage
+    """The :class:`~.pack.DelayTable` of step n for time-varying delays: the look-up of
+    pack.delay_table with each stage's own delay tau_i(t_n + c h), so every RK4 stage
     queries the history at t - tau_i(t). Samples whose delays do not vary keep the packed
     table ``tab`` (arrival steps included); a varying one has no arrival-step treatment
     (its arrival costs RK4 one O(h^3) local error: order 3, tests/test_variation_sim.py)."""
@@ -47,7 +47,7 @@ def step_tau_steps(laws, var, tau_steps, fdt, n):
 
 
 def step_graph(sched, n):
-    """The :class:`~.network.Graph` active on step n: (n // switch_steps) % n_graphs."""
+    """The :class:`~.pack.Graph` active on step n: (n // switch_steps) % n_graphs."""
     g = (n // sched.switch_steps) % sched.n_graphs
     return jax.tree_util.tree_map(lambda a: jnp.take(a, g, axis=0), sched.graphs)
 

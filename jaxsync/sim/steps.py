@@ -32,7 +32,7 @@ from jax.sharding import Mesh, PartitionSpec
 from ..models.time import Time, check_time
 from . import kernel, programs
 from .integrate import Stepped, discrete_step, rk4_step
-from .network import BatchArrays, Layout, Params
+from .pack import BatchArrays, Layout, Params
 from .scan import GROWTH, Advanced, Carry, Outputs, initial_carry, scan_outputs
 from .schedules import at_step
 
@@ -59,7 +59,7 @@ class Step(abc.ABC):
 
     def tables(self, delays) -> Any:
         """Host arrays (leading axis: sample) the chunk needs besides the batch, from its
-        :class:`~jaxsync.sim.network.DelayTable` (None: nothing)."""
+        :class:`~jaxsync.sim.pack.DelayTable` (None: nothing)."""
         return None
 
     def batched(self, layout: Layout, params: Params, h: float):

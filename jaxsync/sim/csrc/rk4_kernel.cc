@@ -89,7 +89,7 @@ static inline void delayed(const Ctx<T>& c, int64_t i, int64_t nm, const T* vnow
 // into its graph columns: the Hermite value (delayed), 0 before the arrival (query
 // t_n + c h - tau < 0; at c = 1 also = 0: the left limit), and in the arrival step
 // (t_n < tau < t_{n+1}, n >= 1) the moment-matched stage inputs of
-// network._arrival_weights from v, h v' at t_0 and t_1 (stage 1: w_1 = 0).
+// pack._arrival_weights from v, h v' at t_0 and t_1 (stage 1: w_1 = 0).
 template <typename T, int ST>
 static inline void delay_one(const Ctx<T>& c, int64_t n, int64_t nm, int64_t i) {
   constexpr int CI = ST == 0 ? 0 : (ST == 3 ? 2 : 1);
@@ -426,7 +426,7 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
 // Per sample: nout outputs of `steps` RK4 steps each from step n0 (>= 2 where steps > 0);
 // after each, the divergence test (a diverged sample's state and history are set to 0
 // and it is not stepped again: its zero state would stay zero), its y (if recorded) and
-// its sync error (NaN once diverged), as batch._chunk does for the JAX step.
+// its sync error (NaN once diverged), as scan.scan_outputs does for the JAX step.
 // `threads` threads in teams of `team`: the teams take the samples in turn, a team's
 // threads split each sample's agents (team 1: one thread per sample).
 template <typename T>

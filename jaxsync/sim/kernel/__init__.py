@@ -12,7 +12,7 @@ on `pscp-con` and the compensated agents (docs/math.md sections 2, 5), the delay
 from the ring buffer of (v, h v') as cubic Hermite interpolants (extrapolated for delays
 below one step), stage 1 of 0 < tau <= h from the cubic through v(t_{n-2}), v(t_{n-1}),
 v'(t_{n-1}), v(t_n), tau = 0 from the stage's own value, 0 before the arrival and the
-moment-matched stage inputs of the arrival step (network._arrival_weights): exactly
+moment-matched stage inputs of the arrival step (pack._arrival_weights): exactly
 integrate.rk4_step for n >= 2, in another order of floating-point operations; two of a
 step's four look-ups reuse the previous one's value where it is the same query (stage 3
 that of stage 2; stage 1 of step n + 1 that of stage 4 of step n: ``delay_pass``). Steps 0
@@ -20,8 +20,8 @@ and 1 (the first-step treatments) stay in JAX. tests/test_kernel.py checks the t
 to rounding (1e-12 of the outputs' scale), divergence included. A call runs on threads
 (:func:`threads`, :func:`plan`): teams of threads take the samples in turn; with fewer
 samples than threads a team splits each sample's agents (contiguous ranges per type; one
-barrier per RK4 stage, the graph columns double-buffered), from MIN_AGENTS agents per
-thread.
+barrier per RK4 stage, the graph columns double-buffered), from policy.MIN_AGENTS agents
+per thread (a setting read by policy.plan, so it is set there, not re-exported here).
 
 The package, one concern per module:
 
@@ -42,11 +42,10 @@ from .build import _WARNED, _cache_dir, _key  # noqa: F401 (the tests read them)
 from .codegen import BLK, WIDTH
 from .ffi import (CALLS, FFI_ARGS, FfiArg, KernelCall, KernelInputs, KernelOut,
                   KernelTable, Target, kernel_outputs, tables)
-from .policy import MIN_AGENTS, MODES, Plan, Request, Support, mode, plan, supports, threads
+from .policy import MODES, Plan, Request, Support, mode, plan, supports, threads
 
-__all__ = ["BINDING", "BINDING_FLAGS", "BLK", "CALLS", "FFI_ARGS", "FLAGS", "MIN_AGENTS",
-           "MODES", "SHARED_H", "STAGES_H", "TEMPLATE", "WIDTH", "FfiArg", "KernelCall",
-           "KernelInputs", "KernelOut", "KernelSources", "KernelTable", "Plan", "Request",
-           "Sources", "Support", "Target", "build", "cpu_tag", "kernel_outputs", "mode",
-           "plan", "sources", "supports", "tables", "template", "threads",
-           "warn_unavailable"]
+__all__ = ["BINDING", "BINDING_FLAGS", "BLK", "CALLS", "FFI_ARGS", "FLAGS", "MODES",
+           "SHARED_H", "STAGES_H", "TEMPLATE", "WIDTH", "FfiArg", "KernelCall", "KernelInputs",
+           "KernelOut", "KernelSources", "KernelTable", "Plan", "Request", "Sources",
+           "Support", "Target", "build", "cpu_tag", "kernel_outputs", "mode", "plan",
+           "sources", "supports", "tables", "template", "threads", "warn_unavailable"]

@@ -89,7 +89,7 @@ def template() -> str:
 
 
 def sources(params, dtype: str = "float64") -> KernelSources:
-    """The kernel's C++ sources for one closed loop (NumPy network.Params) in one
+    """The kernel's C++ sources for one closed loop (NumPy pack.Params) in one
     precision (``float64`` or ``float32``)."""
     if dtype not in PRECISION:
         raise ValueError(f"dtype {dtype!r}: the kernel is built for float64 or float32")
@@ -179,7 +179,7 @@ def _compile(jobs: list[_Job], cxx: str) -> None:
 
 def build(params, dtype: str = "float64") -> Target:
     """Compile (or find in the cache) and register the kernel of ``params`` (NumPy
-    network.Params) in precision ``dtype``: the model's library, and the binding's of its
+    pack.Params) in precision ``dtype``: the model's library, and the binding's of its
     number of agent types and precision where this machine has not built it yet; the
     model registered with the binding, the binding's handler with XLA (once per process).
     :class:`~jaxsync.errors.KernelBuildError` where it cannot be built (again at once for a

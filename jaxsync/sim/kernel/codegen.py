@@ -1,5 +1,5 @@
 """The kernel's code generation: the closed loop's part of the C++, ``jaxsync_model.h``
-(from NumPy network.Params): its sizes and precision, and per agent type k a struct
+(from NumPy pack.Params): its sizes and precision, and per agent type k a struct
 ``Agent<k>`` of the type's matrices as straight-line affine expressions, their zeros
 skipped (the compensated agents are sparse), and the protocol's two derivatives. The
 protocol gain K is not among them: it is an input of the call (so tuning, which changes
@@ -124,7 +124,7 @@ def _protocol(A, B, C, F, q: int) -> list[str]:
 
 
 def model_h(params, dtype: str) -> str:
-    """``jaxsync_model.h`` of one closed loop (NumPy ``params``, a network.Params) in
+    """``jaxsync_model.h`` of one closed loop (NumPy ``params``, a pack.Params) in
     precision ``dtype``: its sizes, precision and per-type model and protocol functions."""
     A, B, C, F = (np.asarray(M, float) for M in (params.A, params.B, params.C, params.F))
     q = np.shape(params.K)[0]          # K itself is an input (the tuner changes it)

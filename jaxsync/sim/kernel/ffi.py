@@ -6,7 +6,7 @@ and returns (:class:`KernelInputs`, :class:`KernelOut`), the kernel's own histor
 ``jax.ffi.ffi_call``).
 
 One call runs a whole chunk of outputs (many strides of steps n >= 2) and does
-batch._chunk's per-output work itself: the divergence test (``max |state| > GROWTH
+scan.scan_outputs' per-output work itself: the divergence test (``max |state| > GROWTH
 max(size(0), 1)`` or not finite: the sample's state and history set to 0, and it is not
 stepped again), y = C_k x and the sync error of metrics.py.
 """
@@ -27,14 +27,14 @@ CALLS = {"traced": 0}                # kernel calls traced (tests check it is us
 PRECISION = {"float64": ("64", "F64"), "float32": ("32", "F32")}
 
 class KernelTable(NamedTuple):
-    """The kernel's own history tables, from network.delay_table (:func:`tables`)."""
+    """The kernel's own history tables, from pack.delay_table (:func:`tables`)."""
 
     hw: Any            # (..., N, 3, 4) history weights of each stage query (tables)
     flag: Any          # (..., N) int32: bit 0 tau = 0 (exact), bit 1 stage 1 of 0 < tau <= h
 
 
 def tables(tab) -> KernelTable:
-    """The kernel's tables of a :class:`~jaxsync.sim.network.DelayTable` (NumPy): per
+    """The kernel's tables of a :class:`~jaxsync.sim.pack.DelayTable` (NumPy): per
     stage query the cubic Hermite weights of (v0, h v0', v1, h v1') at u,
     (2u^3 - 3u^2 + 1, u^3 - 2u^2 + u, -2u^3 + 3u^2, u^3 - u^2); at stage 1 of
     0 < tau <= h (``birk``) the weights of (v(t_{n-1}), h v'(t_{n-1}), v(t_n), v(t_{n-2}))
@@ -71,8 +71,8 @@ class KernelInputs(NamedTuple):
     buf: Any
     n: Any
     steps: Any
-    graph: Any         # network.Graph
-    delays: Any        # network.DelayTable
+    graph: Any         # pack.Graph
+    delays: Any        # pack.DelayTable
     table: Any         # KernelTable
     valid: Any
     K: Any
@@ -244,7 +244,7 @@ def kernel_outputs(target: Target, ins: KernelInputs, n_out: int, h: float, reco
                    p: int, plan: Plan = Plan(1, 1)) -> KernelOut:
     """``n_out`` (static) outputs of ``ins.steps`` (traced, >= 0) RK4 steps each from step
     ``ins.n >= 2`` (traced) of every sample (leading axis) by the compiled kernel, with
-    batch._chunk's per-output work done in the kernel too: after each output a sample
+    scan.scan_outputs' per-output work done in the kernel too: after each output a sample
     whose state leaves [-thr, thr] (per sample, ``GROWTH max(size(0), 1)``) or is not
     finite is set to zero, state and history, and flagged. The state and buffer returned
     are those integrate.rk4_step would give after as many calls (and the freezes); see
