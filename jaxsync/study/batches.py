@@ -40,8 +40,9 @@ def draw_group(scenario: Scenario, d: Design, keys: list[SampleKey]) -> list[Dra
     for k in keys:
         seed = sample_seed(scenario.study, k)
         net = draw_network(scenario, k, seed)
+        # generate() returned the graph with a spanning tree, so assemble need not check it
         model = assemble(d, net.types, net.edges, net.delays, seed=net.x0_seed,
-                         variation=net.variation, schedule=net.schedule)
+                         variation=net.variation, schedule=net.schedule, graph_checked=True)
         out.append(DrawnSample(k, seed, model,
                                max_delay(net.variation, net.delays,
                                          discrete=scenario.discrete,

@@ -59,9 +59,9 @@ class Batch:
     """A packed batch with its prepared device arrays."""
 
     keys: list
-    packed: Any                  # sim.network.Packed
-    params: Any                  # sim.network.Params (device arrays)
-    b: Any                       # sim.network.BatchArrays (device arrays)
+    packed: Any                  # sim.pack.Packed
+    params: Any                  # sim.pack.Params (device arrays)
+    b: Any                       # sim.pack.BatchArrays (device arrays)
     carry: Any                   # sim.batch.Carry
     S: int
 
@@ -163,7 +163,9 @@ def build_problem(scenario: Scenario, options: TuneOptions | None = None,
         out = []
         for k in keys:
             net = draw_network(scenario, k, sample_seed(st, k))
-            out.append(assemble(d, net.types, net.edges, net.delays, seed=net.x0_seed))
+            # generate() returned the graph with a spanning tree: not checked again
+            out.append(assemble(d, net.types, net.edges, net.delays, seed=net.x0_seed,
+                                graph_checked=True))
         return out
 
     mt, mv = models(tk), models(vk)
