@@ -35,7 +35,7 @@ __all__ = [
     "run_study", "export_csv", "run_tuning",
 ]
 
-__version__ = "0.1.0"
+from .version import __version__ as __version__
 
 _GRAPHS = ("FAMILIES", "generate", "as_edges", "has_spanning_tree", "check_spanning_tree")
 

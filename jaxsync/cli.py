@@ -207,7 +207,7 @@ def _cmd_merge(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from .version import __version__
     parser = argparse.ArgumentParser(
         prog="jaxsync",
         description="Scale-free output synchronization with unknown non-uniform input delays.")

@@ -101,7 +101,7 @@ def test_any_changed_input_misses(cache_dir, count, monkeypatch):
     assert len(count) == 1 + len(changed)
     # the version and the design code are part of the key
     assert dc.design_key(base, version="0.0.0-other") != dc.design_key(base)
-    monkeypatch.setattr("jaxsync.__version__", "0.0.0-other")
+    monkeypatch.setattr("jaxsync.version.__version__", "0.0.0-other")
     dc.cached_design(base)
     assert len(count) == 2 + len(changed)
     monkeypatch.undo()

@@ -57,7 +57,7 @@ def design_key(scenario: Scenario, version: str | None = None) -> str:
     """The content hash of everything :func:`~jaxsync.design.scenario_design.design`
     depends on (``version``: the jaxsync version, default the installed one)."""
     if version is None:
-        from .. import __version__ as version
+        from ..version import __version__ as version
     t, o = scenario.target, scenario.design
     blob = {"format": FORMAT, "version": version, "code": code_hash(),
             "time": scenario.time, "tau_bar": float(scenario.tau_bar).hex(),

@@ -159,7 +159,7 @@ def run_groups(dask, scenario, design, con, groups: list, bar, *, dt: float, poi
                               points=points, tau_max=tau_max, batch_size=batch_size)
     from distributed import as_completed
 
-    from .. import __version__
+    from ..version import __version__
     from .sampling import draw_network, sample_seed
     from .batches import batch_plan, edge_count, group_layout
     client = dask
@@ -235,7 +235,7 @@ _PAYLOADS: dict[str, tuple] = {}      # hash -> (scenario, design), per worker p
 def run_task(digest: str, blob: bytes, keys: list, plan: dict, cache: bool, version: str):
     """On a worker: draw, assemble and simulate one batch of sample keys; return
     :func:`jaxsync.study.batches.simulate_chunk`'s ``(rows, traces, t grid)``."""
-    from .. import __version__
+    from ..version import __version__
     if version != __version__:
         raise JaxsyncError(f"dask: a worker runs jaxsync {__version__}, this process "
                            f"{version}; install one version on both")

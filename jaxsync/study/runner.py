@@ -160,7 +160,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
             raise
     try:
         if scenario.data is not None:
-            from .. import __version__
+            from ..version import __version__
             with con:
                 con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
                                 study_meta(scenario, __version__).items())
