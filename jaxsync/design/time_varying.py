@@ -68,10 +68,13 @@ A - B Kv Schur, the norm over the unit circle. The largest certified integer tau
 largest integer below 1 / ||(z - 1) T||_inf. No rate-bounded version is offered in discrete
 time (an integer delay that changes at all changes by at least one step).
 
-**Numerics.** ||.||_inf is the exact L-infinity norm of SLICOT's AB13DD (slycot.ab13dd,
-Bruinsma-Steinbuch's Hamiltonian iteration) with relative tolerance HINF_RTOL; the value
-it returns is a peak gain actually attained, so the certificate uses it enlarged by
-HINF_MARGIN (relative) as an upper bound: every reported tau_bar satisfies the strict
+**Numerics.** ||.||_inf is :func:`jaxsync.design.hinf.hinf_norm`: SLICOT's AB13DD
+(slycot.ab13dd) with relative tolerance HINF_RTOL, whose answer (a gain attained, possibly
+at a local peak only) is verified, and where it is exceeded refined, by the imaginary-axis
+eigenvalues of the Hamiltonian (Boyd-Balakrishnan, Bruinsma-Steinbuch), so that the gain g
+it returns is attained and ||.||_inf <= g (1 + VERIFY_RTOL), the discrete norm through
+the bilinear map to continuous time. The certificate uses g enlarged by HINF_MARGIN >
+VERIFY_RTOL (relative) as a strict upper bound: every reported tau_bar satisfies the strict
 inequality with room to spare. A sufficient condition for time-varying delays also covers
 constant ones, so the margins here never exceed the exact constant-delay margin; the
 tests check it.
@@ -85,7 +88,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..models.time import Time, check_time
-from .dense import eigvals
+from .hinf import HINF_RTOL, VERIFY_RTOL, hinf_norm, is_stable
 from .minimize import bounded_scalar
 
 __all__ = [
@@ -100,10 +103,10 @@ __all__ = [
     "time_varying_margin",
 ]
 
-#: relative tolerance passed to AB13DD
-HINF_RTOL = 1e-10
-#: the computed norm times (1 + HINF_MARGIN) is used as its upper bound
+#: the computed norm times (1 + HINF_MARGIN) is used as its upper bound (hinf.py verifies
+#: ||G||_inf <= gain (1 + VERIFY_RTOL), so the bound is strict)
 HINF_MARGIN = 1e-8
+assert VERIFY_RTOL < HINF_MARGIN
 #: the rate bounds |d tau / dt| <= d reported besides the unbounded case (continuous time)
 RATE_BOUNDS = (0.1, 0.5, 0.9)
 #: relative width to which the rate-bounded margins are bisected (the lower end is reported)
@@ -141,29 +144,6 @@ def _check(A, B, Kv, time):
     return A, B, Kv, time
 
 
-def _stable(M: np.ndarray, time: Time) -> bool:
-    lam = eigvals(M)
-    return bool(np.max(np.abs(lam)) < 1.0) if time.discrete \
-        else bool(np.max(lam.real) < 0.0)
-
-
-def hinf_norm(A, B, C, D, time: Time | str) -> tuple[float, float]:
-    """(||G||_inf, peak frequency) of G = C (s I - A)^{-1} B + D (discrete: z, unit
-    circle, frequency in [0, pi]) by SLICOT AB13DD with relative tolerance HINF_RTOL. A must
-    be Hurwitz (Schur): a ValueError otherwise. The peak frequency is ``inf`` when the
-    gain is largest at infinite frequency (continuous time, the value ||D||_2)."""
-    from slycot import ab13dd
-    time = check_time(time)
-    A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
-    if not _stable(A, time):
-        raise ValueError("hinf_norm needs a stable A (Hurwitz in continuous time, Schur in "
-                         "discrete time)")
-    n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    dico = "D" if time.discrete else "C"
-    gpeak, fpeak = ab13dd(dico, "I", "N", "D", n, m, p, A, np.eye(n), B, C, D, HINF_RTOL)
-    return float(gpeak), float(fpeak)
-
-
 def _weighted(A, B, Kv, time: Time, a: float, b: float):
     """State space (Acl, B, C, D) of W T with W = a s + b (continuous) or a (z - 1) + b
     (discrete) and T = Kv (s I - Acl)^{-1} B, Acl = A - B Kv: s T = Kv Acl (sI - Acl)^{-1} B
@@ -180,7 +160,7 @@ def derivative_gain(A, B, Kv, time: Time | str) -> tuple[float, float]:
     frequency) in discrete time, T = Kv (s I - A + B Kv)^{-1} B; (inf, nan) when A - B Kv
     is not Hurwitz (Schur). The gain of (SG0)/(SG0d) in the module docstring."""
     A, B, Kv, time = _check(A, B, Kv, time)
-    if not _stable(A - B @ Kv, time):
+    if not is_stable(A - B @ Kv, time):
         return math.inf, math.nan
     return hinf_norm(*_weighted(A, B, Kv, time, 1.0, 0.0), time)
 
@@ -215,7 +195,7 @@ def small_gain_holds(A, B, Kv, tau_bar, time: Time | str,
     tau_bar = float(tau_bar)
     if tau_bar < 0 or not math.isfinite(tau_bar):
         raise ValueError(f"tau_bar must be finite and >= 0, got {tau_bar}")
-    if not _stable(A - B @ Kv, time):
+    if not is_stable(A - B @ Kv, time):
         return False
     if tau_bar == 0.0:
         return True
