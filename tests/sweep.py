@@ -1,5 +1,6 @@
-"""Independent reference for delay margins: a dense frequency sweep (shared by
-test_certificate.py and test_protocol.py; it does not use the Chen-Gu-Nett pencil)."""
+"""Independent references by dense frequency sweeps: delay margins (shared by
+test_certificate.py and test_protocol.py; no Chen-Gu-Nett pencil) and H-infinity norms
+(test_time_varying.py; no Hamiltonian, no AB13DD)."""
 
 import math
 
@@ -46,3 +47,58 @@ def sweep_margin(A, Bf, Kv, n_w=20000):
             continue
         taus.append(((-np.angle(z[k])) % (2 * np.pi)) / w)
     return min(taus) if taus else math.inf
+
+
+def sweep_peak(sigma, time, scale=1.0, n_w=200001, n_refine=8):
+    """max over the frequency axis of ``sigma(w)`` (vectorized, w >= 0, real) by a dense
+    sweep plus a bounded Brent refinement around each of the ``n_refine`` largest local
+    maxima of the sweep. Continuous time: w = 0, a log grid over scale * [1e-5, 1e5] and
+    w = inf where ``sigma`` accepts it (its limit); discrete time: theta on [0, pi]
+    linearly. Returns (peak, where). Independent of the Hamiltonian and of AB13DD."""
+    from scipy.optimize import minimize_scalar
+    if time == "discrete":
+        w = np.linspace(0.0, np.pi, n_w)
+    else:
+        w = np.concatenate([[0.0], np.geomspace(1e-5 * scale, 1e5 * scale, n_w)])
+    v = sigma(w)
+    inner = np.nonzero((v[1:-1] >= v[:-2]) & (v[1:-1] >= v[2:]))[0] + 1
+    tops = sorted(set(inner.tolist()) | {0, len(w) - 1}, key=lambda i: -v[i])[:n_refine]
+    best, where = float(v.max()), float(w[v.argmax()])
+    for i in tops:
+        lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
+        if hi <= lo:
+            continue
+        res = minimize_scalar(lambda x: -sigma(np.array([x]))[0], bounds=(lo, hi),
+                              method="bounded", options={"xatol": 1e-14 * max(hi, 1.0)})
+        if -res.fun > best:
+            best, where = float(-res.fun), float(res.x)
+    if time != "discrete":
+        top = sigma(np.array([np.inf]))[0]
+        if top > best:
+            best, where = float(top), np.inf
+    return best, where
+
+
+def state_space_sigma(A, B, C, D, time):
+    """w -> sigma_max(C (x I - A)^{-1} B + D), x = j w (continuous; w = inf gives
+    ||D||_2) or e^{j w} (discrete), evaluated by direct solves."""
+    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
+    n = A.shape[0]
+
+    def sigma(w):
+        w = np.asarray(w, dtype=float)
+        out = np.full(w.shape, np.linalg.norm(D, 2))
+        fin = np.isfinite(w)
+        x = np.exp(1j * w[fin]) if time == "discrete" else 1j * w[fin]
+        M = x[:, None, None] * np.eye(n) - A
+        G = C @ np.linalg.solve(M, np.broadcast_to(B, (len(x),) + B.shape)) + D
+        out[fin] = np.linalg.svd(G, compute_uv=False)[:, 0]
+        return out
+    return sigma
+
+
+def sweep_hinf(A, B, C, D, time, n_w=200001):
+    """(||C (x I - A)^{-1} B + D||_inf, peak frequency) by :func:`sweep_peak`, the log grid
+    scaled by ||A||_2 + 1 in continuous time."""
+    scale = np.linalg.norm(np.atleast_2d(A), 2) + 1.0
+    return sweep_peak(state_space_sigma(A, B, C, D, time), time, scale, n_w)
