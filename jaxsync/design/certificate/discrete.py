@@ -184,15 +184,20 @@ def _roots_outside(G, r_K: int, tau: int, r: float, max_samples: int = 0) -> int
 
 def _newton_discrete(G, tau: int, z: complex, iters: int = 60) -> complex | None:
     """Newton on f(z) = g(z, z^{-tau}) = sum_ab G[a, b] z^{a - tau b} (a root of the loop's
-    characteristic equation, z != 0); None if it does not converge."""
+    characteristic equation, z != 0); None if it does not converge. An iterate so far
+    inside the circle that z^{-tau b} overflows is no root near it: the iteration stops
+    there (the floating-point overflow is expected, and not reported)."""
     n = G.shape[0] - 1
     e = (np.arange(n + 1)[:, None] - tau * np.arange(n + 1)[None, :]).astype(float)
     best, best_f = None, math.inf
     for _ in range(iters):
         if z == 0 or not np.isfinite(z):
             break
-        p = np.exp(e * np.log(z))                     # z^(a - tau b)
-        f, df = np.sum(G * p), np.sum(G * e * p) / z
+        with np.errstate(over="ignore", invalid="ignore"):
+            p = np.exp(e * np.log(z))                 # z^(a - tau b)
+            f, df = np.sum(G * p), np.sum(G * e * p) / z
+        if not (np.isfinite(f) and np.isfinite(df)):
+            break
         if abs(f) < best_f:
             best, best_f = complex(z), abs(f)
         elif abs(f) > 4.0 * best_f and best is not None:
@@ -279,7 +284,11 @@ class _DiscreteLoop:
         th = (_TWO_PI / M) * np.arange(M)
         z = 0.5 * (lo + hi) * np.exp(1j * th)
         e = (np.arange(n + 1)[:, None] - tau * np.arange(n + 1)[None, :]).astype(float)
-        F = np.einsum("ab,mab->m", self.G, np.exp(e[None] * np.log(z)[:, None, None]))
+        # a circle well inside 1 may overflow z^{-tau b}: those samples are not finite and
+        # sort last, so Newton starts from the finite ones of smallest |f|
+        with np.errstate(over="ignore", invalid="ignore"):
+            F = np.einsum("ab,mab->m", self.G, np.exp(e[None] * np.log(z)[:, None, None]))
+        F = np.where(np.isfinite(F), F, np.inf)
         best = 0.0
         for k in np.argsort(np.abs(F))[:8]:
             root = _newton_discrete(self.G, tau, complex(z[k]))
@@ -311,8 +320,13 @@ class _DiscreteLoop:
         th = (_TWO_PI / M) * np.arange(M)
         z = r * np.exp(1j * th)
         e = (np.arange(n + 1)[:, None] - tau * np.arange(n + 1)[None, :]).astype(float)
-        F = np.abs(np.einsum("ab,mab->m", self.G, np.exp(e[None] * np.log(z)[:, None, None])))
-        minima = np.flatnonzero((F <= np.roll(F, 1)) & (F <= np.roll(F, -1)))
+        # samples where z^{-tau b} overflows are not finite: no minima there
+        with np.errstate(over="ignore", invalid="ignore"):
+            F = np.abs(np.einsum("ab,mab->m", self.G,
+                                 np.exp(e[None] * np.log(z)[:, None, None])))
+        F = np.where(np.isfinite(F), F, np.inf)
+        minima = np.flatnonzero(np.isfinite(F) & (F <= np.roll(F, 1))
+                                & (F <= np.roll(F, -1)))
         roots: list[complex] = []
         for k in minima[np.argsort(F[minima])][:4 * m + 4]:
             root = _newton_discrete(self.G, tau, complex(z[k]))
