@@ -688,6 +688,62 @@ def test_clustered_roots_of_a_low_gain_double_integrator():
     assert lifted[230] * (1 - 1e-12) <= got <= lifted[230] * (1 + 2e-5)
 
 
+def _rotation_design(w, tau_bar, rho, eps):
+    """The protocol for a discrete target rotating w rad a step (B, C: one chain) at the
+    given (rho, eps), with its certificate; the loop matrix B Kv."""
+    from jaxsync.design.protocol import design_protocol
+    A = np.array([[math.cos(w), -math.sin(w)], [math.sin(w), math.cos(w)]])
+    B = np.array([[0.0], [1.0]])
+    d = design_protocol(A, B, np.array([[1.0, 0.0]]), "discrete", tau_bar, rho=rho, eps=eps)
+    return A, B @ d.K, d
+
+
+def _lifted_radius(A, K, tau):
+    return float(np.max(np.abs(np.linalg.eigvals(lifted_matrix(A, K, tau)))))
+
+
+@pytest.mark.slow
+def test_long_delay_design_has_the_lifted_worst_case(monkeypatch):
+    """A discrete design with tau_bar = 100 (a target rotating 0.012 rad a step, the low-gain
+    corner rho = 1000, eps = 5.8e-12 where the automatic search ends): the eigenvalues of
+    every lifted matrix, delays 0..100 and on to the margin, give the margin exactly, and
+    the worst-case spectral radius and the radius of each delay are upper bounds within a
+    relative 2e-5 of theirs. Checked twice: as shipped (liftings up to size 200 fall back
+    to their eigenvalues) and with the argument principle alone beyond size 24, the path of
+    longer delays, where an undecided test counted as a root outside and the bracket of
+    the running maximum compounded to 6.8e-5 above the lifted value."""
+    from jaxsync.design.certificate import discrete
+    A, K, d = _rotation_design(0.012, 100, 1000.0, 5.8e-12)
+    lifted = [_lifted_radius(A, K, t) for t in range(d.delay_margin + 2)]
+    assert max(lifted[:d.delay_margin + 1]) < 1.0 <= lifted[d.delay_margin + 1]
+    exact = max(lifted[:101])
+    for eig_sizes in (False, True):
+        if eig_sizes:
+            for name in ("_EIG_RADIUS", "_EIG_FALLBACK"):
+                monkeypatch.setattr(discrete, name, discrete._EIG_TEST)
+        c = certify(A, K, 100, "discrete")
+        assert c.certified and c.delay_margin == d.delay_margin
+        assert exact * (1 - 1e-12) <= c.decay_rate <= exact * (1 + 2e-5), eig_sizes
+        for tau in range(0, 101, 5):
+            got = spectral_radius_discrete(A, K, tau)
+            assert lifted[tau] * (1 - 1e-12) <= got <= lifted[tau] * (1 + 2e-5), tau
+
+
+@pytest.mark.slow
+def test_tau_bar_300_worst_case_is_the_lifted_one():
+    """Issue 34's design (a target rotating 0.004 rad a step, tau_bar = 300, where the
+    automatic search ends at rho = 1000, eps = 6.53e-13): of the lifted radii of every 30th
+    delay and the last ten, which grow there, the largest is that of delay 300, and the
+    worst-case spectral radius lies above it by at most a relative 2e-5 (it lay 1.0e-4
+    above when an undecided test counted as a root outside)."""
+    A, K, d = _rotation_design(0.004, 300, 1000.0, 6.53e-13)
+    taus = list(range(0, 291, 30)) + list(range(291, 301))
+    lifted = [_lifted_radius(A, K, t) for t in taus]
+    assert np.all(np.diff(lifted[-11:]) > 0) and max(lifted) == lifted[-1]
+    assert d.certified and d.delay_margin == 340
+    assert lifted[-1] * (1 - 1e-12) <= d.decay_rate <= lifted[-1] * (1 + 2e-5)
+
+
 def test_certify_accepts_the_tuners_boundary_point():
     """The tuner's largest certified eps (eps_max, bisected on certifies_discrete) on a
     discrete double integrator at tau_bar = 70 is certified by certify as well: the two use

@@ -237,16 +237,23 @@ class _DiscreteLoop:
                rtol: float = DISCRETE_RESOLUTION) -> float:
         """Spectral radius of ``lifted_matrix(A, K, tau)``: the eigenvalues of the reduced
         lifting up to size _EIG_RADIUS; beyond, the smallest circle radius found to hold
-        every root (:func:`_roots_outside`), located from ``above`` (a radius known to
-        have roots outside, 0 if none) by steps growing fourfold and then bisection to a
-        relative ``rtol``: an upper bound within rtol of the radius."""
+        every root (:func:`_roots_outside`), located from ``above`` (a radius shown to have
+        roots outside, 0 if none) by steps growing fourfold and then bisection to a
+        relative ``rtol``: an upper bound within rtol of the radius. A circle the sampling
+        cannot decide is tested finely (:meth:`test`); one still undecided is no end of
+        the bracket, whose lower end is always a circle shown to have roots outside it."""
         if self.r == 0 or self._size(tau) <= _EIG_RADIUS:
             return self._eig_radius(tau)
         if above > 0.0:
             lo, step = float(above), rtol
             hi = lo * (1.0 + step)
-            while not self.inside(tau, min(hi, self.bound)):
-                lo, step = hi, 4.0 * step
+            while True:
+                held = self._decided(tau, min(hi, self.bound))
+                if held:
+                    break
+                if held is False:
+                    lo = hi
+                step = 4.0 * step
                 hi = float(above) * (1.0 + step)
                 if hi > self.bound:
                     hi = self.bound * (1.0 + 1e-9)
@@ -337,15 +344,14 @@ class _DiscreteLoop:
             return None
         return all(abs(q) < r for q in roots)
 
-    def inside(self, tau: int, r: float, fine: bool = False) -> bool:
-        """Every root of the loop with delay tau lies in the open disc |z| < r (a root on
-        the circle to rounding counts as outside). ``fine``: sample finely enough to decide
-        roots down to about 1e-5 r from the circle and solve for the roots nearer than that
-        (:meth:`_near_circle`; the stability tests of the margin and the certified set),
-        else to about 1e-4 (the running maximum of :meth:`worst`); undecided beyond, which
-        counts as outside. Liftings up to size _EIG_FALLBACK that the default sampling
-        cannot decide are decided by their eigenvalues; larger ones are sampled finely at
-        once (the same halvings as the default sampling, continued)."""
+    def test(self, tau: int, r: float, fine: bool = False) -> bool | None:
+        """Whether every root of the loop with delay tau lies in the open disc |z| < r:
+        True, False (some root on or beyond the circle), or None (undecided). ``fine``:
+        sample finely enough to decide roots down to about 1e-5 r from the circle and
+        solve for the roots nearer than that (:meth:`_near_circle`), else to about 1e-4.
+        Liftings up to size _EIG_TEST are decided by their eigenvalues, and so are those
+        up to size _EIG_FALLBACK that the sampling cannot decide; larger ones are sampled
+        finely at once (the same halvings as the default sampling, continued)."""
         size = self._size(tau)
         if self.r == 0 or size <= _EIG_TEST:
             return self._eig_radius(tau) < r
@@ -354,8 +360,19 @@ class _DiscreteLoop:
         if out is None and size <= _EIG_FALLBACK:
             return self._eig_radius(tau) < r
         if out is None and fine:
-            return self._near_circle(tau, r) is True
-        return out == 0
+            return self._near_circle(tau, r)
+        return None if out is None else out == 0
+
+    def _decided(self, tau: int, r: float) -> bool | None:
+        """:meth:`test` by the default sampling, and finely where that is undecided."""
+        held = self.test(tau, r)
+        return self.test(tau, r, fine=True) if held is None else held
+
+    def inside(self, tau: int, r: float, fine: bool = False) -> bool:
+        """Every root of the loop with delay tau lies in the open disc |z| < r (a root on
+        the circle to rounding counts as outside), by :meth:`test`; undecided counts as
+        outside (the stability tests of the margin and the certified set use ``fine``)."""
+        return self.test(tau, r, fine) is True
 
     def all_inside(self, tau_bar: int, r: float) -> bool:
         """Every delay 0..tau_bar has all its roots in |z| < r (fine tests, the largest
@@ -365,20 +382,23 @@ class _DiscreteLoop:
     def worst(self, taus, rtol: float = DISCRETE_RESOLUTION) -> float:
         """max over ``taus`` of the spectral radius, an upper bound resolved to a relative
         ``rtol`` where delays beyond size _EIG_RADIUS take part: the small ones by their
-        eigenvalues; then the large ones from the largest down, each tested once against
-        the running maximum (times 1 + rtol) and its radius located only when it has a
-        root beyond it."""
+        eigenvalues; then the large ones from the largest down, each tested against the
+        running maximum (:meth:`_decided`) and its radius located only when it is not
+        shown to lie inside it: from the running maximum up where the test shows a root
+        beyond it, from the whole range where the test stays undecided. Every delay's
+        radius is then at most the result, and the result within rtol of some delay's
+        radius (no bracket rests on an undecided test, so the errors do not add up)."""
         taus = sorted({int(t) for t in taus})
         small = [t for t in taus if self.r == 0 or self._size(t) <= _EIG_RADIUS]
         large = [t for t in taus if t not in set(small)]
         best = max((self._eig_radius(t) for t in small), default=0.0)
-        skipped = 0.0            # bound on the radii of the delays found below best (1 + rtol)
         for tau in reversed(large):
-            if best > 0.0 and self.inside(tau, best * (1.0 + rtol)):
-                skipped = max(skipped, best * (1.0 + rtol))
+            held = self._decided(tau, best) if best > 0.0 else False
+            if held:
                 continue
-            best = max(best, self.radius(tau, above=best, rtol=rtol))
-        return max(best, skipped)
+            bracket = best if held is False else 0.0
+            best = max(best, self.radius(tau, above=bracket, rtol=rtol))
+        return best
 
 
 def spectral_radius_discrete(A, K, tau: int) -> float:
