@@ -21,6 +21,7 @@ from jaxsync.design.certificate import certify, delay_margin_continuous, omega_m
 from jaxsync.design.protocol import (
     ProtocolDesign,
     design_protocol,
+    eps_floor,
     feedback_gain,
     loop_matrix,
     low_gain_riccati,
@@ -427,6 +428,25 @@ def test_refuse_tau_bar_times_omega_max():
         design_protocol(R, B, C, "discrete", 1.5)
 
 
+@pytest.mark.slow
+def test_refusal_says_what_was_searched():
+    """An automatic design that certifies nothing (a discrete target with eigenvalues 1 and
+    e^{+-0.004j}, tau_bar = 300) names the box it searched, rho over [1e-3, 1e3] and eps
+    from the Riccati floor up to 1e2, and calls the point it ended at the last candidate,
+    not a best rho: no rho was certified."""
+    c = 1 + 2 * math.cos(0.004)
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, -c, c]])
+    B = np.array([[0.0], [0.0], [1.0]])
+    C = np.array([[1.0, 0.0, 0.0]])
+    with pytest.raises(DesignError) as exc:
+        design_protocol(A, B, C, "discrete", 300)
+    msg = str(exc.value)
+    floor = eps_floor(A, B, "discrete")
+    assert "best rho" not in msg and "\n" not in msg
+    assert f"searched rho in [0.001, 1000] and eps in [{floor:.3g}, 100]" in msg
+    assert "last candidate" in msg and "not certified" in msg
+
+
 def test_to_json_contract():
     d = design_protocol(A_PAPER, B_PAPER, C_PAPER, "continuous", 0.5, rho=1.0, eps=0.1)
     js = d.to_json()
@@ -458,7 +478,6 @@ def test_auto_design_near_the_admissible_bound_is_on_a_resolved_edge():
     margin clears tau_bar, the Riccati solve at its eps is resolved (no warning), and the
     design says that the optimum lies on the search box's edge. The paper's Case 2 design
     is interior: no note."""
-    from jaxsync.design.protocol import eps_floor
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -3.0, 0.0]])
     assert math.pi / (2 * omega_max(A, "continuous")) == pytest.approx(0.906900, abs=1e-6)
     d = design_protocol(A, B_PAPER, C_PAPER, "continuous", 0.9068)

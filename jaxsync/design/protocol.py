@@ -535,6 +535,16 @@ def _choose(A, B, time, tau_bar, rho, eps, progress=None):
             (eps if eps is not None else math.exp(le0)), note)
 
 
+def _searched(A, B, time, rho, eps) -> str:
+    """What :func:`_choose` searched, in words: the box of the free parameters (rho in
+    _RHO_RANGE, eps from :func:`eps_floor` to _EPS_RANGE[1]) and the given values."""
+    parts = [f"rho = {float(rho):.4g} (given)" if rho is not None
+             else f"rho in [{_RHO_RANGE[0]:g}, {_RHO_RANGE[1]:g}]",
+             f"eps = {float(eps):.4g} (given)" if eps is not None
+             else f"eps in [{eps_floor(A, B, time):.3g}, {_EPS_RANGE[1]:g}]"]
+    return " and ".join(parts)
+
+
 #: The discrete certificate tests every delay up to tau_bar + 200 by the argument principle
 #: at about 8 (n + p tau) samples of an (n+1) x (n+1)-term polynomial each (p = rank B K):
 #: work about 4 p (n + 1)^2 (tau_bar + 200)^2, more where roots lie near the unit circle.
@@ -630,8 +640,10 @@ def design_protocol(A, B, C, time: Time | str, tau_bar, rho=None, eps=None, F=No
         why = "; ".join(cert.reasons)
         if auto:
             raise DesignError(
-                f"no certified (rho, eps) found for tau_bar = {tb:g} (best rho = {rho_c:.4g}, "
-                f"eps = {eps_c:.4g}: {why}); try a smaller tau_bar or give rho and eps")
+                f"no certified (rho, eps) found for tau_bar = {tb:g}: searched "
+                f"{_searched(A, B, time, rho, eps)}; the search's last candidate, rho = "
+                f"{rho_c:.4g}, eps = {eps_c:.4g}, is not certified ({why}); try a smaller "
+                "tau_bar or give rho and eps")
         warnings.warn(f"the protocol with rho = {rho_c:.4g}, eps = {eps_c:.4g} is NOT "
                       f"certified for delays up to tau_bar = {tb:g}: {why}", UserWarning,
                       stacklevel=2)
