@@ -42,6 +42,18 @@ Cm = [[1, 0, 0], [0, 0, 1]]
 """
 
 
+#: a network of four agents of the discrete problem (test_sim and test_warnings simulate it)
+DISCRETE_NETWORK = """
+[network]
+agents = ["a1", "a2", "a1", "a2"]
+edges = [[3, 0, 1.0], [0, 1, 0.5], [1, 2, 2.0], [2, 3, 1.0], [0, 2, 1.0]]
+delays = [0, 1, 2, 3]
+[simulation]
+T = 400
+seed = 4
+"""
+
+
 #: a small valid scenario (three a2-type agents on a path) for the loader's tests
 SMALL_SCENARIO = """
 name = "t"

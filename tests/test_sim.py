@@ -20,7 +20,7 @@ from jaxsync.sim.status import Status, classify
 
 from designs import shared_design
 from devices import run_on_cpu_devices
-from paper import DISCRETE_HEAD
+from paper import DISCRETE_HEAD, DISCRETE_NETWORK
 from reference import (simulate_reference_continuous, simulate_reference_discrete,
                        sync_error as ref_sync_error)
 
@@ -368,15 +368,7 @@ def test_result_codes_classify():
 
 def discrete_scenario():
     """A discrete network on tests/paper.py's discrete problem."""
-    text = DISCRETE_HEAD + """
-[network]
-agents = ["a1", "a2", "a1", "a2"]
-edges = [[3, 0, 1.0], [0, 1, 0.5], [1, 2, 2.0], [2, 3, 1.0], [0, 2, 1.0]]
-delays = [0, 1, 2, 3]
-[simulation]
-T = 400
-seed = 4
-"""
+    text = DISCRETE_HEAD + DISCRETE_NETWORK
     return jaxsync.scenario_from_dict(__import__("tomllib").loads(text))
 
 

@@ -20,21 +20,13 @@ import jaxsync
 from jaxsync.design.report import format_report, variation_lines
 from jaxsync.design.scenario_design import design
 
-from paper import DISCRETE_HEAD, SMALL_SCENARIO
+from paper import DISCRETE_HEAD, DISCRETE_NETWORK, SMALL_SCENARIO
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted(ROOT.glob("jaxsync/scenarios/*.toml")) + sorted(ROOT.glob("bench/*.toml"))
 
 #: the tests' discrete problem on a network (as tests/test_sim.py simulates it)
-DISCRETE = DISCRETE_HEAD + """
-[network]
-agents = ["a1", "a2", "a1", "a2"]
-edges = [[3, 0, 1.0], [0, 1, 0.5], [1, 2, 2.0], [2, 3, 1.0], [0, 2, 1.0]]
-delays = [0, 1, 2, 3]
-[simulation]
-T = 400
-seed = 4
-"""
+DISCRETE = DISCRETE_HEAD + DISCRETE_NETWORK
 
 #: a long discrete delay (issue 34): a target rotating 0.004 rad a step, tau_bar = 300; its
 #: certificate's Newton steps and margin tests go far inside the unit circle
