@@ -124,6 +124,39 @@ def test_merge_refuses_a_folder_that_is_not_a_study(studies, tmp_path, capsys):
     assert len(err) == 1 and "is not a study folder" in err[0]
 
 
+@pytest.mark.slow
+def test_an_empty_shard_is_a_valid_result_and_merges(studies, tmp_path, capsys):
+    """Shard 12 of 13 of the 12-sample study holds no sample: the command writes an empty
+    store and summary (no figures, which would be blank) and exits 0, and the merge of all
+    13 shards gives the unsharded study's rows and summary (issue 35 section 2)."""
+    whole, sc, _ = studies
+    f = tiny_study(tmp_path)
+    empty = tmp_path / "s12"
+    assert main(["study", str(f), "--out", str(empty), "--shard", "12/13", "--quiet"]) == 0
+    assert "Traceback" not in capsys.readouterr().err
+    assert rows(empty) == ([], [])
+    summary = json.loads((empty / "summary.json").read_text())
+    assert summary["groups"] == []
+    assert not list(empty.glob("*.png"))
+    d = shared_design(sc)
+    shards = [tmp_path / f"s{i}" for i in range(12)]
+    for i, out in enumerate(shards):
+        run_study(sc, out, progress=False, shard=(i, 13), design=d)
+    merged = merge_studies(tmp_path / "m", shards + [empty])
+    assert rows(tmp_path / "m") == rows(whole)
+    assert merged == json.loads((whole / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("bad", [(3, 2), (2, 2), (-1, 2), (0, 0), (1.0, 2), ("0", "2"),
+                                 (True, 2), (0, 1, 2), 3, "0/2"])
+def test_run_study_refuses_a_bad_shard(studies, bad, tmp_path):
+    with pytest.raises(JaxsyncError, match="shard") as exc:
+        run_study(studies.scenario, tmp_path / "o", progress=False, shard=bad,
+                  design=shared_design(studies.scenario))
+    assert "\n" not in str(exc.value)
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("bad", ["3/3", "x", "1/0", "-1/2", "1/2/3"])
 def test_bad_shard_is_refused(bad, tmp_path, capsys):
     with pytest.raises(JaxsyncError):

@@ -115,9 +115,12 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     t_sync against N per family (log-log), success rate against delay scale with the
     certified boundary, histogram of t_sync. ``summary`` is summary.json's dict, ``t`` the
     output grid (None if no traces), ``traces`` {(family, N, scale): (samples, K) sync
-    errors}, ``t_sync`` {family: synchronisation times}. Returns the files written."""
+    errors}, ``t_sync`` {family: synchronisation times}. Returns the files written: none
+    for a summary without groups (an empty shard, whose every figure would be blank)."""
     out = Path(out)
     everything = summary["groups"]
+    if not everything:
+        return []
     # the figures of the theorem's setting: constant delays on a fixed graph (all groups
     # where the study has no such group)
     groups = [g for g in everything if g.get("variation", "constant") == "constant"

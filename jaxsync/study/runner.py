@@ -30,7 +30,7 @@ from .batches import (DrawnSample, batch_plan, draw_group, edge_count, group_lay
                       simulate_chunk)
 from ..io.outfiles import STUDY_FILES, check_out_dir, new_folder
 from ..io.results import write_study_summary
-from .sampling import SampleKey, all_keys, shard_keys
+from .sampling import SampleKey, all_keys, check_shard, shard_keys
 from .store import (KEY_COLUMNS, done_keys, key_tuple, load_traces, lock_store, open_store,
                     store_chunk, study_meta)
 
@@ -141,6 +141,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     check_scenario(scenario, "run_study")
     check_simulable(scenario, "run_study")
     st = check_study(scenario, "run_study")
+    shard = check_shard(shard)
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(
             batch_size, (int, np.integer)) or batch_size < 1):
         raise ScenarioError(f"batch size {batch_size!r} is not a whole number >= 1; give "

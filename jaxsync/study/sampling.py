@@ -26,8 +26,8 @@ from ..errors import JaxsyncError
 from ..graphs import generate
 from ..models import DelayLaw, GraphSchedule, Scenario, StudySpec
 
-__all__ = ["DrawnNetwork", "SampleKey", "all_keys", "draw_network", "keys_from", "parse_shard",
-           "round_up", "sample_seed", "shard_keys", "variation_label"]
+__all__ = ["DrawnNetwork", "SampleKey", "all_keys", "check_shard", "draw_network", "keys_from",
+           "parse_shard", "round_up", "sample_seed", "shard_keys", "variation_label"]
 
 
 @dataclass(frozen=True)
@@ -140,6 +140,25 @@ def parse_shard(text: str) -> tuple[int, int]:
         raise JaxsyncError(f"--shard {text}: need 0 <= i < n (shards are numbered 0 to "
                            f"n - 1), e.g. --shard 0/{max(n, 1)}")
     return i, n
+
+
+def check_shard(shard) -> tuple[int, int] | None:
+    """``run_study``'s ``shard``: None, or a pair (i, n) of whole numbers with 0 <= i < n
+    (returned as a tuple of ints); else a one-line error."""
+    if shard is None:
+        return None
+    try:
+        i, n = shard
+        ok = all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in (i, n))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise JaxsyncError(f"shard {shard!r} is not a pair (i, n) of whole numbers; give "
+                           f"e.g. shard=(0, 4) for the first of four shards, or None")
+    if n < 1 or not 0 <= i < n:
+        raise JaxsyncError(f"shard {(int(i), int(n))}: need 0 <= i < n (shards are numbered "
+                           f"0 to n - 1), e.g. shard=(0, {max(int(n), 1)})")
+    return int(i), int(n)
 
 
 def shard_keys(keys: list, shard: tuple[int, int] | None) -> list:
