@@ -185,11 +185,15 @@ def test_unreachable_scheduler_is_one_line_within_the_timeout(reference, tmp_pat
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("bad", ["local:0", "local:x", "two words", "nohost"])
+@pytest.mark.parametrize("bad", ["local:0", "local:x", "two words", "nohost",
+                                 "http://127.0.0.1:8787", "https://host:8787", "udp://h:1"])
 def test_bad_dask_address_is_refused(bad, reference, tmp_path, capsys):
     assert main(["study", str(reference[0]), "--out", str(tmp_path / "o"), "--dask", bad,
                  "--quiet"]) == 2
-    assert "--dask" in one_error_line(capsys)
+    err = one_error_line(capsys)
+    assert "--dask" in err and "Traceback" not in err
+    if "://" in bad:    # an unknown scheme names the accepted forms (issue 35 section 4)
+        assert "tcp://HOST:PORT" in err and "local:K" in err
     assert not (tmp_path / "o").exists()
 
 

@@ -73,6 +73,14 @@ def check_address(address: str) -> str | int:
         raise JaxsyncError(f"--dask {address!r} is not a scheduler address; give "
                            f"tcp://HOST:PORT (a running dask scheduler) or local:K (K "
                            f"worker processes on this machine)")
+    from distributed.comm.registry import backends
+    scheme = text.partition("://")[0] if "://" in text else None
+    if scheme is not None and scheme not in backends:
+        # http:// is the dashboard's address, not the scheduler's
+        raise JaxsyncError(f"--dask {address!r}: dask does not speak {scheme}://; give "
+                           f"tcp://HOST:PORT (a running dask scheduler; schemes "
+                           f"{', '.join(sorted(backends))}) or local:K (K worker processes "
+                           f"on this machine)")
     return text
 
 
