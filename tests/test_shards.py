@@ -116,6 +116,18 @@ def test_merge_refuses_shards_of_different_studies(studies, tmp_path, capsys):
     assert not (tmp_path / "m" / "results.sqlite").exists()
 
 
+def test_merge_refuses_a_file_as_out(studies, tmp_path, capsys):
+    out = tmp_path / "taken"
+    out.write_text("not a folder\n")
+    with pytest.raises(JaxsyncError, match="is a file; give a folder"):
+        merge_studies(out, [studies.shards[0]])
+    assert main(["merge", str(out), str(studies.shards[0])]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: merge:"), err
+    assert "is a file; give a folder" in err[0]
+    assert out.read_text() == "not a folder\n"
+
+
 def test_merge_refuses_a_folder_that_is_not_a_study(studies, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["merge", str(tmp_path / "m"), str(studies.shards[0]),

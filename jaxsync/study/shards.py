@@ -49,12 +49,15 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
 
     Refused (one line): a folder that is not a study, shards of different study files or
     jaxsync versions, the same sample in two shards with different values, ``out`` among
-    the inputs. Returns the summary (as :func:`jaxsync.study.runner.run_study` does).
+    the inputs or a file. Returns the summary (as :func:`jaxsync.study.runner.run_study` does).
     """
     out = Path(out)
     dirs = [Path(d) for d in dirs]
     if not dirs:
         raise JaxsyncError("jaxsync merge needs at least one study folder to merge")
+    if out.exists() and not out.is_dir():
+        raise JaxsyncError(f"merge: OUT {out} is a file; give a folder (a new one, or the "
+                           f"output of an earlier merge)")
     if any(d.resolve() == out.resolve() for d in dirs):
         raise JaxsyncError(f"merge: the output {out} is one of the inputs; give a new folder")
     metas = [_read_meta(d) for d in dirs]
