@@ -318,11 +318,21 @@ def entry() -> None:
     ends without the interpreter's teardown, which frees JAX's modules and backends one by
     one. Every file is written and closed by then; the streams and
     log handlers are flushed here. An uncaught exception takes the normal path (its
-    traceback printed by the interpreter)."""
-    rc = main()
+    traceback printed by the interpreter). A reader that closes standard output early
+    (``jaxsync simulate ... | head -1``) ends the command quietly with status 1: standard
+    output goes to the null device, so nothing more is written to the closed pipe (the
+    Python documentation's note on SIGPIPE)."""
+    try:
+        rc = main()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        rc = 1
     if "logging" in sys.modules:
         sys.modules["logging"].shutdown()
-    sys.stdout.flush()
+    with contextlib.suppress(BrokenPipeError):
+        sys.stdout.flush()
     sys.stderr.flush()
     os._exit(rc)
 

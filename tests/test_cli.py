@@ -285,3 +285,19 @@ def test_export_choices_are_the_registry(capsys):
         assert "invalid choice: 'xlsx'" in capsys.readouterr().err
     assert sorted(EXPORTS) == ["csv", "parquet"]
     assert {f.file for f in EXPORTS.values()} == {"samples.csv", "samples.parquet"}
+
+
+@pytest.mark.parametrize("args", [["design", "GOOD", "--no-cache"],
+                                  ["simulate", "GOOD", "--out", "OUT", "--no-plot"]])
+def test_a_closed_stdout_pipe_ends_quietly(tmp_path, args):
+    """``jaxsync ... | head -1``: the reader closes standard output before the command
+    writes; the command ends with status 1 and no BrokenPipeError traceback (issue 35
+    section 4)."""
+    f = scenario(tmp_path, GOOD_AGENT)
+    args = [{"GOOD": str(f), "OUT": str(tmp_path / "o")}.get(a, a) for a in args]
+    proc = subprocess.Popen([sys.executable, "-m", "jaxsync", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()         # before the child's first write: it starts in > 0.1 s
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 1, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
