@@ -731,7 +731,7 @@ def test_long_delay_design_has_the_lifted_worst_case(monkeypatch):
 
 @pytest.mark.slow
 def test_tau_bar_300_worst_case_is_the_lifted_one():
-    """Issue 34's design (a target rotating 0.004 rad a step, tau_bar = 300, where the
+    """A long discrete delay (a target rotating 0.004 rad a step, tau_bar = 300, where the
     automatic search ends at rho = 1000, eps = 6.53e-13): of the lifted radii of every 30th
     delay and the last ten, which grow there, the largest is that of delay 300, and the
     worst-case spectral radius lies above it by at most a relative 2e-5 (it lay 1.0e-4

@@ -291,8 +291,7 @@ def test_export_choices_are_the_registry(capsys):
                                   ["simulate", "GOOD", "--out", "OUT", "--no-plot"]])
 def test_a_closed_stdout_pipe_ends_quietly(tmp_path, args):
     """``jaxsync ... | head -1``: the reader closes standard output before the command
-    writes; the command ends with status 1 and no BrokenPipeError traceback (issue 35
-    section 4)."""
+    writes; the command ends with status 1 and no BrokenPipeError traceback."""
     f = scenario(tmp_path, GOOD_AGENT)
     args = [{"GOOD": str(f), "OUT": str(tmp_path / "o")}.get(a, a) for a in args]
     proc = subprocess.Popen([sys.executable, "-m", "jaxsync", *args],

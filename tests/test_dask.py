@@ -192,7 +192,7 @@ def test_bad_dask_address_is_refused(bad, reference, tmp_path, capsys):
                  "--quiet"]) == 2
     err = one_error_line(capsys)
     assert "--dask" in err and "Traceback" not in err
-    if "://" in bad:    # an unknown scheme names the accepted forms (issue 35 section 4)
+    if "://" in bad:    # an unknown scheme names the accepted forms
         assert "tcp://HOST:PORT" in err and "local:K" in err
     assert not (tmp_path / "o").exists()
 

@@ -94,7 +94,8 @@ def test_the_cpp_checker_sees_generated_loops():
 
 #: file names a text may cite, relative to the repository (or to the text's folder)
 _PATH = re.compile(r"(?<![\w./-])((?:[\w.-]+/)*[\w-]+\.(?:py|md|toml|cc|h|sh|json|cff))\b")
-_FOREIGN = re.compile(r"MATH\.md|ARCHITECTURE\.md|\.\./shared|shared/design|shared/seed")
+#: a path that climbs out of the citing file's folder (``../other/notes.md``)
+_CLIMB = re.compile(r"(?<![\w.])((?:\.\./)+[\w.-]+(?:/[\w.-]+)*)")
 _GENERATED = ("bench/results/", "studies/")
 
 
@@ -159,6 +160,15 @@ def _prose(f: Path) -> list[tuple[int, str]]:
     return sorted(out)
 
 
+def climbs_out(name: str, where: Path) -> str | None:
+    """Why a ``../`` path cited in ``where`` is no citation of the repository's own (None
+    when it names an existing file or folder of the repository)."""
+    target = (where.parent / name).resolve()
+    if not target.is_relative_to(REPO):
+        return "lies outside the repository"
+    return None if target.exists() else "does not exist"
+
+
 def broken_references(files: list[Path]) -> list[str]:
     names = set()
     for top, subdirs, here in os.walk(REPO):
@@ -169,9 +179,9 @@ def broken_references(files: list[Path]) -> list[str]:
     bad = []
     for f in files:
         for k, line in _prose(f):
-            if _FOREIGN.search(line):
-                bad.append(f"{_rel(f)}:{k}: cites a document outside the "
-                           f"repository: {line.strip()[:80]}")
+            for m in _CLIMB.finditer(line):
+                if (why := climbs_out(m.group(1), f)) is not None:
+                    bad.append(f"{_rel(f)}:{k}: {m.group(1)} {why}")
             for m in _PATH.finditer(line):
                 name = m.group(1)
                 if name.startswith(_GENERATED) or not _cited(name):
@@ -187,7 +197,7 @@ def test_every_cited_file_exists_in_the_repository():
 
 def test_the_reference_checker_sees_a_missing_file(tmp_path):
     f = tmp_path / "note.md"
-    f.write_text("See MATH.md section 5 and docs/nowhere.md; "
+    f.write_text("See NOTES.md section 5, ../elsewhere/plan.md and docs/nowhere.md; "
                  "jaxsync/models/time.py is real.\n")
     g = tmp_path / "mod.py"
     g.write_text('"""Steps as in sim/nowhere.py."""\n\nNAME = "written_by_a_test.py"  # cf. '
@@ -197,6 +207,12 @@ def test_the_reference_checker_sees_a_missing_file(tmp_path):
     assert any("mod.py:3: bench/gone.py does not exist" in b for b in bad)
     assert not any("written_by_a_test.py" in b for b in bad)
     assert any("outside the repository" in b for b in bad)
+    assert any("NOTES.md does not exist" in b for b in bad)
+    # from a document in docs/, a briefing beside the checkout is outside the repository,
+    # and the repository's own README is not
+    assert climbs_out("../../briefing/design/notes.md", REPO / "docs" / "x.md") \
+        == "lies outside the repository"
+    assert climbs_out("../README.md", REPO / "docs" / "x.md") is None
     assert any("docs/nowhere.md does not exist" in b for b in bad)
     assert not any("time.py does not exist" in b for b in bad)
 

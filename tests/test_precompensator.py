@@ -156,7 +156,7 @@ def test_random_agents_exact(time):
         D = np.array([ag.system.C[k] @ np.linalg.matrix_power(ag.system.A, r - 1) @ ag.system.B
                       for k, r in enumerate(_relative_degrees(ag.system))])
         counts["rank_deficient"] += np.linalg.matrix_rank(D, tol=1e-9) < p
-    # the population covers every case the issue names
+    # the population covers every structural case counted above, at least 15 times each
     assert all(v >= 15 for v in counts.values()), counts
 
 

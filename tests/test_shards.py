@@ -140,7 +140,7 @@ def test_merge_refuses_a_folder_that_is_not_a_study(studies, tmp_path, capsys):
 def test_an_empty_shard_is_a_valid_result_and_merges(studies, tmp_path, capsys):
     """Shard 12 of 13 of the 12-sample study holds no sample: the command writes an empty
     store and summary (no figures, which would be blank) and exits 0, and the merge of all
-    13 shards gives the unsharded study's rows and summary (issue 35 section 2)."""
+    13 shards gives the unsharded study's rows and summary."""
     whole, sc, _ = studies
     f = tiny_study(tmp_path)
     empty = tmp_path / "s12"

@@ -19,6 +19,7 @@ from jaxsync.design.time_varying import (
     small_gain_holds,
     time_varying_margin,
 )
+from paper import DISCRETE_HEAD
 from sweep import state_space_sigma, sweep_hinf, sweep_peak
 
 A_PAPER = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -134,7 +135,8 @@ def test_unstable_loop_has_no_certificate():
         time_varying_margin(np.ones((1, 1)), B, np.array([[0.5]]), "discrete", rate_bound=0.5)
 
 
-# The issue's design (paper_case2.toml with the target's omega_max = sqrt 2, tau_bar = 0.5):
+# A design where AB13DD misses (paper_case2.toml with the target's omega_max = sqrt 2,
+# tau_bar = 0.5):
 # its loop gain Kv; AB13DD returned a local peak of tau s T at tau = 0.6525
 A_SQRT2 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -2.0, 0.0]])
 K_SQRT2 = np.array([[0.8332588981049159, 0.05821648468438161, 1.5181584342270058]])
@@ -166,7 +168,7 @@ def _tau_s_t(A, B, Kv, tau):
     return Acl, B, tau * (Kv @ Acl) + 0.0 * Kv, tau * (Kv @ B)
 
 
-@pytest.mark.parametrize("name", ["continuous: tau s T of the issue", "discrete: seeded"])
+@pytest.mark.parametrize("name", ["continuous: tau s T, sqrt 2 design", "discrete: seeded"])
 def test_hinf_norm_where_ab13dd_misses_the_global_peak(name):
     """Loops where AB13DD returns a local peak: (a) its answer is below a dense sweep's
     maximum; (b) hinf_norm's gain is attained (not above the sweep) and its bound gain
@@ -242,40 +244,27 @@ def _tv_criterion(A, B, Kv, time, tau, rate_bound):
 
 
 def _scenarios():
-    """Every scenario of jaxsync/scenarios/, the issue's design (Case 2 with omega_max =
+    """Every scenario of jaxsync/scenarios/, the sqrt 2 design (Case 2 with omega_max =
     sqrt 2, tau_bar = 0.5) and a discrete one, as TOML texts."""
     import jaxsync
     root = Path(jaxsync.__file__).parent / "scenarios"
     out = {p.stem: p.read_text() for p in sorted(root.glob("*.toml"))}
     case2 = out["paper_case2"]
-    out["issue34_sqrt2"] = case2.replace("[0, -1, 0]]", "[0, -2, 0]]").replace(
+    out["case2_sqrt2"] = case2.replace("[0, -1, 0]]", "[0, -2, 0]]").replace(
         "tau_bar = 0.6", "tau_bar = 0.5")
     out["discrete"] = DISCRETE_TOML
     return out
 
 
-DISCRETE_TOML = """
-time = "discrete"
-tau_bar = 3
-[target]
-A = [[0, 1, 0], [0, 0, 1], [1, -2.910672978251212, 2.910672978251212]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[agents.a1]
-A = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
-B = [[0, 1], [0, 0], [1, 0], [0, 1]]
-C = [[1, 0, 0, 0]]
-[agents.a2]
-A = [[1, 1, 0], [0, 1, 1], [0, 0, 1]]
-B = [[0], [0], [1]]
-C = [[1, 0, 0]]
-[network]
+#: the tests' discrete problem measured through C alone (its a2 without Cm), on a ring of four
+DISCRETE_TOML = DISCRETE_HEAD.replace("Cm = [[1, 0, 0], [0, 0, 1]]\n", "") + """[network]
 agents = ["a1", "a2", "a2", "a1"]
 edges = [[3, 0, 1.0], [0, 1, 1.0], [1, 2, 0.5], [2, 3, 1.0]]
 delays = [0, 1, 2, 3]
 [simulation]
 T = 200
 """
+
 
 def _distinct_designs():
     """One scenario per design (jaxsync.design.cache.design_key: the studies share Case 2's
@@ -300,8 +289,8 @@ DESIGNS = _distinct_designs()
 @pytest.mark.parametrize("names", sorted(DESIGNS), ids=lambda n: n.replace("+", ","))
 def test_reported_time_varying_margins_meet_their_criterion_by_a_dense_sweep(names):
     """The headline and rate-bounded time-varying margins of every scenario meet their
-    small-gain criterion (< 1) by an independent dense sweep. The issue's design: its
-    former d = 0.1 margin 0.6222102739779649 (from AB13DD's local peak) fails it."""
+    small-gain criterion (< 1) by an independent dense sweep. On the sqrt 2 design the d = 0.1
+    margin that AB13DD's local peak gives, 0.6222102739779649, fails it."""
     from jaxsync.design.scenario_design import design
     d = design(DESIGNS[names])
     A, B, Kv, time = d.target.A, d.target.B, d.protocol.K, str(d.time)
@@ -310,5 +299,5 @@ def test_reported_time_varying_margins_meet_their_criterion_by_a_dense_sweep(nam
     for rate, m in tv.margins:
         assert 0.0 < m < math.inf
         assert _tv_criterion(A, B, Kv, time, float(m), rate) < 1.0, (rate, m)
-    if names == "issue34_sqrt2":
+    if names == "case2_sqrt2":
         assert _tv_criterion(A, B, Kv, time, 0.6222102739779649, 0.1) > 1.0

@@ -1,4 +1,4 @@
-"""No RuntimeWarning escapes a design or a simulation (issue 34 section 5): the numerics that
+"""No RuntimeWarning escapes a design or a simulation: the numerics that
 overflow or divide on purpose (the discrete certificate's Newton steps and samples far
 inside the unit circle) handle those values where they arise, so a user is shown nothing
 to interpret.
@@ -28,7 +28,7 @@ SHIPPED = sorted(ROOT.glob("jaxsync/scenarios/*.toml")) + sorted(ROOT.glob("benc
 #: the tests' discrete problem on a network (as tests/test_sim.py simulates it)
 DISCRETE = DISCRETE_HEAD + DISCRETE_NETWORK
 
-#: a long discrete delay (issue 34): a target rotating 0.004 rad a step, tau_bar = 300; its
+#: a long discrete delay: a target rotating 0.004 rad a step, tau_bar = 300; its
 #: certificate's Newton steps and margin tests go far inside the unit circle
 _W = 0.004
 ROTATION = f"""
