@@ -51,7 +51,7 @@ from jaxsync.sim.network import NetworkModel, assemble, pack  # noqa: E402
 
 def build_model(args) -> tuple[NetworkModel, str]:
     if args.model:
-        return NetworkModel.from_json(json.loads(Path(args.model).read_text())), args.model
+        return NetworkModel.read(args.model), args.model
     if args.scenario:
         s = jaxsync.load_scenario(args.scenario)
         net = s.network

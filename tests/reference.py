@@ -163,6 +163,34 @@ class _Network:
         return self.C.shape[0]
 
 
+def read_model(folder) -> dict:
+    """The ``model.json`` of ``folder`` as one dict listing every agent (``agents``,
+    ``edges``, ``delays``, ``protocol_x0``), from either of its forms: the per-agent one,
+    or ``types`` with the per-agent arrays in the ``model.npz`` that ``arrays`` names
+    (``agent_type`` into the order of ``types``, ``x0`` padded with NaN past each agent's
+    order)."""
+    import json
+    from pathlib import Path
+    folder = Path(folder)
+    model = json.loads((folder / "model.json").read_text())
+    if "arrays" not in model:
+        return model
+    with np.load(folder / model["arrays"]) as z:
+        arr = {k: z[k] for k in z.files}
+    names = list(model["types"])
+    agents = []
+    for k, x0 in zip(arr["agent_type"], arr["x0"]):
+        t = model["types"][names[int(k)]]
+        n = len(t["A"])
+        assert np.isnan(x0[n:]).all() and np.isfinite(x0[:n]).all()
+        agents.append({"type": names[int(k)], "A": t["A"], "B": t["B"], "C": t["C"],
+                       "x0": x0[:n].tolist()})
+    out = {k: v for k, v in model.items() if k not in ("types", "arrays")}
+    out.update(agents=agents, edges=arr["edges"].tolist(), delays=arr["delays"].tolist(),
+               protocol_x0={"xhat": arr["xhat0"].tolist(), "chi": arr["chi0"].tolist()})
+    return out
+
+
 def _mat(v, name: str) -> np.ndarray:
     a = np.array(v, dtype=float)
     if a.ndim != 2:

@@ -89,7 +89,8 @@ def test_failed_save_leaves_the_previous_files(tmp_path, capsys, short_case1, mo
     assert main(["simulate", str(short_case1), "--out", str(out), "--quiet"]) == 0
     assert "t_sync" in capsys.readouterr().out
     before = {p: (out / p).read_bytes() for p in listing(out)}
-    assert set(before) == {"result.json", "trajectories.npz", "model.json", "outputs.png"}
+    assert set(before) == {"result.json", "trajectories.npz", "model.json", "model.npz",
+                           "outputs.png"}
     # the last file fails: none of the new ones replaces an old one, no temporary is left
 
     def boom(res, path):
@@ -312,7 +313,7 @@ def test_no_traces_records_the_sync_error_only(tmp_path, capsys, short_case1):
         assert set(full.files) == {"t", "y", "sync_error"}
         assert set(short.files) == {"t", "sync_error"}
         np.testing.assert_allclose(short["sync_error"], full["sync_error"], rtol=1e-12)
-    assert listing(b) == {"result.json", "trajectories.npz", "model.json"}
+    assert listing(b) == {"result.json", "trajectories.npz", "model.json", "model.npz"}
 
 
 # ----------------------------------------------------------------------------- plotter

@@ -21,7 +21,7 @@ from jaxsync.sim.status import Status, classify
 from designs import shared_design
 from devices import run_on_cpu_devices
 from paper import DISCRETE_HEAD, DISCRETE_NETWORK
-from reference import (simulate_reference_continuous, simulate_reference_discrete,
+from reference import (read_model, simulate_reference_continuous, simulate_reference_discrete,
                        sync_error as ref_sync_error)
 
 #: run beside the modules sharing Case 2's design and compiled programs (conftest.py)
@@ -408,7 +408,7 @@ def test_simulate_command_files(tmp_path):
     tr = np.load(tmp_path / "trajectories.npz")
     assert tr["t"][0] == 0 and tr["y"].shape == (tr["t"].size, 3, 1)
     # model.json re-simulated independently reproduces trajectories.npz
-    model = json.loads((tmp_path / "model.json").read_text())
+    model = read_model(tmp_path)        # model.json with model.npz beside it
     t = tr["t"][tr["t"] <= 20]
     yref = simulate_reference_continuous(model, 20.0, t)
     assert rel_err(tr["y"][:t.size], yref) < 1e-5

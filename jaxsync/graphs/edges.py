@@ -132,6 +132,55 @@ def _validate(e: np.ndarray, N: int, from_object: bool = False) -> None:
                             "edge once (add the weights)")
 
 
+def edge_problem(j: np.ndarray, i: np.ndarray, w: np.ndarray, N: int,
+                 name=lambda k: f"row {k}") -> tuple[int, str, str] | None:
+    """The first edge (by row) that breaks a rule of a graph on ``N`` agents, as ``(row,
+    problem, fix)``, or None: indices that are not integers or not in 0..N-1, self loops,
+    weights that are not positive and finite, a (j, i) pair given twice (the second row
+    named; ``name`` says how a row is named in the problem, e.g. a file's line). Whole-array
+    checks: one pass of NumPy per rule, no loop over the edges."""
+    j = np.asarray(j, dtype=np.float64)
+    i = np.asarray(i, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)
+    found: list[tuple[int, str, str]] = []
+    for lbl, col in (("j", j), ("i", i)):
+        bad = np.flatnonzero(~np.isfinite(col) | (col != np.round(col)))
+        if len(bad):
+            k = int(bad[0])
+            found.append((k, f"index {lbl} = {col[k]:g} is not an integer",
+                          "agents are numbered 0..N-1"))
+        bad = np.flatnonzero(np.isfinite(col) & ((col < 0) | (col >= N)))
+        if len(bad):
+            k = int(bad[0])
+            found.append((k, f"index {lbl} = {col[k]:g} is out of range for N = {N} agents",
+                          f"use indices 0..{N - 1} (0-based)"))
+    if found:
+        return min(found)
+    loops = np.flatnonzero(j == i)
+    if len(loops):
+        k = int(loops[0])
+        found.append((k, f"{int(j[k])} -> {int(i[k])} is a self loop",
+                      "remove it (a_ii = 0 by definition)"))
+    bad = np.flatnonzero(~np.isfinite(w) | (w <= 0))
+    if len(bad):
+        k = int(bad[0])
+        found.append((k, f"weight a = {w[k]:g} is not positive and finite",
+                      "weights a_ij must be positive (leave out absent edges)"))
+    codes = j.astype(np.int64) * N + i.astype(np.int64)
+    order = np.argsort(codes, kind="stable")
+    sc = codes[order]
+    dup = np.flatnonzero(sc[1:] == sc[:-1])
+    if len(dup):
+        # the later row of the first pair that repeats (stable sort: ascending rows)
+        firsts = order[dup]
+        seconds = order[dup + 1]
+        m = int(np.argmin(seconds))
+        k, k0 = int(seconds[m]), int(firsts[m])
+        found.append((k, f"repeats the edge {int(j[k])} -> {int(i[k])} of {name(k0)}",
+                      "give each edge once (add the weights)"))
+    return min(found) if found else None
+
+
 def as_edges(graph: Any, N: int | None = None) -> tuple[np.ndarray, int]:
     """Normalise a user graph to ``(edges (E, 3) float, N)``.
 

@@ -19,8 +19,8 @@ STUDY_FILES = ("results.sqlite", "summary.json")
 
 def result_files(plot: bool = True) -> tuple[str, ...]:
     """The files ``jaxsync simulate`` (results.save_simulation) writes (docs/formats.md)."""
-    return ("result.json", "trajectories.npz", "model.json") + (("outputs.png",) if plot
-                                                                 else ())
+    return ("result.json", "trajectories.npz", "model.json", "model.npz") + (
+        ("outputs.png",) if plot else ())
 
 
 def _existing_ancestor(p: Path) -> Path:

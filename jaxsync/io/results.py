@@ -23,14 +23,19 @@ def outputs_figure(res):
     """The :class:`~jaxsync.io.figure_data.OutputsFigure` of a
     :class:`~jaxsync.sim.api.SimulationResult` (with traces)."""
     m = res.model
+    # with a recorded subset ([simulation] record), the types of the agents drawn
+    types = tuple(m.types) if res.recorded is None else tuple(m.types[k]
+                                                              for k in res.recorded)
     return OutputsFigure(name=res.name, N=m.N, time=m.time, max_delay=float(np.max(m.delays)),
-                         types=tuple(m.types), outcome=res.outcome, t_sync=float(res.t_sync),
+                         types=types, outcome=res.outcome, t_sync=float(res.t_sync),
                          t=res.t, y=res.y, sync_error=res.sync_error)
 
 
 def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> list[Path]:
-    """Write the four files of a :class:`~jaxsync.sim.api.SimulationResult` into ``out``
-    (created if needed): result.json, trajectories.npz, model.json, outputs.png. All are
+    """Write the files of a :class:`~jaxsync.sim.api.SimulationResult` into ``out``
+    (created if needed): result.json, trajectories.npz (``agents``: the recorded agents'
+    indices, where [simulation] record chose some), model.json with model.npz beside it,
+    outputs.png. All are
     written under temporary names first and renamed once every one is written, so a
     failure leaves the folder as it was (and no folder where there was none). Without
     traces (``res.y`` None) trajectories.npz holds t and sync_error only, and there is no
@@ -46,16 +51,18 @@ def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> li
             arrays = {"t": res.t, "sync_error": res.sync_error}
             if res.y is not None:
                 arrays["y"] = res.y
+            if res.y is not None and res.recorded is not None:
+                arrays["agents"] = np.asarray(res.recorded, np.int64)
             # uncompressed: float trajectories hardly compress, and zlib would take
             # longer than a large network's simulation
             np.savez(fh, **arrays)
-        with open(tmp[2], "w") as fh:
-            res.model.write_json(fh)
+        with open(tmp[2], "w") as fh, open(tmp[3], "wb") as fz:
+            res.model.write_files(fh, fz)
         if plot:
             fig = outputs_figure(res)
-            if plotter is None or not plotter.draw("plot_outputs", fig, tmp[3]):
+            if plotter is None or not plotter.draw("plot_outputs", fig, tmp[4]):
                 from .plots import plot_outputs
-                plot_outputs(fig, tmp[3])
+                plot_outputs(fig, tmp[4])
     return files
 
 

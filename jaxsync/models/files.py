@@ -12,7 +12,9 @@ registered for its ``kind`` (:mod:`.delays`).
 from __future__ import annotations
 
 import difflib
+import itertools
 import math
+import operator
 import tomllib
 from pathlib import Path
 from typing import Any, Mapping
@@ -20,7 +22,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ScenarioError
+from ..graphs import FAMILIES, family_hint
+from ..graphs.edges import _is_graph_object, as_edges, edge_problem
 from .delays import DelayLaw, LawError, law_class, law_kinds
+from .draw import SampleKey, draw_sample, sample_seed
+from .netfiles import agent_types, delay_array, edge_array, is_file_value
 from .network import DesignOverrides, GraphSchedule, Network, Scenario, Simulation, StudySpec
 from .systems import _SYSTEM_KEYS, LinearSystem, Target, _matrix, make_system, make_target
 from .time import Time
@@ -32,8 +38,13 @@ _TOP_KEYS = {"name", "time", "tau_bar", "target", "design", "agents", "network",
              "simulation", "study"}
 _TARGET_KEYS = {"A", "B", "C"}
 _DESIGN_KEYS = {"rho", "eps", "F"}
-_NETWORK_KEYS = {"agents", "edges", "delays", "delay_variation", "graphs", "switch_period"}
-_SIMULATION_KEYS = {"T", "dt", "seed", "tol", "points", "dtype"}
+_LISTED_KEYS = {"agents", "edges", "delays", "delay_variation", "graphs", "switch_period"}
+#: a network drawn as one study sample (models/draw.py) instead of listed
+_DRAWN_KEYS = {"family", "N", "seed", "sample", "agent_types", "weights", "delay_scale"}
+_NETWORK_KEYS = _LISTED_KEYS | _DRAWN_KEYS
+_SIMULATION_KEYS = {"T", "dt", "seed", "tol", "points", "dtype", "record"}
+#: ``[simulation] record`` left out: every agent's y up to this many agents, none above
+RECORD_ALL_UP_TO = 10_000
 _STUDY_KEYS = {"families", "sizes", "samples", "delay_scale", "agent_types", "weights",
                "seed", "T", "dt", "tol", "points", "dtype", "batch_size", "delay_variation",
                "switch_period"}
@@ -57,7 +68,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: cannot be read ({exc.strerror}); "
                             f"check permissions") from None
     try:
-        text = raw.decode("utf-8")
+        # a byte-order mark (which some editors write) is not part of the TOML text
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{src}: is not UTF-8 text (byte {exc.start} is 0x"
                             f"{raw[exc.start]:02x}); give a TOML text file saved as "
@@ -66,12 +78,19 @@ def load_scenario(path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{src}: is not valid TOML ({exc}); fix the syntax") from None
-    return scenario_from_dict(data, source=src)
+    return scenario_from_dict(data, source=src, folder=path.parent)
 
 
-def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -> Scenario:
-    """Validate a parsed scenario (the same checks as :func:`load_scenario`)."""
+def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>",
+                       folder: str | Path | None = None) -> Scenario:
+    """Validate a parsed scenario (the same checks as :func:`load_scenario`).
+
+    ``folder``: where the files that ``[network]`` names are (a scenario file's folder;
+    default: the working directory). Besides TOML's values, the Python API takes NumPy
+    arrays and numbers, a networkx graph as ``[network] edges`` and python-control
+    ``StateSpace`` models as ``[target]`` and ``[agents.NAME]`` (docs/formats.md)."""
     src = source
+    folder = None if folder is None else Path(folder)
     if not isinstance(data, Mapping):
         raise ScenarioError(f"{src}: the scenario is a {type(data).__name__}, not a table; "
                             f"give a dict (e.g. tomllib.load of a scenario file)")
@@ -95,7 +114,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -
     if discrete:
         tau_bar = int(tau_bar)
 
-    tgt = data["target"]
+    tgt = _system_table(data["target"])
     if not isinstance(tgt, Mapping):
         raise _fail(src, "[target]", "is not a table", "write [target] with A, B, C")
     _check_keys(src, "[target]", tgt, _TARGET_KEYS)
@@ -113,6 +132,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -
     agents: dict[str, LinearSystem] = {}
     for name, tbl in agents_tbl.items():
         where = f"[agents.{name}]"
+        tbl = _system_table(tbl)
         if not isinstance(tbl, Mapping):
             raise _fail(src, where, "is not a table", "write [agents.NAME] with A, B, C")
         _check_keys(src, where, tbl, _SYSTEM_KEYS)
@@ -129,13 +149,19 @@ def scenario_from_dict(data: Mapping[str, Any], *, source: str = "<scenario>") -
     if not has_net and not has_study:
         raise _fail(src, "top level", "has neither [network] nor [study]",
                     "add [network] and [simulation] (a scenario) or [study] (a study file)")
-    network = _network(src, data["network"], agents, discrete, tau_bar) if has_net else None
+    network = _network(src, data["network"], agents, discrete, tau_bar, folder) \
+        if has_net else None
     simulation = None
     if has_net:
         if "simulation" not in data:
             raise _fail(src, "top level", "has [network] but no [simulation]",
                         "add [simulation] with at least T")
-        simulation = _simulation(src, data["simulation"], discrete)
+        simulation = _simulation(src, data["simulation"], discrete, network.N)
+        if network.x0_seed is not None and isinstance(data["simulation"], Mapping) \
+                and "seed" in data["simulation"]:
+            raise _fail(src, "[simulation]", "seed is given but the network is drawn (its "
+                        "initial states come from [network] seed, as in the study)",
+                        "remove [simulation] seed")
         if not discrete:
             _network_on_grid(src, network, simulation.dt)
     elif "simulation" in data:
@@ -169,12 +195,25 @@ def _design(src: str, tbl: Any, target: Target) -> DesignOverrides:
     return DesignOverrides(rho=rho, eps=eps, F=F)
 
 
+def _system_table(model: Any) -> Any:
+    """A python-control ``StateSpace`` (or ``TransferFunction``) of ``[target]`` or
+    ``[agents.NAME]`` as the table of its matrices (D must be zero); anything else as it
+    is. The time domain is checked against the scenario's by the caller's design."""
+    if isinstance(model, Mapping) or type(model).__module__.split(".")[0] != "control":
+        return model
+    from .systems import as_system
+    sys_ = as_system(model)
+    return {"A": sys_.A, "B": sys_.B, "C": sys_.C}
+
+
 def _network(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: bool,
-             tau_bar: float) -> Network:
+             tau_bar: float, folder: Path | None = None) -> Network:
     where = "[network]"
     if not isinstance(tbl, Mapping):
         raise _fail(src, where, "is not a table", "write [network] with agents, edges, delays")
     _check_keys(src, where, tbl, _NETWORK_KEYS)
+    if set(tbl) & _DRAWN_KEYS:
+        return _drawn_network(src, tbl, agents, discrete, tau_bar)
     if "edges" in tbl and "graphs" in tbl:
         raise _fail(src, where, "has both edges and graphs",
                     "give edges (a fixed graph) or graphs with switch_period (switching "
@@ -192,23 +231,13 @@ def _network(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: b
     for k in ("agents", graph_key) + (() if gives_delays else ("delays",)):
         if k not in tbl:
             raise _fail(src, where, f"is missing {k}", f"add {k} = [...]")
-    types = _list(src, where, "agents", tbl["agents"])
-    for k, t in enumerate(types):
-        if not isinstance(t, str):
-            raise _fail(src, where, f"agents[{k}] = {t!r} is not an agent type name",
-                        f"write the names of agent types in quotes, one of "
-                        f"{', '.join(agents)}")
-        if t not in agents:
-            close = difflib.get_close_matches(str(t), list(agents), n=1)
-            hint = f"did you mean '{close[0]}'?" if close else \
-                f"define [agents.{t}] or use one of {', '.join(agents)}"
-            raise _fail(src, where, f"agents[{k}] = {t!r} is not a defined agent type", hint)
+    types = _agent_list(src, where, tbl["agents"], agents, folder)
     N = len(types)
     if N < 2:
         raise _fail(src, where, f"has {N} agent", "synchronisation needs at least 2 agents")
     schedule = None
     if graph_key == "edges":
-        edges = _edge_list(src, where, "edges", tbl["edges"], N)
+        edges = _edges(src, where, tbl["edges"], N, folder)
     else:
         schedule = _graph_schedule(src, where, tbl["graphs"], tbl["switch_period"], N,
                                    discrete)
@@ -219,26 +248,145 @@ def _network(src: str, tbl: Any, agents: Mapping[str, LinearSystem], discrete: b
     if gives_delays and "delays" not in tbl:
         delays = variation.initial_delays()
     else:
-        delays_raw = _list(src, where, "delays", tbl["delays"])
-        if len(delays_raw) != N:
-            raise _fail(src, where, f"delays has {len(delays_raw)} entries for N = {N} agents",
-                        "give one delay per agent")
-        delays = np.array([_number(src, where, f"delays[{k}]", d, nonneg=True,
-                                   integer=discrete)
-                           for k, d in enumerate(delays_raw)])
+        delays = _delay_list(src, where, tbl["delays"], N, discrete, folder)
     if variation is not None:
         variation.check_delays(src, where, delays, discrete)
     if variation is not None and variation.constant:
         variation = None
-    return Network(agents=tuple(types), edges=edges, delays=delays, variation=variation,
+    return Network(agents=types, edges=edges, delays=delays, variation=variation,
                    schedule=schedule)
+
+
+def _drawn_network(src: str, tbl: Mapping[str, Any], agents: Mapping[str, LinearSystem],
+                   discrete: bool, tau_bar: float) -> Network:
+    """``[network] family = ...``: the network that the study with these values (one
+    family, one size, one delay scale, the seed, agent types and weights) draws for the
+    sample ``sample`` (models/draw.py, the study's own code)."""
+    where = "[network]"
+    listed = sorted(set(tbl) & _LISTED_KEYS)
+    if "family" not in tbl:
+        raise _fail(src, where, f"has {', '.join(k for k in tbl if k in _DRAWN_KEYS)} "
+                    f"but no family", "add family = \"...\" to draw the network as a study "
+                    "sample, or list it with agents, edges and delays")
+    if listed:
+        raise _fail(src, where, f"mixes a drawn network (family) with the listed key "
+                    f"{listed[0]}", "give either family, N, seed, ... (a drawn network) or "
+                    "agents, edges, delays (a listed one), not both")
+    family = tbl["family"]
+    if not isinstance(family, str) or family not in FAMILIES:
+        raise _fail(src, where, f"family = {family!r} is not a known graph family",
+                    family_hint(family))
+    if "N" not in tbl:
+        raise _fail(src, where, "has family but no N", "add N = the number of agents")
+    N = _int(src, where, "N", tbl["N"], minimum=2)
+    seed = _int(src, where, "seed", tbl.get("seed", 0), minimum=0)
+    sample = _int(src, where, "sample", tbl.get("sample", 0), minimum=0)
+    types = tuple(_list(src, where, "agent_types", tbl.get("agent_types", list(agents))))
+    for t in types:
+        if not isinstance(t, str) or t not in agents:
+            raise _fail(src, where, f"agent_types entry {t!r} is not a defined agent type",
+                        f"define [agents.{t}] or use one of {', '.join(agents)}")
+    if len(set(types)) != len(types):
+        raise _fail(src, where, f"agent_types = {list(types)} repeats a type",
+                    "give each agent type once")
+    weights = tbl.get("weights", [1.0, 1.0])
+    if not isinstance(weights, (list, tuple)) or len(weights) != 2:
+        raise _fail(src, where, f"weights = {weights!r} is not [lo, hi]",
+                    "give the edge-weight range as [lo, hi]")
+    lo = _number(src, where, "weights lo", weights[0], positive=True)
+    hi = _number(src, where, "weights hi", weights[1], positive=True)
+    if hi < lo:
+        raise _fail(src, where, f"weights = {list(weights)!r} has hi < lo",
+                    "give [lo, hi] with lo <= hi")
+    scale = _number(src, where, "delay_scale", tbl.get("delay_scale", 1.0), nonneg=True)
+    st = StudySpec(families=(family,), sizes=(N,), samples=sample + 1, delay_scale=(scale,),
+                   agent_types=types, weights=(lo, hi), seed=seed)
+    key = SampleKey(family, N, scale, sample)
+    net = draw_sample(st, tau_bar, discrete, key, sample_seed(st, key))
+    return Network(agents=tuple(net.types), edges=net.edges, delays=net.delays,
+                   x0_seed=net.x0_seed)
+
+
+def _agent_list(src: str, where: str, raw: Any, agents: Mapping[str, LinearSystem],
+                folder: Path | None) -> tuple[str, ...]:
+    """``agents``: a file or an array (netfiles.agent_types), or an inline list of type
+    names, each checked."""
+    if is_file_value(raw) or isinstance(raw, np.ndarray):
+        return tuple(agent_types(src, raw, agents, folder).tolist())
+    types = _list(src, where, "agents", raw)
+    # the common case in one pass over the list (C iteration); any problem is then named
+    # by the per-entry checks below
+    if set(map(type, types)) == {str} and set(types) <= set(agents):
+        return tuple(types)
+    for k, t in enumerate(types):
+        if not isinstance(t, str):
+            raise _fail(src, where, f"agents[{k}] = {t!r} is not an agent type name",
+                        f"write the names of agent types in quotes, one of "
+                        f"{', '.join(agents)}")
+        if t not in agents:
+            close = difflib.get_close_matches(str(t), list(agents), n=1)
+            hint = f"did you mean '{close[0]}'?" if close else \
+                f"define [agents.{t}] or use one of {', '.join(agents)}"
+            raise _fail(src, where, f"agents[{k}] = {t!r} is not a defined agent type", hint)
+    return tuple(types)
+
+
+def _edges(src: str, where: str, raw: Any, N: int, folder: Path | None) -> np.ndarray:
+    """``edges``: a file or an array (netfiles.edge_array), a networkx-like graph
+    (graphs.as_edges), or an inline list (:func:`_edge_list`)."""
+    if is_file_value(raw) or isinstance(raw, np.ndarray):
+        return edge_array(src, raw, N, folder)
+    if _is_graph_object(raw):
+        try:
+            return as_edges(raw, N)[0]
+        except ScenarioError as exc:      # its one line, named as this key's
+            raise ScenarioError(f"{src}: {where} edges (a graph object): {exc}") from None
+    return _edge_list(src, where, "edges", raw, N)
+
+
+def _delay_list(src: str, where: str, raw: Any, N: int, discrete: bool,
+                folder: Path | None) -> np.ndarray:
+    """``delays``: a file or an array (netfiles.delay_array), or an inline list."""
+    if is_file_value(raw) or isinstance(raw, np.ndarray):
+        return delay_array(src, raw, N, discrete, folder)
+    delays_raw = _list(src, where, "delays", raw)
+    if len(delays_raw) != N:
+        raise _fail(src, where, f"delays has {len(delays_raw)} entries for N = {N} agents",
+                    "give one delay per agent")
+    if set(map(type, delays_raw)) <= {int, float}:      # the common case, checked whole
+        d = np.array(delays_raw, dtype=float)
+        if np.isfinite(d).all() and (d >= 0).all() and not (discrete and
+                                                            (d != np.round(d)).any()):
+            return d
+    return np.array([_number(src, where, f"delays[{k}]", d, nonneg=True, integer=discrete)
+                     for k, d in enumerate(delays_raw)])
+
+
+def _fast_edges(raw: list, N: int) -> np.ndarray | None:
+    """An inline edge list that breaks no rule, as its (E, 3) array; None when any entry
+    needs the per-edge checks (which then name it). Whole-list passes only: row types and
+    lengths, the index entries' types, then edge_problem on the arrays."""
+    if not raw or set(map(type, raw)) - {list, tuple} or set(map(len, raw)) != {3}:
+        return None
+    if set(map(type, itertools.chain.from_iterable(map(operator.itemgetter(0, 1), raw)))) \
+            != {int} or set(map(type, map(operator.itemgetter(2), raw))) - {int, float}:
+        return None
+    a = np.array(raw, dtype=float)
+    return a if edge_problem(a[:, 0], a[:, 1], a[:, 2], N) is None else None
 
 
 def _edge_list(src: str, where: str, key: str, raw_edges: Any, N: int) -> np.ndarray:
     """``[[j, i, a_ij], ...]`` as an (E, 3) float array: integer indices in 0..N-1, no
-    self loops, positive weights, each edge once (``key`` names the list in messages)."""
+    self loops, positive weights, each edge once (``key`` names the list in messages);
+    an empty list is refused (no graph reaches every agent without an edge)."""
     if not isinstance(raw_edges, (list, tuple)):
         raise _fail(src, where, f"{key} is not a list", f"write {key} = [[j, i, a_ij], ...]")
+    if len(raw_edges) == 0:
+        raise _fail(src, where, f"{key} is empty", f"give the graph's edges, {key} = "
+                    f"[[j, i, a_ij], ...]")
+    fast = _fast_edges(list(raw_edges), N)
+    if fast is not None:
+        return fast
     edges = np.zeros((len(raw_edges), 3))
     seen = set()
     for k, e in enumerate(raw_edges):
@@ -331,7 +479,7 @@ def _network_on_grid(src: str, net: Network, dt: float) -> None:
         _check_on_grid(src, "[network]", "switch_period", net.schedule.switch_period, dt)
 
 
-def _simulation(src: str, tbl: Any, discrete: bool) -> Simulation:
+def _simulation(src: str, tbl: Any, discrete: bool, N: int) -> Simulation:
     where = "[simulation]"
     if not isinstance(tbl, Mapping):
         raise _fail(src, where, "is not a table", "write [simulation] with T")
@@ -353,7 +501,39 @@ def _simulation(src: str, tbl: Any, discrete: bool) -> Simulation:
     tol = _number(src, where, "tol", tbl.get("tol", 1e-3), positive=True)
     points = _int(src, where, "points", tbl["points"], minimum=2) if "points" in tbl else None
     dtype = _dtype(src, where, tbl.get("dtype", "float64"))
-    return Simulation(T=T, dt=dt, seed=seed, tol=tol, points=points, dtype=dtype)
+    record = _record(src, where, tbl.get("record", "auto"), N)
+    return Simulation(T=T, dt=dt, seed=seed, tol=tol, points=points, dtype=dtype,
+                      record=record)
+
+
+def _record(src: str, where: str, value: Any, N: int) -> str | tuple[int, ...]:
+    """``record``: "all", "none", or the indices of the agents whose y are recorded (a
+    tuple of ints, each once, in 0..N-1, in the order given); left out ("auto"): "all"
+    up to RECORD_ALL_UP_TO agents, "none" above."""
+    if isinstance(value, str):
+        if value == "auto":
+            return "all" if N <= RECORD_ALL_UP_TO else "none"
+        if value in ("all", "none"):
+            return value
+        raise _fail(src, where, f"record = {value!r} is not known",
+                    "give record = \"all\", \"none\" or a list of agent indices")
+    try:
+        idx = np.asarray(value)
+    except ValueError:
+        idx = np.asarray(value, dtype=object)
+    if idx.ndim != 1 or idx.size == 0 or idx.dtype.kind not in "iu":
+        raise _fail(src, where, f"record = {value!r} is not a list of agent indices",
+                    "give record = [i, ...] (integers 0..N-1), \"all\" or \"none\"")
+    bad = np.flatnonzero((idx < 0) | (idx >= N))
+    if len(bad):
+        raise _fail(src, where, f"record[{int(bad[0])}] = {int(idx[bad[0]])} is out of "
+                    f"range for N = {N} agents", f"use indices 0..{N - 1} (0-based)")
+    uniq, first = np.unique(idx, return_index=True)
+    if len(uniq) != len(idx):
+        dup = int(np.setdiff1d(np.arange(len(idx)), first)[0])
+        raise _fail(src, where, f"record[{dup}] = {int(idx[dup])} repeats an agent",
+                    "give each agent once")
+    return tuple(idx.tolist())
 
 
 

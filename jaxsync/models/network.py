@@ -57,6 +57,9 @@ class Network:
     variation: DelayLaw | None = None
     #: switching graphs (``graphs`` and ``switch_period``), None for the fixed ``edges``
     schedule: GraphSchedule | None = None
+    #: a network drawn as a study sample (``family = ...``): the seed of its initial
+    #: states, as the study draws it (None: ``[simulation] seed``)
+    x0_seed: int | None = None
 
     @property
     def N(self) -> int:
@@ -73,6 +76,9 @@ class Simulation:
     tol: float = 1e-3
     points: int | None = None
     dtype: str = "float64"
+    #: whose outputs y are recorded: "all", "none", or a tuple of agent indices
+    #: (the sync error over all agents is recorded always)
+    record: Any = "all"
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,8 @@ def _check_keys(src: str, where: str, table: Mapping[str, Any], allowed: set[str
 
 def _number(src: str, where: str, key: str, value: Any, *, positive: bool = False,
             nonneg: bool = False, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer,
+                                                                       np.floating)):
         raise _fail(src, where, f"{key} = {value!r} is not a number", "give a number")
     v = float(value)
     if not math.isfinite(v):
@@ -47,8 +48,10 @@ def _number(src: str, where: str, key: str, value: Any, *, positive: bool = Fals
 
 
 def _int(src: str, where: str, key: str, value: Any, *, minimum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
+    # NumPy integers (np.int64(3)) are integers too; the value comes back a Python int
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise _fail(src, where, f"{key} = {value!r} must be an integer", "give a whole number")
+    value = int(value)
     if minimum is not None and value < minimum:
         raise _fail(src, where, f"{key} = {value} must be at least {minimum}",
                     f"give a whole number >= {minimum}")
@@ -56,6 +59,8 @@ def _int(src: str, where: str, key: str, value: Any, *, minimum: int | None = No
 
 
 def _list(src: str, where: str, key: str, value: Any) -> list:
+    if isinstance(value, np.ndarray) and value.ndim >= 1:
+        value = list(value)
     if not isinstance(value, (list, tuple)) or len(value) == 0:
         raise _fail(src, where, f"{key} must be a non-empty list", f"write {key} = [...]")
     return list(value)

@@ -48,6 +48,8 @@ class SimulationResult:
     status: Status
     t_diverged: float = math.nan   # first output time after the divergence (NaN: none)
     name: str = "scenario"
+    #: the agents whose outputs ``y`` holds, in its order ([simulation] record); None: all
+    recorded: tuple | None = None
 
     @property
     def converged(self) -> bool:
@@ -145,9 +147,22 @@ def memory_estimate(scenario: Scenario, d: Design, dt: float, points: int, dtype
     orders = [d.agents[t].order for t in net.agents]
     largest = max_delay(net.variation, net.delays, discrete=scenario.discrete)
     slots = ring_slots(largest, dt)
+    rec = record_of(scenario, traces)
     return estimate(1, net.N, sum(orders) / len(orders), d.target.n, d.target.p, slots,
-                    len(net.edges), points, record_y=traces, dtype=dtype,
-                    discrete=scenario.discrete)
+                    len(net.edges), points, record_y=bool(rec), dtype=dtype,
+                    discrete=scenario.discrete,
+                    recorded=len(rec) if isinstance(rec, tuple) else None,
+                    chunk=record_chunk(rec, net.N, d.target.p))
+
+
+def record_of(scenario: Scenario, traces: bool = True) -> bool | tuple:
+    """Whose outputs y a simulation records: True (all agents), False (none: traces off,
+    or [simulation] record = "none") or the tuple of agent indices of [simulation]
+    record."""
+    rec = scenario.simulation.record
+    if not traces or rec == "none":
+        return False
+    return True if rec == "all" else tuple(rec)
 
 
 def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: str,
@@ -192,7 +207,9 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     dt = 1.0 if scenario.discrete else sim.dt
     n_points = points or sim.points or 1001
     _check_memory(scenario, d, dt, n_points, dtype or sim.dtype, traces)
-    model = assemble(d, net.agents, net.edges, net.delays, seed=sim.seed,
+    # a drawn network's initial states come from its own seed, as in the study
+    seed = sim.seed if net.x0_seed is None else net.x0_seed
+    model = assemble(d, net.agents, net.edges, net.delays, seed=seed,
                      variation=net.variation, schedule=net.schedule, graph_checked=True)
     msg = step_warning(d, model, dt)
     if msg:
@@ -200,11 +217,27 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     # JAX is imported here, once the request has passed every check above (a refused
     # request, from the command line, never imports it)
     from .batch import run_batch
+    rec = record_of(scenario, traces)
     res = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol, points=n_points,
-                    record_y=traces, dtype=dtype or sim.dtype, progress=progress)
+                    record_y=rec, dtype=dtype or sim.dtype, progress=progress,
+                    chunk_outputs=record_chunk(rec, net.N, d.target.p))
     return SimulationResult(model=model, design=d, t=res.t,
-                            y=res.y[0] if traces else None,
+                            y=res.y[0] if rec else None,
                             sync_error=res.sync_error[0], t_sync=float(res.t_sync[0]),
                             diverged=bool(res.diverged[0]), T=float(sim.T), dt=float(dt),
                             tol=sim.tol, wall=res.wall, status=Status(int(res.status[0])),
-                            t_diverged=float(res.t_diverged[0]), name=scenario.name)
+                            t_diverged=float(res.t_diverged[0]), name=scenario.name,
+                            recorded=rec if isinstance(rec, tuple) else None)
+
+
+#: the outputs of every agent that one chunk may hold while a subset is recorded (the
+#: compiled kernel writes all of a chunk's outputs before the subset is taken)
+CHUNK_OUTPUT_VALUES = 8_000_000
+
+
+def record_chunk(rec: bool | tuple, N: int, p: int) -> int:
+    """Outputs per chunk: run_batch's 200, fewer where a subset of a large network is
+    recorded, so that a chunk's outputs of all agents stay below CHUNK_OUTPUT_VALUES."""
+    if not isinstance(rec, tuple):
+        return 200
+    return max(1, min(200, CHUNK_OUTPUT_VALUES // (N * p)))

@@ -251,12 +251,35 @@ def check_run(packed: Packed, T: float, dt: float | None, tol: float, points: in
     return h, n_steps
 
 
-def _put_outputs(y: np.ndarray, k0: int, block: np.ndarray, packed: Packed) -> None:
+def _put_outputs(y: np.ndarray, k0: int, block: np.ndarray, packed: Packed,
+                 picked: np.ndarray | None = None) -> None:
     """Outputs ``block`` (S_padded, k, slots, p), in slot order, into ``y[:, k0:k0 + k]``
-    in each sample's own agent order (padded agents stay NaN)."""
+    in each sample's own agent order (padded agents stay NaN); with a recorded subset,
+    ``block`` holds the slots of :func:`_record_slots` and ``picked`` (S, R) the position
+    of each sample's recorded agents among them."""
     k = block.shape[1]
+    if picked is not None:
+        for s in range(len(packed.n_agents)):
+            y[s, k0:k0 + k] = block[s][:, picked[s]]
+        return
     for s, (n, order) in enumerate(zip(packed.n_agents, packed.order)):
         y[s, k0:k0 + k, :n] = block[s][:, order]
+
+
+def _record_slots(packed: Packed, agents) -> tuple[tuple[int, ...], np.ndarray]:
+    """The slots that hold the recorded ``agents`` (indices into each sample's own
+    numbering) in any sample, sorted (the chunk program's static selection), and (S, R)
+    each sample's recorded agents' positions among them."""
+    from ..errors import ScenarioError
+    idx = np.asarray(agents)
+    if idx.ndim != 1 or idx.size == 0 or idx.dtype.kind not in "iu" \
+            or (idx < 0).any() or (idx >= min(packed.n_agents)).any():
+        raise ScenarioError(f"run_batch: record_y = {agents!r} is not a list of agent "
+                            f"indices 0..{min(packed.n_agents) - 1}; give True, False or "
+                            f"agent indices")
+    slots = np.stack([np.asarray(o)[idx] for o in packed.order])
+    union = np.unique(slots)
+    return tuple(int(v) for v in union), np.searchsorted(union, slots)
 
 
 def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e-3,
@@ -277,8 +300,14 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     ``jaxsync.sim.batch`` logger). ``dt`` defaults to the step ``packed`` was packed for;
     another one is refused. ``progress`` (progress.as_progress: a bool, a Progress or a
     callable of one line) is told when the chunk program is compiled and after each chunk.
+    ``record_y``: True (every agent's y), False (none) or a sequence of agent indices
+    (their y only, ``y`` of shape (S, K, R, p) in that order); the sync error is always
+    over all agents.
     """
     h, n_steps = check_run(packed, T, dt, tol, points, dtype, chunk_outputs)
+    picked = None
+    if not isinstance(record_y, (bool, np.bool_)):
+        record_y, picked = _record_slots(packed, record_y)
     layout = packed.layout
     S = len(packed.n_agents)
     stride = divisor_stride(n_steps, points)
@@ -301,8 +330,11 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     y = None
     if record_y:
         y0 = np.asarray(y0)
-        y = np.full((S, K + 1, max(packed.n_agents), p), np.nan, y0.dtype)
-        _put_outputs(y, 0, y0[:, None], packed)
+        width = max(packed.n_agents) if picked is None else picked.shape[1]
+        y = np.full((S, K + 1, width, p), np.nan, y0.dtype)
+        if picked is not None:
+            y0 = y0[:, list(record_y)]
+        _put_outputs(y, 0, y0[:, None], packed, picked)
     # The chunk program is compiled (or found: in this process, jaxsync's program cache
     # or JAX's persistent cache; programs.py) before the first chunk, so the progress
     # line's rate and ``wall`` count the stepping only.
@@ -322,7 +354,7 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
         wall += _time.perf_counter() - t0
         es.append(np.asarray(rec.e))
         if record_y:
-            _put_outputs(y, 1 + done, np.asarray(rec.y), packed)
+            _put_outputs(y, 1 + done, np.asarray(rec.y), packed, picked)
         done += per
         rate = S * layout.n_agents * min(done, K) * stride / max(wall, 1e-9)
         progress(f"{label}: chunk {c + 1}/{n_chunks}, t = {min(done, K) * stride * h:.6g} of "

@@ -23,6 +23,7 @@ this estimate (N = 10^4 and 10^5).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass
@@ -70,10 +71,19 @@ def _gb(b: float) -> str:
 
 def estimate(S: int, N: int, state_per_agent: float, n: int, p: int, ring_slots: int,
              n_edges: int, points: int, record_y: bool, dtype: str = "float64",
-             discrete: bool = False) -> MemoryEstimate:
+             discrete: bool = False, recorded: int | None = None,
+             chunk: int = 200) -> MemoryEstimate:
     """Estimate of a batch of S samples of N agents each (``state_per_agent``: the mean
-    compensated order; n: target order; ``points`` = K + 1 output points)."""
+    compensated order; n: target order; ``points`` = K + 1 output points). ``recorded``:
+    the agents whose y are recorded ([simulation] record; None: all N); a subset is
+    taken from each chunk's outputs of all agents (``chunk`` outputs, as the compiled
+    kernel writes them), counted once on the device and once on the host."""
     f = 8 if dtype == "float64" else 4
+    if record_y and recorded is not None:
+        kept = 2 * f * points * recorded * p + 2 * f * min(chunk, points) * N * p
+        return dataclasses.replace(
+            estimate(S, N, state_per_agent, n, p, ring_slots, n_edges, points, False,
+                     dtype, discrete), outputs=kept * S + 3 * 8 * points * S)
     per_state = f * (state_per_agent + 2 * n)
     width = p if discrete else 2 * p
     return MemoryEstimate(

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -21,6 +22,7 @@ import numpy as np
 from ..errors import ScenarioError
 from ..models import DelayLaw, GraphSchedule, Time, check_time, law_class, law_kinds
 from ..models.values import check_whole_delays
+from . import modelfile
 # Packed is re-exported for users (README: ``from jaxsync.sim.network import assemble, pack``
 # returns one); the package's own modules import the packing's names from .pack
 from .pack import Packed, pack_batch
@@ -128,17 +130,34 @@ class NetworkModel:
             fh.write(f", {json.dumps(key)}: {json.dumps(value)}")
         fh.write("}\n")
 
+    def write_files(self, json_fh, npz_fh) -> None:
+        """model.json (each compensated agent type once) into the text file ``json_fh``
+        and the per-agent arrays, model.npz, into the binary file ``npz_fh``
+        (:mod:`.modelfile`): what ``jaxsync simulate`` writes, for a network of any size."""
+        modelfile.write(self, json_fh, npz_fh)
+
     @staticmethod
-    def from_json(d: dict) -> "NetworkModel":
-        """Inverse of :meth:`to_json` (agent types are recovered from identical matrices)."""
-        type_models: dict = {}
-        types, x0 = [], []
-        for k, a in enumerate(d["agents"]):
-            name = a.get("type", f"agent{k}")
-            type_models.setdefault(name, (np.array(a["A"], float), np.array(a["B"], float),
-                                          np.array(a["C"], float)))
-            types.append(name)
-            x0.append(np.array(a["x0"], float))
+    def read(path) -> "NetworkModel":
+        """The model of ``path``: a model.json (or the folder holding it), in either form
+        (its model.npz beside it where it names one)."""
+        path = Path(path)
+        path = path / "model.json" if path.is_dir() else path
+        try:
+            d = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ScenarioError(f"{path}: cannot be read as model.json ({exc}); give the "
+                                f"model.json that jaxsync simulate wrote") from None
+        return NetworkModel.from_json(d, path.parent if "arrays" in d else None)
+
+    @staticmethod
+    def from_json(d: dict, arrays=None) -> "NetworkModel":
+        """Inverse of :meth:`to_json` (agent types are recovered from identical matrices)
+        and of :meth:`write_files`: a model.json with ``types`` and ``arrays`` reads its
+        per-agent data from ``arrays`` (model.npz's path or folder, or numpy.load of it)."""
+        if "arrays" in d:
+            fields = modelfile.per_agent(d, modelfile.load_arrays(d, arrays))
+        else:
+            fields = _per_agent_form(d)
         pr = d["protocol"]
         variation = schedule = None
         dv = d.get("delay_variation")
@@ -154,16 +173,28 @@ class NetworkModel:
             schedule = GraphSchedule(
                 graphs=tuple(np.array(g, float).reshape(-1, 3) for g in d["graphs"]),
                 switch_period=float(d["switch_period"]))
-        return NetworkModel(time=d["time"], types=tuple(types), type_models=type_models,
-                            x0=tuple(x0), A=np.array(pr["A"], float),
+        return NetworkModel(time=d["time"], A=np.array(pr["A"], float),
                             B=np.array(pr["B"], float),
                             C=np.array(pr["C"], float), F=np.array(pr["F"], float),
                             K=np.array(pr["K"], float),
-                            edges=np.array(d["edges"], float).reshape(-1, 3),
-                            delays=np.array(d["delays"], float),
-                            xhat0=np.array(d["protocol_x0"]["xhat"], float),
-                            chi0=np.array(d["protocol_x0"]["chi"], float),
-                            variation=variation, schedule=schedule)
+                            variation=variation, schedule=schedule, **fields)
+
+
+def _per_agent_form(d: dict) -> dict:
+    """The per-agent fields of a model.json whose ``agents`` list every agent."""
+    type_models: dict = {}
+    types, x0 = [], []
+    for k, a in enumerate(d["agents"]):
+        name = a.get("type", f"agent{k}")
+        type_models.setdefault(name, (np.array(a["A"], float), np.array(a["B"], float),
+                                      np.array(a["C"], float)))
+        types.append(name)
+        x0.append(np.array(a["x0"], float))
+    return {"types": tuple(types), "type_models": type_models, "x0": tuple(x0),
+            "edges": np.array(d["edges"], float).reshape(-1, 3),
+            "delays": np.array(d["delays"], float),
+            "xhat0": np.array(d["protocol_x0"]["xhat"], float),
+            "chi0": np.array(d["protocol_x0"]["chi"], float)}
 
 
 def initial_states(type_orders: Sequence[int], seed: int) -> tuple[np.ndarray, ...]:

@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .integrate import StepState, outputs
 from .metrics import state_size, sync_error
@@ -110,12 +111,23 @@ def scan_outputs(vstep, layout: Layout, stride: int, n_out: int, record_y: bool,
         last_bad = jnp.where(e >= b.tol * c.e0, n // stride, c.last_bad)
         out = Carry(state=state, buf=buf, n=n, last_bad=last_bad, div=div, e0=c.e0,
                     size0=c.size0)
-        return out, Outputs(e=e, y=y if record_y else None)
+        return out, Outputs(e=e, y=kept_outputs(y, record_y))
 
     carry, rec = jax.lax.scan(one_out, carry, None, length=n_out)
     # outputs come time-major from the scan: make them sample-major
     return Advanced(carry=carry, out=jax.tree_util.tree_map(lambda r: jnp.swapaxes(r, 0, 1),
                                                             rec))
+
+
+def kept_outputs(y, record_y, axis: int = 1):
+    """The recorded part of the outputs ``y`` (agent slots on ``axis``): all of them
+    (``record_y`` True), none (False: None), or the slots of the tuple ``record_y`` (a
+    subset of a large network, batch.run_batch)."""
+    if not record_y:
+        return None
+    if isinstance(record_y, tuple):
+        return jnp.take(y, np.asarray(record_y), axis=axis)
+    return y
 
 
 def chunk(layout: Layout, stride: int, n_out: int, record_y: bool, h: float,

@@ -33,7 +33,7 @@ from ..models.time import Time, check_time
 from . import kernel, programs
 from .integrate import Stepped, discrete_step, rk4_step
 from .pack import BatchArrays, Layout, Params
-from .scan import GROWTH, Advanced, Carry, Outputs, initial_carry, scan_outputs
+from .scan import GROWTH, Advanced, Carry, Outputs, initial_carry, kept_outputs, scan_outputs
 from .schedules import at_step
 
 
@@ -159,7 +159,7 @@ class CompiledRK4(RK4):
             ins = kernel.KernelInputs(state=state, buf=buf, n=n, steps=steps, graph=b.graph,
                                       delays=b.delays, table=tables, valid=b.valid,
                                       K=params.K, thr=thr, div=div)
-            return _kernel_outputs(self.call, ins, k_out, h, record_y, p)
+            return _kernel_outputs(self.call, ins, k_out, h, bool(record_y), p)
 
         m0 = min(n_out, -(-2 // stride))        # outputs that may hold step 0 or 1
         for _ in range(m0):
@@ -182,6 +182,7 @@ class CompiledRK4(RK4):
         hit = e >= (b.tol * carry.e0)[:, None]
         last_bad = jnp.maximum(carry.last_bad,
                                jnp.max(jnp.where(hit, idx[None, :], -1), axis=1))
-        rec = Outputs(e=e, y=jnp.concatenate(ys, axis=1) if record_y else None)
+        rec = Outputs(e=e, y=kept_outputs(jnp.concatenate(ys, axis=1), record_y, axis=2)
+                      if record_y else None)
         return Advanced(carry=carry._replace(state=state, buf=buf, n=n, last_bad=last_bad,
                                              div=div), out=rec)
