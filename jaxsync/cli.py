@@ -198,11 +198,26 @@ def _export(kind: str | None, out: str) -> None:
 def _cmd_merge(args: argparse.Namespace) -> int:
     from .study.shards import merge_studies
 
-    summary = merge_studies(args.out, args.dirs)
+    summary = merge_studies(args.out, args.dirs, partial=args.partial)
     n = sum(g["samples"] for g in summary["groups"])
-    print(f"merged {len(args.dirs)} shards: {n} samples")
+    if summary.get("complete", True):
+        print(f"merged {len(args.dirs)} shards: {n} samples")
+    else:
+        gone = summary["shards_missing"]
+        print(f"merged {len(args.dirs)} shards: {n} of the study's "
+              f"{summary['expected_samples']} samples, INCOMPLETE (--partial: "
+              f"{summary['missing_samples']} missing"
+              + (f", shards {', '.join(gone)} not given" if gone else "")
+              + "; summary.json says complete: false)")
     _export(args.export, args.out)
     print(f"wrote {args.out}/results.sqlite, {args.out}/summary.json and plots")
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from .study.coverage import status_lines
+
+    print("\n".join(status_lines(args.dirs)))
     return 0
 
 
@@ -254,7 +269,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT", help="folder for the merged results")
     p.add_argument("dirs", metavar="DIR", nargs="+", help="the shards' --out folders")
     p.add_argument("--export", **export)
+    p.add_argument("--partial", action="store_true",
+                   help="merge even when shards or samples are missing (the summary says "
+                        "complete: false and what is missing)")
     p.set_defaults(func=_cmd_merge)
+    p = sub.add_parser("status", help="how far a study, or the shards of one, has got")
+    p.add_argument("dirs", metavar="DIR", nargs="+",
+                   help="study --out folders (a study's, or its shards')")
+    p.set_defaults(func=_cmd_status)
     p = sub.add_parser("tune", help="tune eps and rho by gradient descent, staying certified")
     p.add_argument("file", help="TOML file with a [study] table (the sample distribution)")
     p.add_argument("--out", required=True, metavar="DIR",

@@ -18,6 +18,7 @@ from jaxsync.study.sampling import parse_shard, shard_keys
 from jaxsync.study.shards import merge_studies
 from jaxsync.study.sampling import all_keys
 from jaxsync.study.runner import run_study
+from jaxsync.study.store import store_shards
 
 from designs import shared_design
 
@@ -97,10 +98,17 @@ def test_merged_shards_equal_the_whole_study(studies, tmp_path):
     assert merged_s == whole_s and merged_t == whole_t
     assert (json.loads((tmp_path / "m" / "summary.json").read_text())
             == json.loads((whole / "summary.json").read_text()) == summary)
-    # merging the same shard twice is harmless (identical rows); the CLI does the same
-    assert main(["merge", str(tmp_path / "m2"), str(s0), str(s1), str(s2), str(s1),
+    assert main(["merge", str(tmp_path / "m2"), str(s2), str(s0), str(s1),
                  "--export", "parquet"]) == 0
     assert rows(tmp_path / "m2")[0] == whole_s
+    # each shard's store records its (i, n); the same shard given twice is refused
+    for i, s in enumerate((s0, s1, s2)):
+        con = sqlite3.connect(s / "results.sqlite")
+        assert store_shards(con) == ((i, 3),)
+        con.close()
+    with pytest.raises(JaxsyncError, match="is given twice; give each folder once"):
+        merge_studies(tmp_path / "m3", [s0, s1, s2, s1])
+    assert not (tmp_path / "m3").exists()
 
 
 def test_merge_refuses_shards_of_different_studies(studies, tmp_path, capsys):

@@ -330,6 +330,7 @@ CREATE TABLE traces (family TEXT NOT NULL, N INTEGER NOT NULL, sample INTEGER NO
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 INSERT INTO meta VALUES ('fingerprint', 'f');
 INSERT INTO samples VALUES ('ring', 4, 3, 11, 1.0, 0.5, 1.0, 1e-5, 7.0, 1, 0);
+INSERT INTO traces VALUES ('ring', 4, 3, 1.0, x'0000803f');
 """)
     con.commit()
     con.close()

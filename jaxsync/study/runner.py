@@ -155,7 +155,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     with new_folder(out):
         lock = lock_store(out / "results.sqlite")
         try:
-            con = open_store(out / "results.sqlite", study_fingerprint(scenario))
+            con = open_store(out / "results.sqlite", study_fingerprint(scenario), shard)
         except BaseException:
             lock.close()
             raise
@@ -215,11 +215,13 @@ def _run_local(scenario: Scenario, st: StudySpec, d: Design, con: sqlite3.Connec
 
 
 def write_summary(con: sqlite3.Connection, scenario: Scenario, out: Path, *,
-                  design: Design | None = None, plots: bool = True, plotter=None) -> dict:
+                  design: Design | None = None, plots: bool = True, plotter=None,
+                  extra: dict | None = None) -> dict:
     """``summary.json`` (and the plots, by ``plotter`` where given) of the rows in
-    ``con``, written into ``out``."""
+    ``con``, written into ``out``; ``extra``: entries added to the summary (a partial
+    merge's coverage)."""
     d = design or design_scenario(scenario)
-    summary = summarise(con, scenario, d)
+    summary = summarise(con, scenario, d) | (extra or {})
     t, traces = load_traces(con) if plots else (None, {})
     t_sync: dict = {}
     for fam, ts in con.execute("SELECT family, t_sync FROM samples WHERE t_sync IS NOT NULL "

@@ -6,50 +6,40 @@ Every sample is a pure function of its key (study seed, family, N, delay scale, 
 shard i of n is simply the keys of positions i, i + n, i + 2n, ... of the study's fixed key
 order (:func:`jaxsync.study.sampling.all_keys`): round robin, which spreads every N over all
 shards.
-A shard's store records the parsed study file, its fingerprint and the jaxsync version; the
-merge checks that these agree, takes every row once (refusing two shards that hold the same
-sample with different values), and writes ``summary.json`` and the plots exactly as the
-unsharded study does, so the merge of n shards equals that study row for row.
+A shard's store records the parsed study file, its fingerprint, the jaxsync version and the
+shards run into it. The merge checks that these agree and that the folders are one split
+of the study holding every sample (:mod:`jaxsync.study.coverage`: no shard missing, given
+twice or of another split, no unfinished shard), takes every row once, and writes
+``summary.json`` and the plots exactly as the unsharded study does, so the merge of n
+shards equals that study row for row. ``partial=True`` merges a set that misses shards or
+samples anyway; its summary then says ``complete: false`` and what it lacks.
 """
 
 from __future__ import annotations
 
-import json
 import sqlite3
 from pathlib import Path
 
 from ..errors import JaxsyncError
-from ..models import scenario_from_dict
 from ..io.schema import META_VERSION, SAMPLE_COLUMNS, SCHEMA, TRACE_COLUMNS
+from .coverage import assess, describe_gaps, read_folder
+from .store import record_shards
 
 __all__ = ["merge_studies"]
 
 
-def _read_meta(path: Path) -> dict:
-    db = path / "results.sqlite"
-    if not path.is_dir() or not db.is_file():
-        raise JaxsyncError(f"{path} is not a study folder (no results.sqlite in it); give the "
-                           f"--out folders of 'jaxsync study'")
-    try:
-        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-        meta = dict(con.execute("SELECT key, value FROM meta").fetchall())
-        con.close()
-    except sqlite3.DatabaseError as exc:
-        raise JaxsyncError(f"{db} cannot be read as a study store ({exc}); give the --out "
-                           f"folders of 'jaxsync study'") from None
-    for key in ("fingerprint", "scenario", META_VERSION):
-        if key not in meta:
-            raise JaxsyncError(f"{db} lacks the study's {key} (written by an older jaxsync?); "
-                               f"rerun that shard with this version")
-    return meta
+def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True,
+                  partial: bool = False) -> dict:
+    """Merge the stores of the shards of one study into ``out`` and summarise them.
 
-
-def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True) -> dict:
-    """Merge the stores of shards of one study into ``out`` and summarise them.
-
-    Refused (one line): a folder that is not a study, shards of different study files or
-    jaxsync versions, the same sample in two shards with different values, ``out`` among
-    the inputs or a file. Returns the summary (as :func:`jaxsync.study.runner.run_study` does).
+    Refused (one line), before anything is written: a folder that is not an intact study
+    store, shards of different study files or jaxsync versions, folders that are not one
+    split of the study (a folder or a shard given twice, the whole study beside a shard,
+    shards of two splits), ``out`` among the inputs or a file; and, unless ``partial``, a
+    set that misses a shard or a sample (an unfinished shard), naming them. A partial merge
+    adds to the summary ``complete: false``, ``expected_samples``, ``missing_samples``,
+    ``shards_present`` and ``shards_missing``. Returns the summary (as
+    :func:`jaxsync.study.runner.run_study` does).
     """
     out = Path(out)
     dirs = [Path(d) for d in dirs]
@@ -60,18 +50,25 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
                            f"output of an earlier merge)")
     if any(d.resolve() == out.resolve() for d in dirs):
         raise JaxsyncError(f"merge: the output {out} is one of the inputs; give a new folder")
-    metas = [_read_meta(d) for d in dirs]
-    ref = metas[0]
-    for d, m in zip(dirs, metas):
-        if m["fingerprint"] != ref["fingerprint"]:
-            raise JaxsyncError(f"merge: {d} holds a different study than {dirs[0]} "
-                               f"(fingerprints {m['fingerprint']} and {ref['fingerprint']}); "
+    folders = [read_folder(d) for d in dirs]
+    ref = folders[0]
+    for f in folders:
+        if f.fingerprint != ref.fingerprint:
+            raise JaxsyncError(f"merge: {f.path} holds a different study than {ref.path} "
+                               f"(fingerprints {f.fingerprint} and {ref.fingerprint}); "
                                f"merge only shards of one study file")
-        if m[META_VERSION] != ref[META_VERSION]:
-            raise JaxsyncError(f"merge: {d} was written by jaxsync {m[META_VERSION]} and "
-                               f"{dirs[0]} by {ref[META_VERSION]}; rerun the shards with one "
+        if f.version != ref.version:
+            raise JaxsyncError(f"merge: {f.path} was written by jaxsync {f.version} and "
+                               f"{ref.path} by {ref.version}; rerun the shards with one "
                                f"version")
-    scenario = scenario_from_dict(json.loads(ref["scenario"]), source="merged study")
+    cov = assess(folders)
+    if cov.problem is not None:
+        raise JaxsyncError(f"merge: {cov.problem}")
+    if not cov.complete and not partial:
+        raise JaxsyncError(f"merge: {describe_gaps(cov)}; give every shard's folder (an "
+                           f"unfinished one resumes with its 'jaxsync study FILE --out DIR "
+                           f"--shard i/n' command), or --partial to merge these anyway")
+    scenario = cov.scenario
     rows: dict = {}
     traces: dict = {}
     t_grid = None
@@ -80,9 +77,6 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
         for row in con.execute(f"SELECT {SAMPLE_COLUMNS} FROM samples"):
             # family, N, delay_scale, variation, switch_period, sample
             key = (row[0], row[1], row[4], row[11], row[12], row[2])
-            if key in rows and rows[key] != row:
-                raise JaxsyncError(f"merge: sample {key} differs between shards ({d} and an "
-                                   f"earlier one); the shards are not of one run")
             rows[key] = row
         for row in con.execute(f"SELECT {TRACE_COLUMNS} FROM traces"):
             traces[(row[0], row[1], row[3], row[5], row[6], row[2])] = row
@@ -96,14 +90,21 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
     con = sqlite3.connect(tmp)
     con.executescript(SCHEMA)
     with con:
-        for key in ("fingerprint", "scenario", META_VERSION):
-            con.execute("INSERT INTO meta VALUES (?, ?)", (key, ref[key]))
+        for key, value in (("fingerprint", ref.fingerprint), ("scenario", ref.scenario),
+                           (META_VERSION, ref.version)):
+            con.execute("INSERT INTO meta VALUES (?, ?)", (key, value))
         if t_grid is not None:
             con.execute("INSERT INTO meta VALUES ('t_grid', ?)", (t_grid,))
         con.executemany(f"INSERT INTO samples ({SAMPLE_COLUMNS}) VALUES "
                         f"({', '.join('?' * 13)})", [rows[k] for k in sorted(rows)])
         con.executemany(f"INSERT INTO traces ({TRACE_COLUMNS}) VALUES (?,?,?,?,?,?,?)",
                         [traces[k] for k in sorted(traces)])
+    # a complete merge is the whole study; a partial one holds the shards given (none
+    # recorded when a folder of an older jaxsync records none)
+    if cov.complete:
+        record_shards(con, [None])
+    elif all(f.shards is not None for f in folders):
+        record_shards(con, [s for f in folders for s in f.shards])
     con.close()
     tmp.replace(db)
     # imported once the shards are read and checked: the runner imports the simulator (JAX),
@@ -111,6 +112,9 @@ def merge_studies(out: str | Path, dirs: list[str | Path], *, plots: bool = True
     from .runner import write_summary
     con = sqlite3.connect(db)
     try:
-        return write_summary(con, scenario, out, plots=plots)
+        return write_summary(con, scenario, out, plots=plots, extra=None if cov.complete else {
+            "complete": False, "expected_samples": cov.total, "missing_samples": cov.missing,
+            "shards_present": cov.present(),
+            "shards_missing": [f"{i}/{cov.split}" for i in cov.missing_shards]})
     finally:
         con.close()
