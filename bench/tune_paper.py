@@ -4,10 +4,12 @@
 
 1. ``run_tuning`` on jaxsync/scenarios/paper_tune.toml (the same as ``jaxsync tune FILE
    --out DIR``): writes DIR/tuning.json and the plots.
-2. The cost of one loss gradient on the training batch, forward mode (``jax.jvp`` over
-   the two directions, what tuning uses) against reverse mode (``jax.value_and_grad``):
-   wall time of a warm call and XLA's temporary buffer size (``memory_analysis``), and
-   the primal for reference: DIR/gradient_cost.json.
+2. The cost of one loss gradient on the training batch: on the JAX step forward mode
+   (``jax.jvp`` over the two directions, the reference) against reverse mode
+   (``jax.value_and_grad``), wall time of a warm call and XLA's temporary buffer size
+   (``memory_analysis``), and the primal; on the compiled kernel the tangent network's
+   run (what tuning uses, jaxsync/tune/tangent.py) against the primal's ``run_batch``
+   over the same horizon, and its distance from ``jax.jvp``: DIR/gradient_cost.json.
 3. With --from-paper-rule: the same tuning started at the paper's rule instead of the
    automatic design (DIR/from_paper_rule/), to show the optimiser does the work.
 
@@ -31,9 +33,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 from jaxsync.models import load_scenario  # noqa: E402
 from jaxsync import tune as tn  # noqa: E402
+from jaxsync.sim.batch import run_batch  # noqa: E402
+from jaxsync.tune import tangent as tg  # noqa: E402
 
 
 def _timed(f, *args, reps=2):
@@ -62,6 +67,24 @@ def gradient_cost(prob) -> dict:
     v_r, g_r = rev(*args)
     out["forward_vs_reverse_max_rel_diff"] = float(jnp.max(jnp.abs(g_f - g_r))
                                                    / jnp.max(jnp.abs(g_r)))
+    # the compiled kernel: the primal batch (one run_batch over T_loss) against the
+    # tangent network's run (the value and gradient the tuner uses)
+    o = prob.options
+    th = np.asarray(theta)
+    K = tg.gain_and_tangents(prob.A, prob.B, prob.time, th)[0]
+    primal = lambda: run_batch(tr.packed.with_gain(K), prob.T_loss, prob.dt,  # noqa: E731
+                               points=prob.n_out + 1, record_y=False, progress=False)
+    vg = lambda: tg.tangent_value_and_grad(prob.tangent, prob.A, prob.B,  # noqa: E731
+                                           prob.time, th, prob.T_loss, prob.dt, prob.n_out,
+                                           o.floor, o.floor_width)
+    out["kernel_primal"] = {"wall_s": _timed(primal), "backend": primal().backend}
+    out["kernel_forward"] = {"wall_s": _timed(vg), "backend": vg()[2].backend}
+    v_k, g_k, _ = vg()
+    out["kernel_vs_jvp_value_rel_diff"] = abs(v_k - float(v_f)) / abs(float(v_f))
+    out["kernel_vs_jvp_grad_rel_diff"] = float(np.max(np.abs(g_k - np.asarray(g_f)))
+                                               / np.max(np.abs(np.asarray(g_f))))
+    out["ratio_jax"] = out["forward"]["wall_s"] / out["primal"]["wall_s"]
+    out["ratio_kernel"] = out["kernel_forward"]["wall_s"] / out["kernel_primal"]["wall_s"]
     return out
 
 
@@ -125,9 +148,15 @@ def main() -> int:
         cost["machine"] = {"platform": platform.platform(), "cores": os.cpu_count(),
                            "devices": [str(d) for d in jax.devices()]}
         (out / "gradient_cost.json").write_text(json.dumps(cost, indent=2) + "\n")
-        lines.append("gradient cost (train batch, warm): " + ", ".join(
+        lines.append("gradient cost (train batch, warm), JAX step: " + ", ".join(
             f"{k} {cost[k]['wall_s']:.2f} s / {cost[k]['temp_bytes'] / 2**20:.1f} MiB temp"
             for k in ("primal", "forward", "reverse")))
+        kp, kf = cost["kernel_primal"]["wall_s"], cost["kernel_forward"]["wall_s"]
+        lines.append(f"compiled kernel: primal {kp:.2f} s, value "
+                     f"and gradient (tangent network) {kf:.2f} s "
+                     f"= {cost['ratio_kernel']:.2f}x (JAX step: {cost['ratio_jax']:.2f}x); "
+                     f"against jax.jvp: value {cost['kernel_vs_jvp_value_rel_diff']:.1e}, "
+                     f"gradient {cost['kernel_vs_jvp_grad_rel_diff']:.1e}")
     if args.from_paper_rule:
         r2 = tn.run_tuning(sc, out / "from_paper_rule", progress=True,
                            options=tn.TuneOptions(start="paper_rule", steps=30))

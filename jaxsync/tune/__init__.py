@@ -10,6 +10,8 @@ certified set:
   validation samples, :class:`TuneOptions`) and :func:`build_problem`;
 * :mod:`.loss`: the loss, its forward-mode gradient, and :func:`evaluate` (an
   :class:`Evaluation` of one (rho, eps) on the validation samples);
+* :mod:`.tangent`: the tangent network (the primal and both tangents as one closed loop),
+  whose one forward run by the compiled kernel gives the loss and its gradient;
 * :mod:`.project`: :func:`project_certified`, the projection as an optax transformation;
 * :mod:`.run`: :func:`tune` (a list of :class:`TuneStep`), :func:`grid_search` and
   :func:`run_tuning` (``jaxsync tune``).
@@ -26,6 +28,9 @@ _WHERE = {
     "Batch": "problem", "LossFunctions": "problem",
     "Evaluation": "loss", "evaluate": "loss", "loss_from_errors": "loss",
     "loss_functions": "loss", "train_loss": "loss", "value_and_grad": "loss",
+    "gradient_backend": "loss", "start_kernel_build": "loss",
+    "TangentBatch": "tangent", "tangent_models": "tangent",
+    "tangent_value_and_grad": "tangent",
     "ProjectState": "project", "project_certified": "project",
     "Grid": "run", "TuneStep": "run", "boundary": "run", "default_grid": "run",
     "grid_search": "run", "json_safe": "run", "optimizer": "run", "run_tuning": "run",

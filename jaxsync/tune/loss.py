@@ -38,6 +38,12 @@ grows linearly with samples, agents and steps; with two parameters forward mode 
 small constant times the primal and needs no trajectory memory, so it is the one that
 scales to study-sized batches.  bench/tune_paper.py measures both
 (studies/tune/gradient_cost.json).
+
+That ``jax.jvp`` is the reference.  Where the compiled kernel runs the training batch's
+*tangent network* (the primal and both tangents as one closed loop, :mod:`.tangent`), the
+value and gradient come from one forward run of it instead, at the kernel's speed
+(:func:`value_and_grad`, :func:`gradient_backend`); tests/test_tune_kernel.py checks the
+two agree to 1e-9.
 """
 
 from __future__ import annotations
@@ -52,9 +58,10 @@ from ..design.blas import one_blas_thread
 from ..design.certificate import certify
 from ..design.certified_set import gain
 from .problem import Batch, LossFunctions, TuningProblem
+from .tangent import errors_loss, kernel_ready, tangent_value_and_grad
 
-__all__ = ["Evaluation", "evaluate", "loss_from_errors", "loss_functions", "train_loss",
-           "value_and_grad"]
+__all__ = ["Evaluation", "evaluate", "gradient_backend", "loss_from_errors",
+           "loss_functions", "start_kernel_build", "train_loss", "value_and_grad"]
 
 
 def _phi_np(x, lf, w):
@@ -92,22 +99,18 @@ def _loss_functions(A_bytes, A_shape, B_bytes, B_shape, time, layout, stride, n_
     import jax
     import jax.numpy as jnp
 
-    from ..sim.batch import GROWTH, advance
+    from ..sim.batch import advance
     from ..sim.riccati import gain_K
 
     A = np.frombuffer(A_bytes, float).reshape(A_shape)
     B = np.frombuffer(B_bytes, float).reshape(B_shape)
-    lf, w = math.log(floor), float(width)
 
     def loss(theta, params, b, carry):
         """Training loss (module docstring) at theta = (log rho, log eps)."""
         K = gain_K(A, B, jnp.exp(theta[0]), jnp.exp(theta[1]), time)
         params = params._replace(K=K.astype(params.K.dtype))
         e = advance(layout, stride, n_out, h, params, b, carry).out.e
-        e0 = carry.e0
-        x = jnp.log(e[:S] / e0[:S, None])
-        x = jnp.where(jnp.isfinite(x), x, math.log(GROWTH))
-        return jnp.mean(lf + w * jnp.logaddexp(0.0, (x - lf) / w))
+        return errors_loss(e[:S], carry.e0[:S], floor, width)
 
     def value_grad(theta, params, b, carry):
         # forward mode: two tangents (log rho, log eps); under vmap the primal runs once
@@ -119,13 +122,50 @@ def _loss_functions(A_bytes, A_shape, B_bytes, B_shape, time, layout, stride, n_
     return LossFunctions(loss, jax.jit(loss), jax.jit(value_grad))
 
 
-def value_and_grad(prob: TuningProblem, theta):
-    """(training loss, d loss / d (log rho, log eps)) at theta, forward mode."""
+def value_and_grad(prob: TuningProblem, theta, backend: str | None = None):
+    """(training loss, d loss / d (log rho, log eps)) at theta, forward mode: one run of
+    the training batch's tangent network (:mod:`jaxsync.tune.tangent`) where the compiled
+    kernel runs it, else ``jax.jvp`` through the JAX step (:func:`loss_functions`).
+    ``backend``: ``"kernel"`` or ``"jax"`` to choose (default :func:`gradient_backend`)."""
     import jax.numpy as jnp
+    if (backend or gradient_backend(prob)) == "kernel":
+        o = prob.options
+        v, g, _ = tangent_value_and_grad(prob.tangent, prob.A, prob.B, prob.time, theta,
+                                         prob.T_loss, prob.dt, prob.n_out, o.floor,
+                                         o.floor_width, prob.scenario.study.dtype)
+        return v, g
     tr = prob.train
     v, g = loss_functions(prob).value_grad(jnp.asarray(theta, jnp.float64), tr.params, tr.b,
                                            tr.carry)
     return float(v), np.asarray(g, float)
+
+
+def gradient_backend(prob: TuningProblem) -> str:
+    """What computes the gradients of this problem: ``"kernel"`` (the tangent network by
+    the compiled kernel: kernel.supports says yes for it and it builds) or ``"jax"``
+    (``jax.jvp`` through the JAX step); decided once per problem, the kernel built then
+    (the problem's background build, :func:`start_kernel_build`, when one was started)."""
+    c = prob._cache
+    if c.backend is None:
+        if prob.tangent is None:
+            ok, why = False, "no tangent network"
+        else:
+            ok, why = c.build.result() if c.build is not None else kernel_ready(prob.tangent)
+        c.backend = ("kernel" if ok else "jax", why)
+    return c.backend[0]
+
+
+def start_kernel_build(prob: TuningProblem) -> None:
+    """Decide :func:`gradient_backend` (building the tangent network's kernel: the C++
+    compiler runs in its own process) in a background thread, so that the work before the
+    first gradient (the automatic design, the start's certification) overlaps it."""
+    from concurrent.futures import ThreadPoolExecutor
+    c = prob._cache
+    if c.backend is not None or c.build is not None or prob.tangent is None:
+        return
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxsync-kernel")
+    c.build = pool.submit(kernel_ready, prob.tangent)
+    pool.shutdown(wait=False)
 
 
 def train_loss(prob: TuningProblem, theta) -> float:
@@ -179,12 +219,37 @@ def evaluate(prob: TuningProblem, rho: float, eps: float, batch: Batch | None = 
              full: bool = True, T: float | None = None) -> Evaluation:
     """Validation metrics of (rho, eps): t_sync from ``run_batch`` on the validation
     samples, the loss on the same trajectories, and (``full``) the exact certificate.
-    ``batch`` and ``T`` default to the validation batch and the study horizon."""
-    from ..sim.batch import run_batch
-
+    ``batch`` and ``T`` default to the validation batch and the study horizon; each
+    (rho, eps) is simulated and certified once per batch and horizon."""
     bt = batch or prob.val
-    st = prob.scenario.study
     K = gain(prob.A, prob.B, rho, eps, prob.time)
+    # a point simulated before on the same batch and horizon (a grid point that is then
+    # the grid's best) is not simulated again
+    key = (float(rho), float(eps), id(bt), None if T is None else float(T))
+    ev = prob._cache.evaluations.get(key)
+    if ev is None:
+        ev = _simulate(prob, bt, K, rho, eps, T)
+        prob._cache.evaluations[key] = ev
+    if full:
+        ck = (float(rho), float(eps))
+        c = prob._cache.certificates.get(ck)
+        if c is None:
+            with one_blas_thread():
+                c = prob._cache.certificates[ck] = certify(prob.A, prob.B @ K, prob.tau_bar,
+                                                          prob.time)
+        mg = c.delay_margin
+        ev = ev._replace(delay_margin=(mg if isinstance(mg, int) else float(mg))
+                         if math.isfinite(mg) else None,
+                         delay_margin_infinite=not math.isfinite(mg),
+                         decay_rate=float(c.decay_rate), certified=bool(c.certified))
+    return ev
+
+
+def _simulate(prob: TuningProblem, bt: Batch, K, rho, eps, T) -> Evaluation:
+    """The validation metrics of gain K on batch ``bt`` (:func:`evaluate`, no
+    certificate)."""
+    from ..sim.batch import run_batch
+    st = prob.scenario.study
     r = run_batch(bt.packed.with_gain(K), prob.T if T is None else float(T), prob.dt,
                   tol=st.tol,
                   points=prob.points, record_y=False, dtype=st.dtype, progress=False)
@@ -196,12 +261,4 @@ def evaluate(prob: TuningProblem, rho: float, eps: float, batch: Batch | None = 
         converged_fraction=float(np.mean(np.isfinite(ts))),
         t_sync=[float(v) if math.isfinite(v) else None for v in ts],
         sync_error=r.sync_error, t=r.t)
-    if full:
-        with one_blas_thread():
-            c = certify(prob.A, prob.B @ K, prob.tau_bar, prob.time)
-        mg = c.delay_margin
-        ev = ev._replace(delay_margin=(mg if isinstance(mg, int) else float(mg))
-                         if math.isfinite(mg) else None,
-                         delay_margin_infinite=not math.isfinite(mg),
-                         decay_rate=float(c.decay_rate), certified=bool(c.certified))
     return ev

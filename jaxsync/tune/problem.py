@@ -18,6 +18,9 @@ from typing import Any, Callable, NamedTuple
 import numpy as np
 
 from ..design.blas import single_blas_thread
+from ..design.certificate import margin_clears
+from ..design.certified_set import certified as is_certified
+from ..design.certified_set import margin as certified_margin
 from ..design.certified_set import paper_rule as certified_paper_rule
 from ..design.protocol import ProtocolDesign, design_protocol
 from ..design.scenario_design import Design, design as design_scenario
@@ -25,6 +28,7 @@ from ..errors import ScenarioError
 from ..models import Scenario, check_study
 from ..models.time import Time, check_time
 from ..study.sampling import draw_network, keys_from, round_up, sample_seed
+from .tangent import tangent_batch
 
 __all__ = ["Batch", "LossFunctions", "TuneOptions", "TuningProblem", "build_problem"]
 
@@ -89,6 +93,12 @@ class _Cache:
     paper_rule: tuple[float, float] | None = None
     grid: tuple[list[float], list[float]] | None = None
     tune_s: float | None = None          # wall time of the last tune (tuning.json's timing)
+    backend: tuple[str, str] | None = None   # the gradients' backend and why (loss.py)
+    margins: dict = field(default_factory=dict)      # (rho, eps) -> exact delay margin
+    certified: dict = field(default_factory=dict)    # (rho, eps) -> certified
+    certificates: dict = field(default_factory=dict)  # (rho, eps) -> certify(...)
+    evaluations: dict = field(default_factory=dict)  # (rho, eps, batch, T) -> Evaluation
+    build: Any = None                    # its background decision (loss.start_kernel_build)
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,6 +121,9 @@ class TuningProblem:
     points: int
     stride: int
     n_out: int                   # outputs of the training horizon
+    #: the training batch's tangent network (tangent.TangentBatch): the gradient by one
+    #: forward run of the compiled kernel where it runs
+    tangent: Any = None
     _cache: _Cache = field(default_factory=_Cache, init=False, repr=False)
 
     @property
@@ -133,6 +146,30 @@ class TuningProblem:
                                      eps=None, F=F)
         return float(c.auto.rho), float(c.auto.eps)
 
+    def margin(self, rho: float, eps: float) -> float | int:
+        """The exact delay margin of (rho, eps)
+        (:func:`~jaxsync.design.certified_set.margin`; discrete time: up to 2 tau_bar + 10
+        steps), computed once per (rho, eps)."""
+        key = (float(rho), float(eps))
+        m = self._cache.margins
+        if key not in m:
+            lim = None if self.time.continuous else 2 * int(self.tau_bar) + 10
+            m[key] = certified_margin(self.A, self.B, *key, self.time, tau_limit=lim)
+        return m[key]
+
+    def certified(self, rho: float, eps: float) -> bool:
+        """Whether (rho, eps) is certified (:func:`~jaxsync.design.certified_set.
+        certified`, exact), computed once per (rho, eps): in continuous time from the
+        cached margin (:meth:`margin`), as ``certified`` computes it."""
+        key = (float(rho), float(eps))
+        c = self._cache.certified
+        if key not in c:
+            if self.time.continuous:
+                c[key] = margin_clears(self.margin(*key), self.tau_bar)
+            else:
+                c[key] = is_certified(self.A, self.B, *key, self.time, self.tau_bar)
+        return c[key]
+
     def paper_rule(self) -> tuple[float, float]:
         """(rho, eps) of the paper's rule
         (:func:`~jaxsync.design.certified_set.paper_rule`)."""
@@ -152,6 +189,10 @@ def build_problem(scenario: Scenario, options: TuneOptions | None = None,
 
     opts = options or TuneOptions()
     st = check_study(scenario, "run_tuning")
+    from ..sim.memory import check_tune_work    # a tune beyond reason, before the design
+    check_tune_work(scenario.source, len(st.families) * len(st.delay_scale) * float(
+        (opts.n_train or st.samples) + (opts.n_val or st.samples)), st.sizes, st.T,
+        1.0 if scenario.discrete else st.dt, opts.steps, scenario.discrete)
     d = design or design_scenario(scenario)
     n_train = opts.n_train or st.samples
     n_val = opts.n_val or st.samples
@@ -165,6 +206,7 @@ def build_problem(scenario: Scenario, options: TuneOptions | None = None,
             net = draw_network(scenario, k, sample_seed(st, k))
             # generate() returned the graph with a spanning tree: not checked again
             out.append(assemble(d, net.types, net.edges, net.delays, seed=net.x0_seed,
+                                variation=net.variation, schedule=net.schedule,
                                 graph_checked=True))
         return out
 
@@ -195,8 +237,10 @@ def build_problem(scenario: Scenario, options: TuneOptions | None = None,
             raise ScenarioError(f"T_loss = {opts.T_loss:g} must be a multiple of the output "
                                 f"spacing {stride * h:g} of the study grid, at most T = {T:g}")
     T_loss = n_loss * h
+    tangent = tangent_batch(mt, dt, tau_max=tau_max, type_slots=slots, n_edges=E,
+                            type_names=st.agent_types)
     return TuningProblem(scenario=scenario, design=d, A=np.asarray(d.target.A, float),
                          B=np.asarray(d.target.B, float), time=check_time(scenario.time),
                          tau_bar=scenario.tau_bar, options=opts, train=batch(tk, mt),
                          val=batch(vk, mv), T=T, T_loss=T_loss, dt=dt, h=h, points=points,
-                         stride=stride, n_out=n_loss // stride)
+                         stride=stride, n_out=n_loss // stride, tangent=tangent)

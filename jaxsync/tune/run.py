@@ -18,13 +18,13 @@ from typing import NamedTuple
 import numpy as np
 
 from ..design.certificate import omega_max
-from ..design.certified_set import certified, eps_max, margin, project
+from ..design.certified_set import eps_max, project
 from ..errors import DesignError, ScenarioError
 from ..io.outfiles import check_out_dir
 from ..io.results import write_tuning
 from ..models import Scenario, check_scenario, check_simulable
 from ..progress import Progress, as_progress
-from .loss import Evaluation, evaluate, value_and_grad
+from .loss import Evaluation, evaluate, gradient_backend, start_kernel_build, value_and_grad
 from .problem import TuneOptions, TuningProblem, build_problem
 from .project import project_certified
 
@@ -107,31 +107,36 @@ def tune(prob: TuningProblem, progress=False) -> list[TuneStep]:
 
     bar = as_progress(progress)
     opts = prob.options
+    start_kernel_build(prob)        # the gradients' kernel builds while the start is found
     rho0, eps0 = _start(prob)
     theta = np.array([math.log(rho0), math.log(eps0)])
     theta, projected = project(prob.A, prob.B, prob.time, prob.tau_bar, theta, theta,
                                opts.rho_box, opts.eps_box, opts.eps_rtol)
-    if not certified(prob.A, prob.B, *np.exp(theta), prob.time, prob.tau_bar):
+    if not prob.certified(*np.exp(theta)):
         raise DesignError(f"tuning: no certified eps for the start rho = {rho0:.4g} in the "
                           f"eps box {opts.eps_box}; start elsewhere")
     tx = optax.chain(optimizer(opts),
                      project_certified(prob.A, prob.B, prob.time, prob.tau_bar, opts.rho_box,
                                        opts.eps_box, opts.eps_rtol))
     state = tx.init(theta)
-    tau_limit = None if prob.time.continuous else 2 * int(prob.tau_bar) + 10
     hist = []
-    t0 = _time.perf_counter()
+    t0 = t_last = _time.perf_counter()
+    backend = gradient_backend(prob)
     for k in range(opts.steps + 1):
-        v, g = value_and_grad(prob, theta)
+        v, g = value_and_grad(prob, theta, backend)
         rho, eps = math.exp(theta[0]), math.exp(theta[1])
-        m = margin(prob.A, prob.B, rho, eps, prob.time, tau_limit=tau_limit)
+        m = prob.margin(rho, eps)
+        ok = prob.certified(rho, eps)
         hist.append(TuneStep(step=k, rho=rho, eps=eps, loss=v, grad=tuple(g.tolist()),
                              delay_margin=m if math.isfinite(m) else None,
-                             certified=certified(prob.A, prob.B, rho, eps, prob.time,
-                                                 prob.tau_bar),
-                             projected=bool(projected)))
-        bar(f"tune: step {k}/{opts.steps}, loss {v:.5g}, rho {rho:.4g}, eps {eps:.4g}, "
-            f"{_time.perf_counter() - t0:.0f} s")
+                             certified=ok, projected=bool(projected)))
+        now = _time.perf_counter()
+        bar(f"tune: step {k}/{opts.steps}: loss {v:.6g}, |grad| {float(np.hypot(*g)):.3g}, "
+            f"rho {rho:.4g}, eps {eps:.4g}, margin {m:.4g} "
+            f"({'certified' if ok else 'NOT certified'} > {prob.tau_bar:g}), "
+            f"{now - t_last:.2f} s/step ({backend} gradient), {now - t0:.0f} s",
+            force=True)
+        t_last = now
         if k == opts.steps:
             break
         if not np.all(np.isfinite(g)):
@@ -189,7 +194,7 @@ def grid_search(prob: TuningProblem, progress=False) -> Grid:
     n = 0
     for i, rho in enumerate(R):
         for j, eps in enumerate(E):
-            if not certified(prob.A, prob.B, rho, eps, prob.time, prob.tau_bar):
+            if not prob.certified(rho, eps):
                 continue
             ev = evaluate(prob, rho, eps, full=False)
             n += 1
@@ -239,6 +244,7 @@ def run_tuning(scenario: Scenario, out, progress=True,
     opts = options or TuneOptions()
     bar: Progress = as_progress(progress)
     prob = build_problem(scenario, opts)
+    start_kernel_build(prob)
     t_build = _time.perf_counter() - t_start
     hist = tune(prob, progress=bar)
     best_k = min(range(len(hist)), key=lambda k: hist[k].loss)
