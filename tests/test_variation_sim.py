@@ -68,10 +68,11 @@ def test_sinusoidal_delays_match_the_reference_with_order_3(case2):
 @pytest.mark.slow
 def test_piecewise_delays_and_switching_graphs_match_the_reference(case2):
     """Piecewise delays (rows switching every 0.5, a zero delay among them), switching
-    graphs (every 0.7, on the grid of dt = 0.01) and both with a sinusoid: within 1e-5 of
-    the reference at dt = 0.01 (measured 1.3e-7 to 7.1e-7 over T = 1.6). At the jumps v'
-    jumps, which the history's Hermite cubic over the step before a jump does not see:
-    order 2 at least (measured 2.0 to 2.5 from dt = 0.01 to 0.005)."""
+    graphs (every 0.7, on the grid of dt = 0.01) and switching with a sinusoid: within
+    1e-6 of the reference at dt = 0.01 (measured 4.3e-8 to 7.8e-8 over T = 1.6). At the
+    jumps v' jumps; the history keeps both one-sided derivatives there and the steps
+    whose queries cross them match their input's moments: order 3 at least (measured 4.2
+    to 4.3 from dt = 0.01 to 0.005; tests/test_breakpoints.py over longer runs)."""
     pv = DelayVariation("piecewise", period=0.5, delays=ROWS)
     sch = GraphSchedule(graphs=(np.asarray(case2[0].network.edges, float), G2),
                         switch_period=0.7)
@@ -81,8 +82,8 @@ def test_piecewise_delays_and_switching_graphs_match_the_reference(case2):
     # batch test below)
     errs = _errors([_model(case2, **kw) for kw in kinds], 1.6, (0.01, 0.005), 17)
     for kw, e in zip(kinds, errs.T):
-        assert e[0] < 1e-5, (kw, e)
-        assert np.log2(e[0] / e[1]) >= 1.8, (kw, e)
+        assert e[0] < 1e-6, (kw, e)
+        assert np.log2(e[0] / e[1]) >= 3.0, (kw, e)
 
 
 def test_discrete_variations_equal_the_exact_recursion():

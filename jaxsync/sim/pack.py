@@ -47,6 +47,9 @@ class Layout:
     #: the kinds of the delay laws of the varying samples (Variation.packed, in order)
     laws: tuple[str, ...] = ()
     switching: bool = False          # some sample's graph switches (BatchArrays.schedule)
+    #: some sample's v' may jump on the step grid (switching graphs, delays that jump):
+    #: the continuous history then keeps both one-sided derivatives (integrate.py)
+    jumps: bool = False
 
     @property
     def n_agents(self) -> int:
@@ -130,6 +133,13 @@ class BatchArrays(NamedTuple):
     tol: Any = None
     variation: Variation | None = None
     schedule: Schedule | None = None
+    #: (..., N) bool, set per step where the layout ``jumps`` (schedules.at_step): v_i'
+    #: may jump at t_n (a switch, or a jump of tau_i); None otherwise
+    breaks: Any = None
+    #: (...,) bool where the layout ``jumps``: this sample's own v' may jump (it switches
+    #: graphs or its delays jump), so its arrivals get the breakpoint treatment too
+    #: (integrate._crossing); None otherwise
+    kinks: Any = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,9 +282,13 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
     varying = any(m.variation is not None for m in models)
     laws = tuple(dict.fromkeys(m.variation.kind for m in models if m.variation is not None))
     switching = any(m.schedule is not None for m in models)
+    kinks = np.array([(m.schedule is not None and len(m.schedule.graphs) > 1)
+                      or (m.variation is not None and math.isinf(m.variation.rate_bound))
+                      for m in models])
+    jumps = not time.discrete and (switching or bool(kinks.any()))
     layout = Layout(time=time, type_names=names, type_orders=orders, type_slots=slots,
                     n_edges=E, buffer_len=buffer_len, varying=varying, switching=switching,
-                    laws=laws)
+                    laws=laws, jumps=jumps)
     Ntot = layout.n_agents
     n, p = m0.n, m0.p
     offs = dict(zip(names, layout.offsets))
@@ -347,6 +361,7 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
             law_class(k).pack(by_law[k], B, Ntot, h) for k in laws))
         if varying else None,
         schedule=Schedule(graphs=graphs, n_graphs=n_graphs,
-                          switch_steps=switch_steps) if switching else None)
+                          switch_steps=switch_steps) if switching else None,
+        kinks=kinks if jumps else None)
     return Packed(layout=layout, params=params, batch=batch, order=order_all,
                   n_agents=[m.N for m in models], dt=float(h))

@@ -52,10 +52,31 @@ def step_graph(sched, n):
     return jax.tree_util.tree_map(lambda a: jnp.take(a, g, axis=0), sched.graphs)
 
 
+def step_breaks(layout: Layout, b, n):
+    """(N,) bool: where v_i' may jump at t_n (n >= 1) of one sample, so that its history
+    keeps both one-sided derivatives there (integrate.rk4_step): a switch of its graph
+    (every agent), or a jump of tau_i, its delay at the start of step n unlike the one
+    step n - 1 ended with (the left limit; a delay that moves smoothly has none)."""
+    N = b.valid.shape[0]
+    brk = jnp.zeros(N, bool)
+    if layout.switching:
+        s = b.schedule
+        brk = brk | ((n % s.switch_steps == 0) & (s.n_graphs > 1))
+    if layout.varying:
+        fdt = b.delays.u.dtype
+        now = _law(layout.laws, b.variation, n, jnp.zeros(1, fdt))[:, 0]
+        before = _law(layout.laws, b.variation, n - 1, jnp.ones(1, fdt))[:, 0]
+        brk = brk | ((now != before) & b.variation.varies)
+    return brk & (n > 0)
+
+
 def at_step(layout: Layout, b, n):
     """The batch arrays of one sample as step n sees them: with time-varying delays the
     step's delay table (continuous) or delays (discrete), with switching graphs the
-    active graph. Nothing changes for constant delays on a fixed graph."""
+    active graph, where v' may jump on the grid the step's breaks (:func:`step_breaks`).
+    Nothing changes for constant delays on a fixed graph."""
+    if layout.jumps:
+        b = b._replace(breaks=step_breaks(layout, b, n))
     if layout.varying:
         if layout.time.discrete:
             b = b._replace(tau_steps=step_tau_steps(layout.laws, b.variation, b.tau_steps,

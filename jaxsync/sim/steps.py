@@ -46,8 +46,9 @@ class Step(abc.ABC):
     options: ClassVar[dict[str, Any] | None] = None
 
     @abc.abstractmethod
-    def width(self, p: int) -> int:
-        """Columns per agent and slot of the history ring, for p protocol inputs."""
+    def width(self, p: int, layout: Layout | None = None) -> int:
+        """Columns per agent and slot of the history ring, for p protocol inputs (and the
+        batch's ``layout``)."""
 
     @abc.abstractmethod
     def step(self, layout: Layout, params: Params, b, state, buf, n, h) -> Stepped:
@@ -55,7 +56,7 @@ class Step(abc.ABC):
 
     def init(self, layout: Layout, params: Params, b: BatchArrays) -> Carry:
         """The scan's :class:`~jaxsync.sim.scan.Carry` at t = 0."""
-        return initial_carry(layout, params, b, self.width(params.C.shape[0]))
+        return initial_carry(layout, params, b, self.width(params.C.shape[0], layout))
 
     def tables(self, delays) -> Any:
         """Host arrays (leading axis: sample) the chunk needs besides the batch, from its
@@ -80,10 +81,11 @@ class Step(abc.ABC):
 
 @dataclass(frozen=True)
 class RK4(Step):
-    """Classical RK4 on `pscp-con`, the history ring holding (v, h v') (Hermite)."""
+    """Classical RK4 on `pscp-con`, the history ring holding (v, h v') (Hermite), and
+    h v'(t^-) too where the layout ``jumps`` (v' may jump on the grid)."""
 
-    def width(self, p: int) -> int:
-        return 2 * p
+    def width(self, p: int, layout: Layout | None = None) -> int:
+        return 3 * p if layout is not None and layout.jumps else 2 * p
 
     def step(self, layout, params, b, state, buf, n, h) -> Stepped:
         return rk4_step(layout, params, b, state, buf, n, h)
@@ -93,7 +95,7 @@ class RK4(Step):
 class DiscreteRecursion(Step):
     """The exact recursion `pscp3` (t -> t + 1; h is 1), the history ring holding v."""
 
-    def width(self, p: int) -> int:
+    def width(self, p: int, layout: Layout | None = None) -> int:
         return p
 
     def step(self, layout, params, b, state, buf, n, h) -> Stepped:
