@@ -235,7 +235,9 @@ def test_t_sync_at_the_last_output_point_is_not_confirmed(tmp_path, capsys):
     assert main(["simulate", str(f), "--out", str(tmp_path / "o"), "--quiet",
                  "--no-plot"]) == 0
     line = capsys.readouterr().out.splitlines()[0]
-    assert "t_sync = 20.0" in line and "not confirmed" in line, line
+    # t_sync is on the step grid: after the output before the last (18), at most T
+    t_sync = float(line.split("t_sync = ")[1].split(",")[0])
+    assert 18.0 < t_sync <= 20.0 and "not confirmed" in line, line
     # a tolerance crossed earlier is confirmed by the later points
     f = _write(tmp_path / "c.toml", base.replace("points = 11", "points = 11\ntol = 0.5"))
     assert main(["simulate", str(f), "--out", str(tmp_path / "o2"), "--quiet",

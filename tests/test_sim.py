@@ -355,15 +355,18 @@ def test_progress_reports_compiling_and_each_chunk(case2):
 
 
 def test_result_codes_classify():
-    """status.classify on hand-made flags: diverged wins over a finite t_sync; t_sync at
-    the last output is UNCONFIRMED, t_sync = 0 (e(0) = 0) OK, NaN NOT_SYNCHRONISED."""
+    """status.classify on hand-made flags, outputs at 0, 1, ..., 10: diverged wins over a
+    finite t_sync; a t_sync after the output before the last (9) is UNCONFIRMED, one at
+    it OK (below over the last output interval), t_sync = 0 OK, NaN NOT_SYNCHRONISED."""
     from jaxsync.sim.status import Status, classify, status_names
-    div = np.array([False, False, False, False, True])
-    t_sync = np.array([3.0, 10.0, 0.0, np.nan, 2.0])
-    codes = classify(div, t_sync, 10.0)
+    div = np.array([False, False, False, False, True, False, False])
+    t_sync = np.array([3.0, 10.0, 0.0, np.nan, 2.0, 9.0, 9.01])
+    codes = classify(div, t_sync, 9.0)
     assert codes.tolist() == [Status.OK, Status.UNCONFIRMED, Status.OK,
-                              Status.NOT_SYNCHRONISED, Status.DIVERGED]
-    assert status_names(codes) == ["OK", "UNCONFIRMED", "OK", "NOT_SYNCHRONISED", "DIVERGED"]
+                              Status.NOT_SYNCHRONISED, Status.DIVERGED, Status.OK,
+                              Status.UNCONFIRMED]
+    assert status_names(codes[:5]) == ["OK", "UNCONFIRMED", "OK", "NOT_SYNCHRONISED",
+                                       "DIVERGED"]
 
 
 def discrete_scenario():
@@ -443,7 +446,7 @@ def test_a_horizon_too_short_gives_its_status(case2):
     e = res.sync_error
     assert np.all(np.isfinite(e)) and e[-1] > 10 * res.tol * e[0]
     assert res.status is Status.NOT_SYNCHRONISED
-    assert res.status == classify(res.diverged, res.t_sync, res.t[-1])
+    assert res.status == classify(res.diverged, res.t_sync, res.t[-2])
     assert res.outcome == "not converged within T" and not res.converged
     assert "status" not in res.result_json()
 

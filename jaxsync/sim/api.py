@@ -58,15 +58,16 @@ class SimulationResult:
     @property
     def outcome(self) -> str:
         """One phrase for the command line and the plot, the words of :attr:`status`:
-        diverged, not converged, below tol only at the last output point (then no later
-        point confirms that the error stays there), or converged."""
+        diverged, not converged, below tol only since after the output before the last
+        (then no whole output interval confirms that the error stays there), or
+        converged."""
         if self.status == Status.DIVERGED:
             return "DIVERGED"
         if self.status == Status.NOT_SYNCHRONISED:
             return "not converged within T"
         if self.status == Status.UNCONFIRMED:
-            return (f"below tol only at the last output point t = {self.t_sync:g} (not "
-                    f"confirmed: no later point; simulate longer)")
+            return (f"below tol only since t = {self.t_sync:g}, after the output before "
+                    f"the last (not confirmed over an output interval; simulate longer)")
         return "converged"
 
     def result_json(self) -> dict:
@@ -74,6 +75,8 @@ class SimulationResult:
         return {"sync_error_initial": e0,
                 "sync_error_final": e1 if math.isfinite(e1) else None,
                 "t_sync": float(self.t_sync) if self.converged else None,
+                # t_sync is checked after every step: it is exact to one step
+                "t_sync_resolution": self.dt,
                 "converged": self.converged, "diverged": bool(self.diverged),
                 "t_diverged": (float(self.t_diverged) if math.isfinite(self.t_diverged)
                                else None),

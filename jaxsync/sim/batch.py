@@ -48,8 +48,9 @@ class BatchResult:
     """NumPy results of a batch (leading axis: sample).
 
     ``status`` is each sample's result code, a :class:`~jaxsync.sim.status.Status` as an
-    integer (int8): ``OK`` (synchronised, t_sync finite and confirmed by a later output),
-    ``UNCONFIRMED`` (below tol e(0) only at the last output), ``NOT_SYNCHRONISED``
+    integer (int8): ``OK`` (synchronised: t_sync finite, the error below tol e(0) over at
+    least the last output interval), ``UNCONFIRMED`` (below tol e(0) at the end, but only
+    since after the output before the last), ``NOT_SYNCHRONISED``
     (finite, not below tol e(0) at the end) or ``DIVERGED`` (the divergence test fired:
     a state not finite or beyond GROWTH times its initial size; sync error and y NaN
     from ``t_diverged``). :attr:`outcomes` names them. It is the Python API's view: the
@@ -59,7 +60,7 @@ class BatchResult:
     t: np.ndarray                 # (K,) output times, t = 0 included
     sync_error: np.ndarray        # (S, K)
     y: np.ndarray | None          # (S, K, N_max, p) in each sample's agent order (padded)
-    t_sync: np.ndarray            # (S,) NaN where never
+    t_sync: np.ndarray            # (S,) on the step grid (status.py), NaN where never
     diverged: np.ndarray          # (S,) bool
     t_diverged: np.ndarray        # (S,) first output time with NaN sync error (NaN: never)
     sync_error_initial: np.ndarray
@@ -363,9 +364,11 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     progress.close()
     e = np.concatenate(es, axis=1)[:S]
     div = np.asarray(carry.div)[:S]
-    last_bad = np.asarray(carry.last_bad)[:S]       # last output index with e >= tol * e(0)
+    # t_sync at the step's resolution: the step after the last one with e >= tol e(0)
+    # (scan.tracked, every step, whatever the outputs), never if that is the last step
+    last_bad = np.asarray(carry.last_bad)[:S]
     e0 = e[:, 0]
-    t_sync = np.where(last_bad < K, (last_bad + 1) * stride * h, np.nan)
+    t_sync = np.where(last_bad < n_steps, (last_bad + 1) * h, np.nan)
     t_sync = np.where(e0 == 0, 0.0, t_sync)
     t_sync = np.where(div, np.nan, t_sync)
     t = np.arange(K + 1) * stride * h
@@ -379,6 +382,6 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     return BatchResult(t=t, sync_error=e, y=y, t_sync=t_sync, diverged=div, t_diverged=t_div,
                        sync_error_initial=e[:, 0], sync_error_final=e[:, -1],
                        n_agents=list(packed.n_agents), wall=wall, steps=n_steps,
-                       status=classify(div, t_sync, t[-1]),
+                       status=classify(div, t_sync, t[-2]),
                        compile=compile_s, backend=step.backend,
                        backend_reason=reason)

@@ -1,7 +1,8 @@
 """Metrics computed inside the scan (docs/math.md section 7; in the files: docs/formats.md).
 
 * sync error ``e(t) = max_{i,j} |y_i - y_j|_inf`` over the sample's real (unpadded) agents;
-* ``t_sync``: the first step time after which e stays below ``tol * e(0)`` (NaN if never);
+* ``t_sync``: the first step time from which e stays below ``tol * e(0)``, e checked after
+  every step (scan.tracked; NaN if never, 0 if e(0) = 0 or e(0) < tol e(0));
 * ``diverged``: a non-finite value or a state beyond ``growth`` times its initial size.
 """
 

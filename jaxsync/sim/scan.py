@@ -7,8 +7,8 @@ the outputs y) every ``stride`` steps. What advances one step is a
 compiled RK4), a static argument of the chunk program: the program is compiled once per
 layout, chunk length and step, so a second batch with the same shapes reuses it
 (tests/test_sim.py checks that nothing is traced twice). The per-output work (the
-divergence test and freeze, y, the sync error and t_sync's bookkeeping) is the metrics of
-docs/math.md section 7.
+divergence test and freeze, y and the sync error) and the per-step work (t_sync's running
+last violation, :func:`tracked`) are the metrics of docs/math.md section 7.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class Carry(NamedTuple):
     state: StepState              # at t_n
     buf: Any                      # (S, N, L, w) history ring: (v, h v') continuous, v discrete
     n: Any                        # () int32: the next step
-    last_bad: Any                 # (S,) int32: last output index with e >= tol e(0)
+    last_bad: Any                 # (S,) int32: last step k with e(t_k) >= tol e(0), or -1
     div: Any                      # (S,) bool: diverged (state frozen at zero)
     e0: Any                       # (S,) sync error at t = 0
     size0: Any                    # (S,) largest state entry at t = 0
@@ -68,9 +68,27 @@ def initial_carry(layout: Layout, params: Params, b: BatchArrays, width: int) ->
     size0 = jax.vmap(state_size)(state)
     Sp = b.valid.shape[0]
     buf = jnp.zeros((Sp, layout.n_agents, layout.buffer_len, width), fdt)   # agent-major
+    # t = 0 is a violation unless e(0) < tol e(0) (tol > 1): then t_sync may be 0
+    last_bad = jnp.zeros(Sp, jnp.int32) if b.tol is None else \
+        jnp.where(e0 >= b.tol * e0, 0, -1).astype(jnp.int32)
     return Carry(state=state, buf=buf, n=jnp.zeros((), jnp.int32),
-                 last_bad=jnp.zeros(Sp, jnp.int32), div=jnp.zeros(Sp, bool), e0=e0,
-                 size0=size0)
+                 last_bad=last_bad, div=jnp.zeros(Sp, bool), e0=e0, size0=size0)
+
+
+def tracked(vstep, layout: Layout, params: Params, b: BatchArrays, threshold):
+    """``vstep`` (one step of the batch, :meth:`~jaxsync.sim.steps.Step.batched`) with
+    t_sync's running update at the step's resolution: ``(state, buf, n, last_bad) ->
+    (state, buf, last_bad)``, last_bad set to n + 1 for the samples whose sync error at
+    t_{n+1} is at least ``threshold`` (S,), tol e(0) (a NaN error never is)."""
+    vout = jax.vmap(lambda x: outputs(layout, params, x))
+    verr = jax.vmap(sync_error)
+
+    def step(state, buf, n, last_bad):
+        state, buf = vstep(b, state, buf, n)
+        e = verr(vout(state.x), b.valid)
+        return state, buf, jnp.where(e >= threshold, n + 1, last_bad)
+
+    return step
 
 
 def scan_outputs(vstep, layout: Layout, stride: int, n_out: int, record_y: bool,
@@ -82,21 +100,24 @@ def scan_outputs(vstep, layout: Layout, stride: int, n_out: int, record_y: bool,
     writes are in-place dynamic-update-slices rather than batched scatters. After each
     output a sample whose state is not finite, or beyond GROWTH times its initial size
     (or 1), is flagged diverged and frozen at zero; its sync error is NaN from there.
+    t_sync's last violation is updated after every step (:func:`tracked`).
     """
     vout = jax.vmap(lambda x: outputs(layout, params, x))
     verr = jax.vmap(sync_error)
+    tstep = tracked(vstep, layout, params, b, b.tol * carry.e0)
 
     def one_step(c, _):
-        state, buf, n = c
-        state, buf = vstep(b, state, buf, n)
-        return (state, buf, n + 1), None
+        state, buf, n, last = c
+        state, buf, last = tstep(state, buf, n, last)
+        return (state, buf, n + 1, last), None
 
-    def jax_steps(state, buf, n):
-        (state, buf, _), _ = jax.lax.scan(one_step, (state, buf, n), None, length=stride)
-        return state, buf
+    def jax_steps(state, buf, n, last):
+        (state, buf, _, last), _ = jax.lax.scan(one_step, (state, buf, n, last), None,
+                                                length=stride)
+        return state, buf, last
 
     def one_out(c: Carry, _):
-        state, buf = jax_steps(c.state, c.buf, c.n)
+        state, buf, last_bad = jax_steps(c.state, c.buf, c.n, c.last_bad)
         n = c.n + stride
         size = jax.vmap(state_size)(state)
         div = c.div | ~jnp.isfinite(size) | (size > GROWTH * jnp.maximum(c.size0, 1.0))
@@ -107,8 +128,6 @@ def scan_outputs(vstep, layout: Layout, stride: int, n_out: int, record_y: bool,
         buf = jax.tree_util.tree_map(freeze, buf)
         y = vout(state.x)
         e = jnp.where(div, jnp.nan, verr(y, b.valid))
-        # t_sync is decided on the output grid (the contract's "first output time")
-        last_bad = jnp.where(e >= b.tol * c.e0, n // stride, c.last_bad)
         out = Carry(state=state, buf=buf, n=n, last_bad=last_bad, div=div, e0=c.e0,
                     size0=c.size0)
         return out, Outputs(e=e, y=kept_outputs(y, record_y))

@@ -33,7 +33,8 @@ from ..models.time import Time, check_time
 from . import kernel, programs
 from .integrate import Stepped, discrete_step, rk4_step
 from .pack import BatchArrays, Layout, Params
-from .scan import GROWTH, Advanced, Carry, Outputs, initial_carry, kept_outputs, scan_outputs
+from .scan import (GROWTH, Advanced, Carry, Outputs, initial_carry, kept_outputs,
+                   scan_outputs, tracked)
 from .schedules import at_step
 
 
@@ -125,9 +126,9 @@ def _kernel_outputs(kc: kernel.KernelCall, ins: kernel.KernelInputs, n_out: int,
     mesh = Mesh(np.array(jax.devices()[:kc.n_dev]), ("batch",))
     P, R = PartitionSpec("batch"), PartitionSpec()
     specs = kernel.KernelInputs(state=P, buf=P, n=R, steps=R, graph=P, delays=P, table=P,
-                                valid=P, K=R, thr=P, div=P)
+                                valid=P, K=R, thr=P, div=P, last_bad=P, sync_thr=P)
     return jax.shard_map(f, mesh=mesh, in_specs=(specs,), out_specs=kernel.KernelOut(
-        P, P, P, P, P), check_vma=False)(ins)
+        P, P, P, P, P, P), check_vma=False)(ins)
 
 
 @dataclass(frozen=True)
@@ -148,42 +149,44 @@ class CompiledRK4(RK4):
               carry: Carry, tables: kernel.KernelTable | None = None) -> Advanced:
         """The outputs whose steps include steps 0 or 1 (the first-step treatments, in
         JAX) one at a time, then every other output of the chunk in one kernel call, which
-        also does the per-output work (divergence test and freeze, y, sync error); only
-        t_sync's bookkeeping stays here (``tables``: :meth:`tables` on the devices)."""
-        vstep = self.batched(layout, params, h)
+        also does the per-output work (divergence test and freeze, y, sync error) and
+        t_sync's running last violation after every step, as scan.tracked does for the JAX
+        steps (``tables``: :meth:`tables` on the devices)."""
+        sync_thr = b.tol * carry.e0
+        tstep = tracked(self.batched(layout, params, h), layout, params, b, sync_thr)
         state, buf, n, div = carry.state, carry.buf, carry.n, carry.div
+        last_bad = carry.last_bad
         thr = GROWTH * jnp.maximum(carry.size0, 1.0)
         p = params.C.shape[0]
-        n_first = n
         es, ys = [], []
 
-        def call(state, buf, n, k_out, steps, div):
+        def call(state, buf, n, k_out, steps, div, last_bad):
             ins = kernel.KernelInputs(state=state, buf=buf, n=n, steps=steps, graph=b.graph,
                                       delays=b.delays, table=tables, valid=b.valid,
-                                      K=params.K, thr=thr, div=div)
+                                      K=params.K, thr=thr, div=div, last_bad=last_bad,
+                                      sync_thr=sync_thr)
             return _kernel_outputs(self.call, ins, k_out, h, bool(record_y), p)
 
         m0 = min(n_out, -(-2 // stride))        # outputs that may hold step 0 or 1
         for _ in range(m0):
             k = jnp.clip(2 - n, 0, stride)
-            state, buf = jax.lax.fori_loop(
-                0, k, lambda j, sb: vstep(b, sb.state, sb.buf, n + j), Stepped(state, buf))
-            state, buf, e, y, div = call(state, buf, n + k, 1, stride - k, div)
+            # the step counter in the loop's carry: a body closing over this output's n
+            # would be one function for every output, and JAX reuses a body's trace
+            state, buf, last_bad, _ = jax.lax.fori_loop(
+                0, k, lambda j, c: (*tstep(c[0], c[1], c[3] + j, c[2]), c[3]),
+                (state, buf, last_bad, n))
+            state, buf, e, y, div, last_bad = call(state, buf, n + k, 1, stride - k, div,
+                                                   last_bad)
             n = n + stride
             es.append(e)
             ys.append(y)
         if n_out > m0:
-            state, buf, e, y, div = call(state, buf, n, n_out - m0, stride, div)
+            state, buf, e, y, div, last_bad = call(state, buf, n, n_out - m0, stride, div,
+                                                   last_bad)
             n = n + (n_out - m0) * stride
             es.append(e)
             ys.append(y)
         e = jnp.concatenate(es, axis=1)
-        # t_sync's last violation, as scan_outputs' running update: the latest output
-        # index with e >= tol e(0) (NaN, once diverged, never is)
-        idx = (n_first + stride * jnp.arange(1, n_out + 1, dtype=n.dtype)) // stride
-        hit = e >= (b.tol * carry.e0)[:, None]
-        last_bad = jnp.maximum(carry.last_bad,
-                               jnp.max(jnp.where(hit, idx[None, :], -1), axis=1))
         rec = Outputs(e=e, y=kept_outputs(jnp.concatenate(ys, axis=1), record_y, axis=2)
                       if record_y else None)
         return Advanced(carry=carry._replace(state=state, buf=buf, n=n, last_bad=last_bad,

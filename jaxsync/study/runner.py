@@ -290,7 +290,9 @@ def summarise(con: sqlite3.Connection, scenario: Scenario, d: Design) -> dict:
                scenario.tau_bar else None,
                "empirical_delay_scale": emp,
                "empirical_max_delay": emp * scenario.tau_bar if emp is not None else None,
-               "rho": pr.rho, "eps": pr.eps, "certified": pr.certified}
+               "rho": pr.rho, "eps": pr.eps, "certified": pr.certified,
+               # every t_sync is decided after each step: exact to one step
+               "t_sync_resolution": 1.0 if scenario.discrete else scenario.study.dt}
     if axes and d.time_varying is not None:
         tv = d.time_varying.to_json()
         summary["time_varying_margin"] = tv.get("time_varying_margin")

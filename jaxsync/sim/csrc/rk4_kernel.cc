@@ -380,7 +380,8 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
     std::swap(Zw, Zr);
     tm.bar.wait();
   }
-  const T thr = a.thr[s];
+  const T thr = a.thr[s], sthr = a.sthr[s];
+  int32_t last = a.last[s];                  // t_sync's last violation (thread 0's)
   for (int64_t k_out = 0; k_out < a.nout; ++k_out) {
     const int64_t n1 = n0 + k_out * steps;
     for (int64_t step = 0; step < steps && !dead; ++step) {
@@ -389,6 +390,12 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
       sweep(std::integral_constant<int, 2>()); sweep(std::integral_constant<int, 3>());
       for (int k = 0; k < NT; ++k) {            // the new state (types), RK4 sum (protocol)
         std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
+      }
+      // t_sync at the step's resolution (scan.tracked): the sync error at t_{n+1}, from
+      // the new state, which the next step's stages only read
+      if (tid == 0) {
+        output<T>(p, off, a.slots, tm.Y.data());
+        if (sync_error<T>(tm.Y.data(), a.valid + s * N, N) >= sthr) last = (int32_t)(c.n + 1);
       }
     }
     if (tid == 0) {
@@ -410,7 +417,7 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
     }
     if (nth > 1) { tm.bar.wait(); dead = tm.dead; }
   }
-  if (tid == 0) a.div[s] = dead;
+  if (tid == 0) { a.div[s] = dead; a.last[s] = last; }
   for (int k = 0; k < NT; ++k) {
     const int64_t M = a.slots[k], o = ORD[k];
     T* xk = a.x[k] + s * M * o;
@@ -423,10 +430,11 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
                                      ch[i * NP + j] = p[0].c0[j * N + i]; }
 }
 
-// Per sample: nout outputs of `steps` RK4 steps each from step n0 (>= 2 where steps > 0);
-// after each, the divergence test (a diverged sample's state and history are set to 0
-// and it is not stepped again: its zero state would stay zero), its y (if recorded) and
-// its sync error (NaN once diverged), as scan.scan_outputs does for the JAX step.
+// Per sample: nout outputs of `steps` RK4 steps each from step n0 (>= 2 where steps > 0),
+// t_sync's last violation updated after every step; after each output, the divergence
+// test (a diverged sample's state and history are set to 0 and it is not stepped again:
+// its zero state would stay zero), its y (if recorded) and its sync error (NaN once
+// diverged), as scan.scan_outputs does for the JAX step.
 // `threads` threads in teams of `team`: the teams take the samples in turn, a team's
 // threads split each sample's agents (team 1: one thread per sample).
 template <typename T>
@@ -498,6 +506,7 @@ static const char* entry(Args<T>& a) {
   if (a.K_dims.count != NQ * NP)
     return "jaxsync kernel: K has the wrong shape";
   if (a.e_dims.d[0] != a.S || a.thr_dims.count != a.S || a.div_in_dims.count != a.S
+      || a.sthr_dims.count != a.S || a.last_dims.count != a.S
       || a.valid_dims.count != a.S * a.N
       || (a.record_y && a.y_dims.count != a.S * a.nout * a.N * NY))
     return "jaxsync kernel: output or mask shapes mismatch";

@@ -8,7 +8,8 @@ and returns (:class:`KernelInputs`, :class:`KernelOut`), the kernel's own histor
 One call runs a whole chunk of outputs (many strides of steps n >= 2) and does
 scan.scan_outputs' per-output work itself: the divergence test (``max |state| > GROWTH
 max(size(0), 1)`` or not finite: the sample's state and history set to 0, and it is not
-stepped again), y = C_k x and the sync error of metrics.py.
+stepped again), y = C_k x and the sync error of metrics.py; and after every step
+t_sync's running last violation (scan.tracked).
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ class KernelInputs(NamedTuple):
     """What one kernel call reads (leading axis: sample, but n, steps and K): the state at
     step n, the history ring, the first step n >= 2 and the steps per output, the graph,
     the delay tables and the kernel's own, the real agents' mask, the gain, the
-    divergence threshold and the diverged flags. :data:`FFI_ARGS` names its fields."""
+    divergence threshold, the diverged flags, t_sync's last violation so far and its
+    threshold tol e(0). :data:`FFI_ARGS` names its fields."""
 
     state: Any         # integrate.StepState
     buf: Any
@@ -78,18 +80,22 @@ class KernelInputs(NamedTuple):
     K: Any
     thr: Any
     div: Any
+    last_bad: Any      # (S,) int32: last step k with e(t_k) >= tol e(0) (scan.Carry)
+    sync_thr: Any      # (S,) tol e(0)
 
 
 class KernelOut(NamedTuple):
     """What a call returns: state and history after its steps (diverged samples frozen at
     zero), the sync error e (S, n_out) after each output (NaN once diverged), the outputs
-    y (S, n_out, N, p), (S, 0, N, p) unless recorded, and the diverged flags (S,)."""
+    y (S, n_out, N, p), (S, 0, N, p) unless recorded, the diverged flags (S,) and
+    t_sync's last violation after the call (S,)."""
 
     state: Any
     buf: Any
     e: Any
     y: Any
     div: Any
+    last_bad: Any
 
 
 class FfiArg(NamedTuple):
@@ -116,6 +122,7 @@ FFI_ARGS = (
     FfiArg("xhat", "inout", "T", "state.xhat", "observer states xhat (S, N, n)"),
     FfiArg("chi", "inout", "T", "state.chi", "protocol states chi (S, N, n)"),
     FfiArg("buf", "inout", "T", "buf", "history ring (S, N, L, 2q): (v, h v') per slot"),
+    FfiArg("last", "inout", "S32", "last_bad", "t_sync's last step k violating it (S,)"),
     FfiArg("n", "in", "S32", "n", "the first step of the call, n >= 2 (1,)"),
     FfiArg("base", "in", "S32", "delays.base", "history interval per stage query (S, N, 3)"),
     FfiArg("hw", "in", "T", "table.hw", "history weights per stage query (S, N, 3, 4)"),
@@ -132,6 +139,7 @@ FFI_ARGS = (
     FfiArg("thr", "in", "T", "thr", "divergence threshold GROWTH max(size(0), 1) (S,)"),
     FfiArg("div_in", "in", "S32", "div", "diverged before the call (S,)"),
     FfiArg("valid", "in", "S32", "valid", "real (not padded) agents (S, N)"),
+    FfiArg("sthr", "in", "T", "sync_thr", "t_sync's threshold tol e(0) (S,)"),
     FfiArg("e", "out", "T", "e", "sync error after each output, NaN: diverged (S, nout)"),
     FfiArg("y", "out", "T", "y", "outputs y (S, nout, N, p), or (S, 0, N, p)"),
     FfiArg("div", "out", "S32", "div", "diverged after the call (S,)"),
@@ -289,4 +297,4 @@ def kernel_outputs(target: Target, ins: KernelInputs, n_out: int, h: float, reco
             got[a.source] = tuple(vals) if a.per_type else vals[0]
     state = StepState(x=got["state.x"], xhat=got["state.xhat"], chi=got["state.chi"])
     return KernelOut(state=state, buf=got["buf"], e=got["e"], y=got["y"],
-                     div=got["div"] != 0)
+                     div=got["div"] != 0, last_bad=got["last_bad"])
