@@ -61,8 +61,11 @@ def test_notebook_executes_with_a_figure(path, tmp_path):
     client = nbclient.NotebookClient(nb, km=km, timeout=600,
                                      resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
-    figures = sum(_figures(c) for c in nb.cells if c.cell_type == "code")
-    assert figures >= 1, f"{path.name} drew no figure"
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert sum(_figures(c) for c in code) >= 1, f"{path.name} drew no figure"
+    # every cell that shows a figure shows it (a backend switched to Agg shows nothing)
+    showing = [c for c in code if "plt.show()" in c.source or "display(" in c.source]
+    assert [c.source.splitlines()[0] for c in showing if _figures(c) == 0] == []
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if o.output_type == "error"
               or (o.output_type == "stream" and "Traceback" in o.get("text", ""))]
