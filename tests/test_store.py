@@ -69,6 +69,10 @@ REFUSED = {
                       "has a meta entry shards that is not a list of [i, n] pairs"),
     "a shard out of range": (("UPDATE meta SET value = '[[3, 2]]' WHERE key = 'shards'",),
                              "has a meta entry shards that is not a list of [i, n] pairs"),
+    "a view for a table": (("DROP TABLE samples",
+                            "CREATE VIEW samples AS SELECT * FROM traces"),
+                           "it has a view named samples, where a jaxsync study store has "
+                           "its table"),
     "no fingerprint": (("DELETE FROM meta WHERE key = 'fingerprint'",),
                        "holds results but no study fingerprint"),
 }
@@ -109,6 +113,26 @@ def test_the_commands_refuse_a_damaged_store_in_one_line(shard0, tiny_whole, tmp
     assert not (tmp_path / "m").exists()
 
 
+def test_a_sample_the_study_does_not_have_is_refused(shard0, tiny_whole, tmp_path, capsys):
+    """A row pair (sample and trace) moved to a family the study does not have: the resume
+    refuses it before touching the file, the merge and the status name the folder."""
+    d = damaged(shard0, tmp_path, "UPDATE samples SET family = 'nosuch' WHERE rowid = 1",
+                "UPDATE traces SET family = 'nosuch' WHERE rowid = 1")
+    before = (d / "results.sqlite").read_bytes()
+    sc = tiny_whole.scenario
+    with pytest.raises(JaxsyncError) as exc:
+        run_study(sc, d, progress=False, shard=SHARD, design=shared_design(sc))
+    assert str(exc.value).startswith(f"{d / 'results.sqlite'} is damaged: it has 1 sample "
+                                     f"row that the study does not have (e.g. family "
+                                     f"'nosuch', N = ")
+    with pytest.raises(JaxsyncError, match="holds samples the study does not have"):
+        merge_studies(tmp_path / "m", [d])
+    assert any("holds samples the study does not have" in line
+               for line in status_lines([d]))
+    assert (d / "results.sqlite").read_bytes() == before
+    assert not (tmp_path / "m").exists()
+
+
 #: damage a resume repairs: (SQL, what the warning says was wrong)
 REPAIRED = {
     "samples dropped": (("DROP TABLE samples",),
@@ -117,6 +141,9 @@ REPAIRED = {
                        "table traces was missing; 4 sample rows without their trace deleted"),
     "a sample row deleted": (("DELETE FROM samples WHERE rowid = 3",),
                              "1 trace without its sample deleted"),
+    "a sample moved out of the study": (("UPDATE samples SET N = -4 WHERE rowid = 2",),
+                                        "1 sample row without its trace and 1 trace "
+                                        "without its sample deleted"),
 }
 
 

@@ -101,6 +101,11 @@ def _check_tables(con: sqlite3.Connection) -> tuple[set, bool]:
     have = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
                                       "AND name NOT LIKE 'sqlite_%'")}
     ours = have & set(want)
+    other = con.execute("SELECT type, name FROM sqlite_master WHERE type != 'table' AND name "
+                        f"IN ({', '.join('?' * len(want))})", tuple(want)).fetchone()
+    if other is not None:
+        raise _Damage("foreign", f"has a {other[0]} named {other[1]}, where a jaxsync study "
+                                 f"store has its table")
     if not ours:
         if have:
             raise _Damage("foreign", f"holds tables ({', '.join(sorted(have))}) and none of "
@@ -171,11 +176,13 @@ def _bad_values(con: sqlite3.Connection) -> None:
                                 f"[i, n] pairs ({meta[META_SHARDS][:40]!r})")
 
 
-def _unpaired(con: sqlite3.Connection, table: str, other: str) -> str:
-    """``FROM table WHERE ...``: its rows without a row of the same key in ``other``."""
+def _unpaired(con: sqlite3.Connection, table: str, other: str, paired: bool = False) -> str:
+    """``FROM table WHERE ...``: its rows without a row of the same key in ``other`` (with
+    one, ``paired``)."""
     keys = [c for c in KEY_COLUMNS.split(", ") if c in _columns(con, table)]
     match = " AND ".join(f"o.{c} = {table}.{c}" for c in keys)
-    return f"FROM {table} WHERE NOT EXISTS (SELECT 1 FROM {other} AS o WHERE {match})"
+    return (f"FROM {table} WHERE {'' if paired else 'NOT '}EXISTS (SELECT 1 FROM {other} "
+            f"AS o WHERE {match})")
 
 
 def _unpaired_counts(con: sqlite3.Connection) -> dict[str, int]:
@@ -212,10 +219,9 @@ def _describe_unpaired(counts: dict[str, int]) -> str:
                         for t, n in counts.items())
 
 
-def _repair(con: sqlite3.Connection, missing: set) -> list[str]:
-    """Create the missing tables and axis columns and delete the unpaired rows (in one
-    transaction); returns what was repaired, for the warning."""
-    notes = [f"table {t} was missing" for t in sorted(missing) if t != "meta"]
+def _complete_tables(con: sqlite3.Connection, missing: set) -> list[str]:
+    """Create the missing tables and axis columns (nothing is lost); returns the tables
+    that were missing, for the warning."""
     con.executescript(SCHEMA)
     for table in ("samples", "traces"):
         have = _columns(con, table)
@@ -223,6 +229,13 @@ def _repair(con: sqlite3.Connection, missing: set) -> list[str]:
             for name, decl in AXIS_COLUMNS:
                 if name not in have:
                     con.execute(f"ALTER TABLE {table} ADD COLUMN {name} {decl}")
+    return [f"table {t} was missing" for t in sorted(missing) if t != "meta"]
+
+
+def _delete_unpaired(con: sqlite3.Connection) -> list[str]:
+    """Delete the rows of samples without their trace and of traces without their sample
+    (in one transaction); returns what was deleted, for the warning."""
+    notes = []
     counts = _unpaired_counts(con)
     if counts:
         with con:
@@ -230,6 +243,18 @@ def _repair(con: sqlite3.Connection, missing: set) -> list[str]:
                 con.execute(f"DELETE {_unpaired(con, table, other)}")
         notes.append(f"{_describe_unpaired(counts)} deleted")
     return notes
+
+
+def _stray(con: sqlite3.Connection, keys) -> None:
+    """Raises _Damage('values') for stored samples (with their trace: one without is
+    deleted by the repair) that are not keys of the study."""
+    rows = con.execute(f"SELECT {KEY_COLUMNS} {_unpaired(con, 'samples', 'traces', True)}")
+    stray = [k for k in _key_rows(rows) if keys.position(k) is None]
+    if stray:
+        f, N, s, v, sw, k = min(stray)
+        raise _Damage("values", f"has {len(stray)} sample row{'s' if len(stray) > 1 else ''} "
+                                f"that the study does not have (e.g. family {f!r}, N = {N}, "
+                                f"delay scale {s:g}, sample {k})")
 
 
 def _quick_check(con: sqlite3.Connection) -> None:
@@ -242,12 +267,14 @@ def _unreadable(path: Path, exc: Exception, fix: str) -> ScenarioError:
     return ScenarioError(f"{path} is not an intact jaxsync results database ({exc}); {fix}")
 
 
-def open_store(path: Path, fingerprint: str,
-               shard: tuple[int, int] | None = None) -> sqlite3.Connection:
+def open_store(path: Path, fingerprint: str, shard: tuple[int, int] | None = None,
+               keys=None) -> sqlite3.Connection:
     """The results database (created if new), checked against the schema and to be a store
     of this study (``fingerprint``), before anything is written to it; what a resume can
-    repair is repaired with a warning (module docstring). ``shard`` (i, n), None for the
-    whole study, is added to the shards the store records (:func:`record_shards`)."""
+    repair is repaired with a warning (module docstring). ``keys``: the study's keys (a
+    :class:`~jaxsync.study.keyspace.KeySpace`, or anything with its ``position``); a
+    stored sample that is none of them is refused. ``shard`` (i, n), None for the whole
+    study, is added to the shards the store records (:func:`record_shards`)."""
     con = sqlite3.connect(path)
     try:
         _quick_check(con)
@@ -263,7 +290,11 @@ def open_store(path: Path, fingerprint: str,
             raise ScenarioError(f"{path} holds results of a different study (the study file "
                                 f"changed); use another --out folder or delete it")
         _bad_values(con)
-        notes = _repair(con, missing)
+        notes = _complete_tables(con, missing)
+        if keys is not None:
+            _stray(con, keys)
+        notes += _delete_unpaired(con)
+        record_shards(con, [shard], new=new)
     except _Damage as d:
         con.close()
         raise ScenarioError(_damage_message(path, d, writing=True)) from None
@@ -278,7 +309,6 @@ def open_store(path: Path, fingerprint: str,
     if notes:
         warnings.warn(f"{path} was damaged ({'; '.join(notes)}): repaired, and this run "
                       f"computes the samples it lacks again", stacklevel=2)
-    record_shards(con, [shard], new=new)
     return con
 
 
@@ -348,10 +378,13 @@ def key_tuple(k: SampleKey) -> tuple:
             int(k.sample))
 
 
+def _key_rows(rows) -> set:
+    return {(f, int(N), float(s), v, float(sw), int(k)) for f, N, s, v, sw, k in rows}
+
+
 def done_keys(con: sqlite3.Connection) -> set:
     """The coordinates (:func:`key_tuple`) of the samples already stored."""
-    return {(f, int(N), float(s), v, float(sw), int(k)) for f, N, s, v, sw, k in
-            con.execute(f"SELECT {KEY_COLUMNS} FROM samples")}
+    return _key_rows(con.execute(f"SELECT {KEY_COLUMNS} FROM samples"))
 
 
 def store_chunk(con: sqlite3.Connection, rows: list, traces: list, t_grid: list) -> None:
