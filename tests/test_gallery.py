@@ -60,7 +60,12 @@ def test_notebook_executes_with_a_figure(path, tmp_path):
                                ip=str(tmp_path / "kernel"))
     client = nbclient.NotebookClient(nb, km=km, timeout=600,
                                      resources={"metadata": {"path": str(tmp_path)}})
-    client.execute()
+    try:
+        client.execute()
+    finally:
+        # a kernel manager given to nbclient is the caller's to shut down
+        if km.has_kernel:
+            km.shutdown_kernel(now=True)
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert sum(_figures(c) for c in code) >= 1, f"{path.name} drew no figure"
     # every cell that shows a figure shows it (a backend switched to Agg shows nothing)
