@@ -13,6 +13,12 @@ class ScenarioError(JaxsyncError):
     """A scenario or study file (or an in-memory model) is malformed."""
 
 
+class ArgumentError(JaxsyncError, ValueError):
+    """An argument of a Python API call is not one the function takes (a value of the
+    wrong type or out of range); also a ValueError, the type Python's own functions raise
+    for such a value."""
+
+
 class StructureError(JaxsyncError):
     """An agent or target model fails a necessary structural condition (docs/math.md
     sections 3 and 4)."""

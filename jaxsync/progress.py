@@ -76,8 +76,9 @@ def as_progress(progress: Any) -> Progress:
         return Progress()
     if callable(progress):
         return _Callback(progress)
-    raise TypeError(f"progress must be a bool, a Progress or a callable, not "
-                    f"{type(progress).__name__}")
+    from .errors import ArgumentError
+    raise ArgumentError(f"progress must be a bool, a Progress or a callable of one line, "
+                        f"not {type(progress).__name__}")
 
 
 class _Callback(Progress):

@@ -70,3 +70,34 @@ def check_simulable(scenario: "Scenario", command: str) -> None:
             f"(the tuner trains on constant delays and fixed graphs; jaxsync simulate and "
             f"study run them); remove it to {command} with constant delays and a fixed graph")
 
+
+
+def check_design_matches(scenario: "Scenario", design: Any, who: str) -> None:
+    """Refuse, with one ScenarioError line, a design (``jaxsync.design``'s Design, given
+    to ``who``: simulate, run_study) that is not one of ``scenario``: another time domain,
+    another target, or agent types the scenario's network or study uses that it lacks or
+    has of other sizes (n states, m inputs, p outputs)."""
+    fix = f"design this scenario (jaxsync.design(scenario)) or leave design out of {who}"
+    if design.time != scenario.time:
+        raise ScenarioError(f"{who}: the design is for {design.time} time but "
+                            f"{scenario.source} is {scenario.time}; {fix}")
+    t, dt = scenario.target, design.target
+    if any(a.shape != b.shape or not (a == b).all()
+           for a, b in ((t.A, dt.A), (t.B, dt.B), (t.C, dt.C))):
+        raise ScenarioError(f"{who}: the design has another target than {scenario.source} "
+                            f"(its [target] A, B, C differ); {fix}")
+    used = (scenario.network.agents if scenario.network is not None
+            else scenario.study.agent_types if scenario.study is not None else ())
+    names = list(dict.fromkeys(used))
+    missing = [n for n in names if n not in design.agents]
+    if missing:
+        lack = ", ".join(map(repr, missing))
+        raise ScenarioError(f"{who}: the design has no agent type {lack}"
+                            f" (it has {', '.join(map(repr, design.agents)) or 'none'}) that "
+                            f"{scenario.source} uses; {fix}")
+    for n in names:
+        a, st = scenario.agents[n], design.agents[n].structure
+        if (a.n, a.m, a.p) != (st.n, st.m, st.p):
+            raise ScenarioError(f"{who}: the design's agent type '{n}' has (n, m, p) = "
+                                f"{(st.n, st.m, st.p)} but {scenario.source}'s has "
+                                f"{(a.n, a.m, a.p)}; {fix}")

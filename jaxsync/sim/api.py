@@ -18,6 +18,7 @@ from ..design.report import distinct
 from ..design.scenario_design import Design
 from ..errors import ScenarioError
 from ..models import Scenario, check_network, check_scenario, max_delay
+from ..models.checks import check_design_matches
 from .network import NetworkModel, assemble, pack
 from .pack import ring_slots
 from .status import Status
@@ -130,6 +131,12 @@ def fastest_mode(d: Design, model: NetworkModel) -> float:
     return float(max(lam))
 
 
+def _product(v: float) -> str:
+    """dt |lambda| to two decimals, or to three digits where that would be a long number
+    (a graph weight of 1e300)."""
+    return f"{v:.2f}" if v < 1e6 else f"{v:.3g}"
+
+
 def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
     """A warning when dt is too large for RK4 on the fastest mode (continuous time)."""
     if model.time.discrete:
@@ -137,7 +144,8 @@ def step_warning(d: Design, model: NetworkModel, dt: float) -> str | None:
     lam = fastest_mode(d, model)
     if dt * lam > RK4_LIMIT:
         return (f"dt = {dt:g} is too large for the fastest closed-loop mode (|lambda| up to "
-                f"{lam:.3g}, dt |lambda| = {dt * lam:.2f} > {RK4_LIMIT}): RK4 may blow up; "
+                f"{lam:.3g}, dt |lambda| = {_product(dt * lam)} > {RK4_LIMIT}): RK4 may blow "
+                f"up; "
                 f"choose dt <= {RK4_LIMIT / lam:.3g}")
     return None
 
@@ -180,6 +188,23 @@ def _check_memory(scenario: Scenario, d: Design, dt: float, points: int, dtype: 
                "simulate fewer agents, or use dtype = \"float32\"")
 
 
+def _check_work(scenario: Scenario) -> str | None:
+    """Refuse, before the design, a simulation beyond reason (memory.check_work); the ETA
+    line of a legitimately long one, else None."""
+    from .memory import check_work, long_work, work
+    net, sim = scenario.network, scenario.simulation
+    dt = 1.0 if scenario.discrete else sim.dt
+    kernel = not scenario.discrete and net.variation is None and net.schedule is None
+    est = check_work(work(1, net.N, sim.T, dt, kernel),
+                     f"{scenario.source}: simulating N = {net.N} agents to T = {sim.T:g}",
+                     "give a shorter [simulation] T" + ("" if scenario.discrete else
+                                                       f" or a larger dt (now {sim.dt:g})"),
+                     f"simulate fewer agents (now {net.N:,}) or give a shorter "
+                     f"[simulation] T" + ("" if scenario.discrete else
+                                          f" or a larger dt (now {sim.dt:g})"))
+    return long_work(est, "simulate")
+
+
 def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | None = None,
              points: int | None = None, progress=False,
              traces: bool = True, design_cache: bool = False) -> SimulationResult:
@@ -196,6 +221,9 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
         raise ScenarioError(f"simulate: points = {points!r} is not an integer >= 2; give "
                             f"the number of output points or leave it out")
     net, sim = scenario.network, scenario.simulation
+    if design is not None:
+        check_design_matches(scenario, design, "simulate")
+    eta = _check_work(scenario)
     from ..graphs import check_spanning_tree
     if net.schedule is None:        # switching graphs need none (warned at load)
         check_spanning_tree(net.edges, net.N, name=f"{scenario.source}: [network]")
@@ -220,6 +248,13 @@ def simulate(scenario: Scenario, *, design: Design | None = None, dtype: str | N
     # JAX is imported here, once the request has passed every check above (a refused
     # request, from the command line, never imports it)
     from .batch import run_batch
+    if eta is not None:             # a long run says so before its first chunk ends
+        from ..progress import as_progress
+        progress = as_progress(progress)
+        if progress.enabled:
+            progress(eta, force=True)
+        else:
+            warnings.warn(eta, UserWarning, stacklevel=2)
     rec = record_of(scenario, traces)
     res = run_batch(pack([model], dt), sim.T, dt, tol=sim.tol, points=n_points,
                     record_y=rec, dtype=dtype or sim.dtype, progress=progress,

@@ -252,6 +252,20 @@ def check_run(packed: Packed, T: float, dt: float | None, tol: float, points: in
     return h, n_steps
 
 
+def _check_kernel_args(kernel_mode, kernel_threads) -> None:
+    """run_batch's ``kernel_mode`` and ``kernel_threads``, refused in one line."""
+    from ..errors import ArgumentError
+    if kernel_mode is not None and kernel_mode not in kernel.MODES:
+        raise ArgumentError(f"run_batch: kernel_mode={kernel_mode!r} is not a kernel mode; "
+                            f"give 'auto', 'jax' or 'c', or leave it out")
+    k = kernel_threads
+    if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer))
+                          or k < 1):
+        raise ArgumentError(f"run_batch: kernel_threads={kernel_threads!r} is not a positive "
+                            f"whole number of threads; give one, or leave it out (default: "
+                            f"the CPU cores)")
+
+
 def _put_outputs(y: np.ndarray, k0: int, block: np.ndarray, packed: Packed,
                  picked: np.ndarray | None = None) -> None:
     """Outputs ``block`` (S_padded, k, slots, p), in slot order, into ``y[:, k0:k0 + k]``
@@ -305,6 +319,7 @@ def run_batch(packed: Packed, T: float, dt: float | None = None, tol: float = 1e
     (their y only, ``y`` of shape (S, K, R, p) in that order); the sync error is always
     over all agents.
     """
+    _check_kernel_args(kernel_mode, kernel_threads)
     h, n_steps = check_run(packed, T, dt, tol, points, dtype, chunk_outputs)
     picked = None
     if not isinstance(record_y, (bool, np.bool_)):

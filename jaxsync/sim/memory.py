@@ -1,5 +1,6 @@
-"""Memory of a simulation request, estimated before anything is allocated, and the refusal
-of one that does not fit (with the estimate and what to change).
+"""Memory and work of a simulation request, estimated before anything is allocated or
+stepped, and the refusal of one that does not fit or would not end (with the estimate and
+what to change).
 
 The estimate counts what grows with the request (bytes, ``f`` = 8 for float64, 4 for
 float32, per sample of S, N agents of compensated orders n_i, target order n, p outputs,
@@ -19,6 +20,16 @@ E edges, a history ring of L slots, K + 1 output points):
 
 bench/memory_estimate.py measures the peak resident memory of ``jaxsync simulate`` against
 this estimate (N = 10^4 and 10^5).
+
+The work of a request is its agent-steps: ``sum over samples of N T / dt`` (a tune counts
+each sample once per loss evaluation). Its duration is estimated at a conservative rate,
+below the slowest stepping measured in BENCHMARKS.md on one loaded CPU core:
+:data:`RATE_KERNEL` where the compiled kernel steps (continuous time, constant delays, a
+fixed graph), :data:`RATE_JAX` for the JAX step. :func:`check_work` refuses a request
+whose steps overflow the simulator's int32 step counter (its history-ring index wraps) or
+whose estimate exceeds :data:`WORK_LIMIT` seconds (``JAXSYNC_WORK_LIMIT`` overrides it,
+for a faster machine), and :func:`long_work` names the ETA of one that is legitimately
+long.
 """
 
 from __future__ import annotations
@@ -29,6 +40,18 @@ import os
 from dataclasses import dataclass
 
 from ..errors import JaxsyncError
+
+#: agent-steps per second assumed for the compiled CPU kernel's steps (conservative)
+RATE_KERNEL = 5e6
+#: agent-steps per second assumed for the JAX step (time-varying delays, switching graphs,
+#: discrete time, the tuner's gradients; conservative)
+RATE_JAX = 5e5
+#: the estimate, in seconds at those rates, beyond which a request is refused (30 days)
+WORK_LIMIT = 30 * 86400.0
+#: the estimate, in seconds, from which the ETA is announced before the first step
+LONG_WORK = 60.0
+#: the most steps of one run: the step counter is an int32 (scan.Carry.n)
+MAX_STEPS = 2 ** 31 - 1
 
 #: resident memory of the process before the request's own arrays: Python, NumPy, SciPy,
 #: JAX/XLA and the compiled programs (bench/memory_estimate.py measured 535 MB at N = 100)
@@ -138,3 +161,129 @@ def check_fits(est: MemoryEstimate, what: str, fixes: str) -> None:
     if est.total > have:
         raise JaxsyncError(f"{what} needs {est.describe()} but {_gb(have)} is available; "
                            f"{fixes}")
+
+
+@dataclass(frozen=True)
+class WorkEstimate:
+    """The agent-steps of a request (``samples`` networks of ``steps`` steps each, the
+    largest per sample), and its duration in seconds at the rates of the module
+    docstring."""
+
+    agent_steps: float
+    samples: float
+    steps: float
+    seconds: float
+
+    def __add__(self, other: "WorkEstimate") -> "WorkEstimate":
+        return WorkEstimate(self.agent_steps + other.agent_steps,
+                            self.samples + other.samples, max(self.steps, other.steps),
+                            self.seconds + other.seconds)
+
+    def describe(self) -> str:
+        many = f"{_count(self.samples)} samples x " if self.samples != 1 else ""
+        return (f"about {_sci(self.agent_steps)} agent-steps ({many}up to "
+                f"{_count(self.steps)} steps), {duration(self.seconds)} at a conservative "
+                f"rate")
+
+
+def _count(v: float) -> str:
+    return f"{int(v):,}" if v < 1e7 else _sci(v)
+
+
+def _sci(v: float) -> str:
+    """``v`` to two digits, its exponent plain: 1.2e13, 450."""
+    return f"{v:.2g}".replace("e+0", "e").replace("e+", "e")
+
+
+def duration(seconds: float) -> str:
+    """``seconds`` in words: 40 s, 12 min, 3.5 h, 12 days, 3e+04 years."""
+    if not math.isfinite(seconds):
+        return "forever"
+    for unit, size in (("years", 365 * 86400.0), ("days", 86400.0), ("h", 3600.0),
+                       ("min", 60.0)):
+        if seconds >= 2 * size:
+            v = seconds / size
+            return f"about {v:.2g} {unit}" if v < 100 else (
+                f"about {v:.0f} {unit}" if v < 1e4 else f"about {_sci(v)} {unit}")
+    return f"about {seconds:.0f} s"
+
+
+def work(samples: float, agents: float, T: float, dt: float, kernel: bool) -> WorkEstimate:
+    """``samples`` networks of ``agents`` agents each (a mean) over ``T / dt`` steps; at
+    :data:`RATE_KERNEL` where ``kernel`` (the compiled kernel can step them), else
+    :data:`RATE_JAX`."""
+    steps = float(T) / float(dt)
+    a = float(samples) * float(agents) * steps
+    return WorkEstimate(a, float(samples), steps, a / (RATE_KERNEL if kernel else RATE_JAX))
+
+
+def sizes_work(per_size: float, sizes, T: float, dt: float, kernel: bool,
+               passes: float = 1.0) -> WorkEstimate:
+    """``per_size`` samples of each N in ``sizes``, each simulated ``passes`` times over
+    ``T / dt`` steps (:func:`work`)."""
+    est = WorkEstimate(0.0, 0.0, 0.0, 0.0)
+    for N in sizes:
+        w = work(per_size * passes, N, T, dt, kernel)
+        est = est + WorkEstimate(w.agent_steps, per_size, w.steps, w.seconds)
+    return est
+
+
+def check_tune_work(source: str, per_size: float, sizes, T: float, dt: float, steps: int,
+                    discrete: bool) -> WorkEstimate:
+    """Refuse, before the design, a tune beyond reason: its ``per_size`` training and
+    validation samples of each N, simulated on the JAX step about three times per
+    optimiser step (forward-mode value and gradient) and once per point of the comparison
+    grid and per validation (:data:`TUNE_PASSES` beyond that)."""
+    est = sizes_work(per_size, sizes, T, dt, False, passes=3 * steps + TUNE_PASSES)
+    now = f"T = {T:g}" + ("" if discrete else f", dt = {dt:g}")
+    return check_work(est, f"{source}: tuning", "give [study] a shorter T"
+                      + ("" if discrete else " or a larger dt") + f" (now {now})",
+                      f"give fewer samples (n_train, n_val), sizes, families or delay "
+                      f"scales, fewer steps, or a shorter T (now {now})")
+
+
+#: simulations of each tuning sample beyond the optimiser's steps: the comparison grid
+#: (7 x 9 points by default) and the validation of the iterates
+TUNE_PASSES = 64
+
+
+def work_limit() -> float:
+    """Seconds of estimated work beyond which a request is refused: :data:`WORK_LIMIT`, or
+    ``JAXSYNC_WORK_LIMIT`` (seconds)."""
+    env = os.environ.get("JAXSYNC_WORK_LIMIT")
+    if not env:
+        return WORK_LIMIT
+    try:
+        v = float(env)
+    except ValueError:
+        v = math.nan
+    if not v > 0:
+        raise JaxsyncError(f"JAXSYNC_WORK_LIMIT={env!r} is not a positive number of seconds; "
+                           f"set it to seconds or unset it")
+    return v
+
+
+def check_work(est: WorkEstimate, what: str, steps_fix: str, more: str = "") -> WorkEstimate:
+    """Refuse (JaxsyncError, one line) a request of more than :data:`MAX_STEPS` steps per
+    run (``steps_fix``: how to take fewer), or whose estimate exceeds :func:`work_limit`
+    (``steps_fix`` or ``more``), naming the estimate and what to change; else return
+    ``est``."""
+    if est.steps > MAX_STEPS:
+        raise JaxsyncError(f"{what} needs {_count(est.steps)} steps per run, more than the "
+                           f"{MAX_STEPS:,} the simulator counts; {steps_fix}")
+    limit = work_limit()
+    if est.seconds > limit:
+        raise JaxsyncError(f"{what} needs {est.describe()}, beyond the limit of "
+                           f"{duration(limit)} (JAXSYNC_WORK_LIMIT=seconds raises it); "
+                           f"{more or steps_fix}")
+    return est
+
+
+def long_work(est: WorkEstimate, what: str) -> str | None:
+    """The line that announces a legitimately long request (its estimate at least
+    :data:`LONG_WORK` seconds), else None."""
+    if est.seconds < LONG_WORK:
+        return None
+    many = f"{_count(est.samples)} samples, " if est.samples != 1 else ""
+    return (f"{what}: ETA {duration(est.seconds)} ({many}{_sci(est.agent_steps)} "
+            f"agent-steps at a conservative rate)")

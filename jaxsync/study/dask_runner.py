@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import math
 import os
 import pickle
@@ -34,6 +35,7 @@ import re
 import uuid
 
 from ..errors import JaxsyncError, MissingDependencyError
+from ..progress import Progress
 
 __all__ = ["CONNECT_TIMEOUT", "check_address", "connect", "local_cluster", "run_groups"]
 
@@ -68,6 +70,7 @@ def check_address(address: str) -> str | int:
         if not k.isdigit() or int(k) < 1:
             raise JaxsyncError(f"--dask {address}: local:K needs a whole number K >= 1 of "
                                f"worker processes, e.g. --dask local:4")
+        _check_local_memory(int(k))
         return int(k)
     if not re.fullmatch(r"([a-z][a-z0-9+.-]*://)?[^\s/:]+(:\d+)?", text) or ":" not in text:
         raise JaxsyncError(f"--dask {address!r} is not a scheduler address; give "
@@ -82,6 +85,33 @@ def check_address(address: str) -> str | int:
                            f"{', '.join(sorted(backends))}) or local:K (K worker processes "
                            f"on this machine)")
     return text
+
+
+def _check_local_memory(n_workers: int) -> None:
+    """Refuse at once ``local:K`` whose K worker processes (each an interpreter with JAX,
+    memory.BASE_BYTES) do not fit in the available memory."""
+    from ..cpus import cores
+    from ..sim.memory import BASE_BYTES, available
+    need, have = n_workers * BASE_BYTES, available()
+    if need > have:
+        fit = max(1, int(have // BASE_BYTES))
+        raise JaxsyncError(f"--dask local:{n_workers}: {n_workers} worker processes need "
+                           f"about {need / 1e9:.3g} GB (an interpreter with JAX each) but "
+                           f"{have / 1e9:.3g} GB is available; give local:K with K <= "
+                           f"{fit} (this machine has {cores()} cores: local:"
+                           f"{min(fit, cores())} uses them all)")
+
+
+def _starting(n_workers: int) -> str:
+    """The line said before ``local:K``'s workers start (which takes a while: each loads
+    JAX), with a word where K exceeds the cores."""
+    from ..cpus import cores
+    c = cores()
+    line = f"dask: starting {n_workers} local worker processes on {c} cores"
+    if n_workers > c:
+        line += (f"; more workers than cores share them and start slowly (each loads JAX), "
+                 f"local:{c} uses every core")
+    return line
 
 
 def _worker_env(n_workers: int) -> dict:
@@ -133,6 +163,7 @@ def connect(address: str):
     from distributed import Client
     with contextlib.ExitStack() as stack:
         if isinstance(spec, int):
+            Progress()(_starting(spec))         # at once: the start takes a while
             cluster = stack.enter_context(local_cluster(spec))
             client = stack.enter_context(Client(cluster))
             client.wait_for_workers(spec)
@@ -155,12 +186,15 @@ def _one_line(exc: BaseException) -> str:
 
 def run_groups(dask, scenario, design, con, groups: list, bar, *, dt: float, points: int,
                tau_max: float, batch_size: int | None) -> None:
-    """Simulate the keys of ``groups`` (one list of
+    """Simulate the keys of ``groups`` (an iterable of one list of
     :class:`~jaxsync.study.sampling.SampleKey` per size) on the cluster ``dask`` (a Client,
     or an address for :func:`connect`) and store each finished batch in ``con``, updating
     ``bar``."""
-    if not groups:
+    groups = iter(groups)
+    first = next(groups, None)
+    if first is None:
         return
+    groups = itertools.chain([first], groups)
     if isinstance(dask, str):
         with connect(dask) as client:
             return run_groups(client, scenario, design, con, groups, bar, dt=dt,

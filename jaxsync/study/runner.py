@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sqlite3
 import time
+import dataclasses
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
@@ -25,13 +28,15 @@ from ..design.scenario_design import Design, design as design_scenario
 from ..errors import ScenarioError
 from ..models import (CONSTANT, Scenario, StudySpec, check_scenario, check_simulable,
                      check_study)
+from ..models.checks import check_design_matches
 from ..progress import Progress, as_progress
 from .batches import (DrawnSample, batch_plan, draw_group, edge_count, group_layout,
                       simulate_chunk)
 from ..io.outfiles import STUDY_FILES, check_out_dir, new_folder
 from ..io.results import write_study_summary
-from .sampling import SampleKey, all_keys, check_shard, shard_keys
-from .store import (KEY_COLUMNS, done_keys, key_tuple, load_traces, lock_store, open_store,
+from .keyspace import key_space
+from .sampling import SampleKey, check_shard
+from .store import (KEY_COLUMNS, done_keys, load_traces, lock_store, open_store,
                     store_chunk, study_meta)
 
 def study_fingerprint(scenario: Scenario) -> str:
@@ -61,10 +66,12 @@ class _SampleCount:
     """The samples done of a study, shown on a progress meter as one status line
     (``study: done/total samples, rate, ETA``)."""
 
-    def __init__(self, total: int, done: int, meter: Progress):
+    def __init__(self, total: int, done: int, meter: Progress, eta: str | None = None):
         self.total, self.start_done, self.done = total, done, done
         self.t0 = time.perf_counter()
         self.meter = meter
+        if eta is not None:     # a long study says so before its first batch ends
+            meter(f"study: {done}/{total} samples done; {eta}", force=True)
 
     def update(self, k: int) -> None:
         self.done += k
@@ -91,9 +98,47 @@ def _meter(progress) -> Progress:
 _EDGES_PER_AGENT = 8
 
 
-def _check_memory(scenario: Scenario, d: Design, N: int, bs: int) -> None:
-    """Refuse, before the first batch, a size whose batch does not fit in memory."""
-    from ..sim.memory import check_fits, estimate
+def study_work(scenario: Scenario, shard: tuple[int, int] | None = None):
+    """:class:`~jaxsync.sim.memory.WorkEstimate` of the study's samples (of shard ``(i, n)``:
+    a fraction 1/n), each of its N agents stepped T / dt times; at the compiled kernel's
+    rate for the groups it steps (continuous time, constant delays, a fixed graph)."""
+    from ..sim.memory import WorkEstimate, sizes_work
+    st = scenario.study
+    dt = 1.0 if scenario.discrete else st.dt
+    part = 1.0 / shard[1] if shard is not None else 1.0
+    est = WorkEstimate(0.0, 0.0, 0.0, 0.0)
+    per = len(st.families) * len(st.delay_scale) * float(st.samples) * part
+    for v in st.delay_variation:
+        for sw in st.switch_period:
+            kernel = not scenario.discrete and v.constant and not sw
+            est = est + sizes_work(per, st.sizes, st.T, dt, kernel)
+    return est
+
+
+def _check_work(scenario: Scenario, shard: tuple[int, int] | None):
+    """Refuse, before the design, a study beyond reason (sim/memory.py: check_work);
+    return its estimate."""
+    from ..sim.memory import check_work
+    st = scenario.study
+    sh = "" if shard is None else f" (shard {shard[0]}/{shard[1]})"
+    now = f"T = {st.T:g}" + ("" if scenario.discrete else f", dt = {st.dt:g}")
+    return check_work(study_work(scenario, shard), f"{scenario.source}: the study{sh}",
+                      "give [study] a shorter T" + ("" if scenario.discrete else
+                                                    " or a larger dt") + f" (now {now})",
+                      f"give fewer samples, sizes, families or delay scales, a shorter T "
+                      f"or a larger dt (now samples = {st.samples:,}, {now}), or split it "
+                      f"into shards (--shard i/n)")
+
+
+#: bytes per drawn sample held while its size runs, beside PY_BYTES_PER_AGENT per agent:
+#: the sample's key, its NetworkModel and arrays (edge list, delays, initial states)
+DRAWN_BYTES_PER_SAMPLE = 4000
+
+
+def _check_memory(scenario: Scenario, d: Design, N: int, bs: int, drawn: float) -> None:
+    """Refuse, before the first batch, a size whose batch, with the ``drawn`` samples of
+    its group held on the host, does not fit in memory."""
+    from ..sim.memory import PY_BYTES_PER_AGENT, check_fits, estimate
     from ..sim.pack import ring_slots
     st = scenario.study
     dt = 1.0 if scenario.discrete else st.dt
@@ -103,10 +148,13 @@ def _check_memory(scenario: Scenario, d: Design, N: int, bs: int) -> None:
     est = estimate(bs, N, order, d.target.n, d.target.p, slots, _EDGES_PER_AGENT * N,
                    st.points or 201, record_y=False, dtype=st.dtype,
                    discrete=scenario.discrete)
+    est = dataclasses.replace(est, python=est.python + drawn * (
+        PY_BYTES_PER_AGENT * N + DRAWN_BYTES_PER_SAMPLE))
     smaller = f"a smaller --batch-size (now {bs}), " if bs > 1 else ""
     check_fits(est, f"{scenario.source}: a batch of {bs} sample{'s' if bs > 1 else ''} of "
-               f"N = {N} agents", f"give {smaller}smaller sizes, or a larger dt or "
-               f"smaller delay_scale (the history ring holds {slots} steps per agent)")
+               f"N = {N} agents (of {drawn:.0f} drawn)", f"give {smaller}smaller sizes, "
+               f"fewer samples or shards (--shard i/n), or a larger dt or smaller "
+               f"delay_scale (the history ring holds {slots} steps per agent)")
 
 
 def _run_group(con, st: StudySpec, drawn: list[DrawnSample], dt: float, points: int,
@@ -142,20 +190,34 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
     check_simulable(scenario, "run_study")
     st = check_study(scenario, "run_study")
     shard = check_shard(shard)
+    if not isinstance(out, (str, os.PathLike)):
+        raise ScenarioError(f"run_study: out = {out!r} is not a folder name; give the folder "
+                            f"for results.sqlite and summary.json (a str or Path)")
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(
             batch_size, (int, np.integer)) or batch_size < 1):
         raise ScenarioError(f"batch size {batch_size!r} is not a whole number >= 1; give "
                             f"the samples per compiled batch, or leave it out for the "
                             f"default")
     out = check_out_dir(out, files=STUDY_FILES)
+    work = _check_work(scenario, shard)
+    if design is not None and not isinstance(design, Design):
+        raise ScenarioError(f"run_study: design is a {type(design).__name__}; give "
+                            f"jaxsync.design(scenario) or leave it out")
+    if design is not None:
+        check_design_matches(scenario, design, "run_study")
     d = design or cached_design(scenario, use_cache=design_cache)
+    # the samples of one size, delay variation and switch period are drawn (and held)
+    # together, one batch of them simulated at a time
     per_size = len(st.families) * len(st.delay_scale) * st.samples
+    held = per_size / (shard[1] if shard is not None else 1)
     for N in st.sizes:
-        _check_memory(scenario, d, N, batch_plan(per_size, N, batch_size or st.batch_size)[1])
+        _check_memory(scenario, d, N, batch_plan(per_size, N, batch_size or st.batch_size)[1],
+                      held)
     with new_folder(out):
         lock = lock_store(out / "results.sqlite")
         try:
-            con = open_store(out / "results.sqlite", study_fingerprint(scenario), shard)
+            con = open_store(out / "results.sqlite", study_fingerprint(scenario), shard,
+                             key_space(st))
         except BaseException:
             lock.close()
             raise
@@ -166,7 +228,7 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
                 con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
                                 study_meta(scenario, __version__).items())
         return _run_study(scenario, st, out, con, d, batch_size, progress, shard, dask,
-                          plotter)
+                          plotter, work)
     finally:
         con.close()
         lock.close()
@@ -174,19 +236,24 @@ def run_study(scenario: Scenario, out: str | Path, *, batch_size: int | None = N
 
 def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connection,
                d: Design, batch_size: int | None, progress: bool | Progress,
-               shard: tuple[int, int] | None, dask=None, plotter=None) -> dict:
-    keys = shard_keys(all_keys(st), shard)
+               shard: tuple[int, int] | None, dask=None, plotter=None,
+               work=None) -> dict:
+    from ..sim.memory import long_work
+    keys = key_space(st, shard)
     have = done_keys(con)
-    todo = [k for k in keys if key_tuple(k) not in have]
-    bar = _SampleCount(len(keys), len(keys) - len(todo), _meter(progress))
+    done = sum(1 for c in have if c in keys)
+    left = work if work is None or not keys else dataclasses.replace(
+        work, agent_steps=work.agent_steps * (1 - done / len(keys)),
+        seconds=work.seconds * (1 - done / len(keys)), samples=len(keys) - done)
+    eta = None if left is None or done == len(keys) else long_work(left, "estimated")
+    bar = _SampleCount(len(keys), done, _meter(progress), eta)
     dt = 1.0 if scenario.discrete else st.dt
     points = st.points or 201
     tau_max = max(st.delay_scale) * scenario.tau_bar
     # one group per size, delay variation and switch period: the batches of a group share
-    # one padded layout (one compiled program), whatever the batching
-    groups = [g for g in ([k for k in todo if (k.N, k.variation, k.switch_period) == c]
-                          for c in dict.fromkeys((k.N, k.variation, k.switch_period)
-                                                 for k in keys)) if g]
+    # one padded layout (one compiled program), whatever the batching; a group's keys are
+    # listed only when it comes up (keyspace.py)
+    groups = keys.groups(have)
     try:
         if dask is not None:    # the same batches on a Dask cluster, stored here
             from .dask_runner import run_groups
@@ -201,16 +268,18 @@ def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connec
 
 
 def _run_local(scenario: Scenario, st: StudySpec, d: Design, con: sqlite3.Connection,
-               groups: list[list[SampleKey]], bar: _SampleCount, dt: float, points: int,
+               groups: Iterator[list[SampleKey]], bar: _SampleCount, dt: float, points: int,
                tau_max: float, batch_size: int | None) -> None:
     # The networks of the next size are drawn (graphs, delays, assembly) on a second
     # thread while this size's batches run: the compiled kernel releases the GIL.
+    groups = iter(groups)
     with ThreadPoolExecutor(max_workers=1) as pool:
-        nxt = pool.submit(draw_group, scenario, d, groups[0]) if groups else None
-        for gi, group in enumerate(groups):
+        group = next(groups, None)
+        nxt = pool.submit(draw_group, scenario, d, group) if group is not None else None
+        while nxt is not None:
             drawn = nxt.result()
-            if gi + 1 < len(groups):
-                nxt = pool.submit(draw_group, scenario, d, groups[gi + 1])
+            group = next(groups, None)
+            nxt = pool.submit(draw_group, scenario, d, group) if group is not None else None
             _run_group(con, st, drawn, dt, points, tau_max, batch_size, bar)
 
 
