@@ -182,11 +182,19 @@ def _run_study_command(args: argparse.Namespace, scenario, shard, plotter) -> in
     _print_warnings(caught)
     n = sum(g["samples"] for g in summary["groups"])
     ok = sum(g["samples"] * g["success_rate"] for g in summary["groups"])
+    certified = _number(summary["certified_delay_scale"], "none (not certified)")
+    empirical = _number(summary["empirical_delay_scale"],
+                        "not measured (no tested delay scale synchronised every sample)")
     print(f"{scenario.name}: {n} samples, {ok:.0f} synchronised; certified delay scale "
-          f"{summary['certified_delay_scale']}, empirical {summary['empirical_delay_scale']}")
+          f"{certified}, empirical {empirical}")
     _export(args.export, args.out)
     print(f"wrote {args.out}/results.sqlite, {args.out}/summary.json and plots")
     return 0
+
+
+def _number(v, none: str) -> str:
+    """A number of a summary line to four digits (1.347, 0.0125, 2.5e+06), or ``none``."""
+    return none if v is None else f"{v:.4g}"
 
 
 def _export(kind: str | None, out: str) -> None:
@@ -318,13 +326,28 @@ def cpu_devices() -> str | None:
     return None
 
 
+def _shard_values(argv: list[str]) -> list[str]:
+    """``--shard VALUE`` as ``--shard=VALUE``, so that a value that starts with '-' (a
+    negative shard, ``--shard -1/2``) reaches parse_shard's one-line refusal instead of
+    argparse taking it for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--shard" and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            out.append(f"--shard={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     problem = cpu_devices()
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_shard_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         return args.func(args)
     except JaxsyncError as exc:

@@ -14,7 +14,7 @@ from ..models import LinearSystem, Scenario, Target, check_scenario
 from ..models.time import Time, check_time
 from .blas import single_blas_thread
 from .precompensator import CompensatedAgent, design_precompensator
-from .structure import TargetStructure, analyse, check_target
+from .structure import TargetStructure, analyse, check_target, precheck_agent
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,13 +105,17 @@ def agent_json(ca: CompensatedAgent) -> dict:
 
 
 def design_agents(agents: Mapping[str, LinearSystem], target: Target, time: Time | str,
-                  target_structure: TargetStructure | None = None
+                  target_structure: TargetStructure | None = None, progress=None
                   ) -> dict[str, CompensatedAgent]:
-    """Check every agent type and build its precompensator (raises on the first refusal)."""
+    """Check every agent type and build its precompensator (raises on the first refusal;
+    ``progress`` is told of a long structure test, structure.analyse)."""
     time = check_time(time)
     ts = target_structure or check_target(target, time)
+    for name, sys_ in agents.items():        # the refusals that cost nothing, first
+        precheck_agent(name, sys_, ts.n_q)
     return {name: design_precompensator(sys_, target, time, name=name, target_structure=ts,
-                                        structure=analyse(sys_, time))
+                                        structure=analyse(sys_, time, name=name,
+                                                          progress=progress))
             for name, sys_ in agents.items()}
 
 
@@ -124,7 +128,7 @@ def design(scenario: Scenario, *, protocol: bool = True, progress=None) -> Desig
     check_scenario(scenario, "design")
     time = check_time(scenario.time)
     ts = check_target(scenario.target, time)
-    agents = design_agents(scenario.agents, scenario.target, time, ts)
+    agents = design_agents(scenario.agents, scenario.target, time, ts, progress)
     proto = tv = None
     if protocol:
         from .protocol import design_protocol

@@ -7,13 +7,17 @@ eigenvalues), infinite-zero orders, right and left Kronecker indices and the nor
 of the transfer matrix, computed by ``slycot.ab08nd`` and accepted only where its normal rank
 agrees with an independent one (the transfer matrix at generic points, :func:`normal_rank`).
 
-Conditions checked (paper Assumption 1, plus docs/math.md section 4):
+Conditions checked (paper Assumption 1, plus docs/math.md section 4), in this order, the
+cheap ones first (:func:`check_agent`):
 
 * right-invertible: normal rank of ``C (sI - A)^{-1} B`` equals p;
-* ``(A, B)`` stabilizable, ``(C, A)`` and ``(C^m, A)`` detectable (PBH rank tests);
 * largest infinite-zero order <= n_q of the target;
 * every invariant zero in the open left half plane (open unit disc): a zero z0 with
-  Re z0 >= 0 would have to be cancelled, see docs/math.md section 4.
+  Re z0 >= 0 would have to be cancelled, see docs/math.md section 4;
+* ``(A, B)`` stabilizable, ``(C, A)`` and ``(C^m, A)`` detectable (PBH rank tests: one
+  SVD of an n x (n + m) matrix per distinct eigenvalue that is not strictly stable, the
+  costly part for a large n, computed only when asked for and announced on the design's
+  progress meter when long).
 
 The target ``(C, A, B)`` must have rank C = p, be square of uniform rank n_q
 (``C A^k B = 0`` for k < n_q - 1, ``C A^{n_q-1} B`` invertible, n = p n_q), have no
@@ -22,7 +26,9 @@ invariant zeros and its eigenvalues in the closed left half plane (closed unit d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -44,11 +50,20 @@ _STAB_TOL = 1e-9
 _AB08ND_TOL = 1e-10
 # orthogonally transformed realizations tried when AB08ND disagrees with the normal rank
 _ORTHO_TRIES = 8
+#: floating-point operations per second assumed when a long PBH test is announced (one
+#: BLAS thread, conservative)
+_FLOPS = 2e9
+#: the estimated seconds from which the PBH tests are announced before they run
+_ANNOUNCE = 5.0
+#: AB08ND with the independent normal rank, in floating-point operations over n^3
+_AB08ND_FLOPS = 40.0
 
 
 @dataclass(frozen=True, eq=False)
 class Structure:
-    """Structure of ``(C, A, B)`` (and ``C^m``), as computed by AB08ND and PBH tests."""
+    """Structure of ``(C, A, B)`` (and ``C^m``), as computed by AB08ND and PBH tests (the
+    PBH tests of ``system`` on first use of :attr:`stabilizable`, :attr:`detectable`,
+    :attr:`detectable_measurement`)."""
 
     n: int
     m: int
@@ -58,9 +73,48 @@ class Structure:
     infinite_zero_orders: tuple[int, ...]  # ascending, one entry per infinite zero
     right_kronecker: tuple[int, ...]
     left_kronecker: tuple[int, ...]
-    stabilizable: bool
-    detectable: bool
-    detectable_measurement: bool
+    system: LinearSystem = field(repr=False)
+    time: Time = Time.CONTINUOUS
+    #: the agent's name and a progress meter (a callable of one line) told of long tests
+    name: str = field(default="", repr=False)
+    progress: Any = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def stabilizable(self) -> bool:
+        self._announce("(A, B) stabilizable", self.system.A, self.m)
+        return pbh_stabilizable(self.system.A, self.system.B, self.time)
+
+    @cached_property
+    def detectable(self) -> bool:
+        self._announce("(C, A) detectable", self.system.A, self.p)
+        return pbh_detectable(self.system.C, self.system.A, self.time)
+
+    @cached_property
+    def detectable_measurement(self) -> bool:
+        Cm = self.system.Cm
+        if Cm.shape == self.system.C.shape and (Cm == self.system.C).all():
+            return self.detectable          # the same test
+        self._announce("(Cm, A) detectable", self.system.A, Cm.shape[0])
+        return pbh_detectable(Cm, self.system.A, self.time)
+
+    def __getstate__(self) -> dict:
+        # the meter stays in this process (a design is pickled to its cache and to workers)
+        return {k: v for k, v in self.__dict__.items() if k != "progress"} | {
+            "progress": None}
+
+    def _announce(self, what: str, A: np.ndarray, extra: int) -> None:
+        """Tell the progress meter what runs where the PBH test of ``what`` is long."""
+        if self.progress is None:
+            return
+        k = len(_unstable_eigenvalues(A, self.time))
+        n = A.shape[0]
+        seconds = k * 4.0 * n * n * (n + extra) / _FLOPS
+        if seconds >= _ANNOUNCE:
+            who = f"agent '{self.name}'" if self.name else "agent"
+            self.progress(f"design: {who} (n = {n} states): PBH test {what}, {k} "
+                          f"SVD{'s' if k != 1 else ''} of {n} x {n + extra}, about "
+                          f"{_duration(seconds)}",
+                          force=True)
 
     @property
     def right_invertible(self) -> bool:
@@ -73,16 +127,31 @@ class Structure:
         return max(self.infinite_zero_orders, default=0)
 
 
+def _duration(seconds: float) -> str:
+    if seconds >= 7200:
+        return f"{seconds / 3600:.2g} h"
+    return f"{seconds / 60:.2g} min" if seconds >= 120 else f"{seconds:.0f} s"
+
+
+def _unstable_eigenvalues(A: np.ndarray, time: Time | str) -> list:
+    """The distinct eigenvalues of A that are not strictly stable, in LAPACK's order (a
+    value repeated exactly gives the same PBH matrix, so it is tested once)."""
+    out = []
+    for lam in dict.fromkeys(eigvals(A).tolist()):
+        if unstable_mask(lam, time, _STAB_TOL):
+            out.append(lam)
+    return out
+
+
 def pbh_stabilizable(A: np.ndarray, B: np.ndarray, time: Time | str) -> bool:
     """PBH test: rank [A - lambda I, B] = n for every eigenvalue lambda that is not
-    strictly stable."""
+    strictly stable (each distinct value once)."""
     n = A.shape[0]
     scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
-    for lam in eigvals(A):
-        if unstable_mask(lam, time, _STAB_TOL):
-            s = svdvals(np.hstack([A - lam * np.eye(n), B]))
-            if s[-1] <= _RANK_TOL * scale * 1e2:
-                return False
+    for lam in _unstable_eigenvalues(A, time):
+        s = svdvals(np.hstack([A - lam * np.eye(n), B]))
+        if s[-1] <= _RANK_TOL * scale * 1e2:
+            return False
     return True
 
 
@@ -198,19 +267,31 @@ def _ab08nd_raw(A: np.ndarray, B: np.ndarray, C: np.ndarray):
             tuple(int(k) for k in kronl[:nkrol]))
 
 
-def analyse(system: LinearSystem, time: Time | str = Time.CONTINUOUS) -> Structure:
-    """Structure of an agent model (zeros, infinite zeros, Kronecker indices, PBH tests).
+def analyse(system: LinearSystem, time: Time | str = Time.CONTINUOUS, *, name: str = "",
+            progress=None) -> Structure:
+    """Structure of an agent model (zeros, infinite zeros, Kronecker indices; the PBH tests
+    when first asked for).
 
-    ``system``: anything :func:`~jaxsync.models.as_system` accepts."""
+    ``system``: anything :func:`~jaxsync.models.as_system` accepts; ``name`` and
+    ``progress`` (a :class:`~jaxsync.progress.Progress` or a callable of one line) name the
+    agent in the line that announces a long PBH test."""
     time = check_time(time)
     system = as_system(system, time=time)
-    A, B, C, Cm = system.A, system.B, system.C, system.Cm
+    A, B, C = system.A, system.B, system.C
+    if progress is not None:
+        from ..progress import as_progress
+        progress = as_progress(progress)
+        seconds = _AB08ND_FLOPS * system.n ** 3 / _FLOPS
+        if seconds >= _ANNOUNCE:
+            who = f"agent '{name}'" if name else "agent"
+            progress(f"design: {who} (n = {system.n} states): zeros and infinite-zero "
+                     f"structure (SLICOT AB08ND and the normal rank), about "
+                     f"{_duration(seconds)}", force=True)
     zeros, rank, orders, kr, kl = ab08nd(A, B, C)
     return Structure(
         n=system.n, m=system.m, p=system.p, normal_rank=rank, invariant_zeros=zeros,
-        infinite_zero_orders=orders, right_kronecker=kr, left_kronecker=kl,
-        stabilizable=pbh_stabilizable(A, B, time), detectable=pbh_detectable(C, A, time),
-        detectable_measurement=pbh_detectable(Cm, A, time))
+        infinite_zero_orders=orders, right_kronecker=kr, left_kronecker=kl, system=system,
+        time=time, name=name, progress=progress)
 
 
 def _fmt_zeros(z: np.ndarray) -> str:
@@ -223,17 +304,53 @@ def _fmt_zeros(z: np.ndarray) -> str:
     return "[" + ", ".join(out) + "]"
 
 
+def precheck_agent(name: str, system: LinearSystem, n_q: int) -> None:
+    """The refusals of :func:`check_agent` that need no structure computation, run before
+    it (:func:`analyse` costs O(n^3) and more): fewer inputs than outputs (the normal rank
+    is at most m < p), or Markov parameters ``C A^k B`` exactly zero for every k < n_q (every
+    infinite zero then has order above n_q); each in O(n^2 m n_q)."""
+    A, B, C = system.A, system.B, system.C
+    if system.m < system.p:
+        raise StructureError(
+            f"agent '{name}' is not right-invertible (m = {system.m} inputs < p = "
+            f"{system.p} outputs, so its normal rank is below p); it cannot track p "
+            f"independent outputs: add inputs or drop outputs")
+    M = B
+    for _ in range(n_q):
+        if np.any(C @ M):
+            return
+        M = A @ M
+    if np.any(B) and np.any(C):
+        raise StructureError(
+            f"agent '{name}' needs rank above {n_q} (C A^k B = 0 for every k < {n_q}, so "
+            f"its infinite zeros have orders above {n_q}) but the target has uniform rank "
+            f"n_q = {n_q}: choose a target with a larger n_q")
+
+
 def check_agent(name: str, st: Structure, n_q: int, time: Time | str) -> None:
     """Raise :class:`StructureError` (one line) if the agent cannot be homogenised to a
     target of uniform rank ``n_q`` (docs/math.md section 4)."""
     time = check_time(time)
     region = "outside the open unit disc" if time.discrete else \
         "in the closed right half plane"
+    # the conditions read off AB08ND's structure first, the PBH tests (an SVD per unstable
+    # eigenvalue, costly for a large agent) last
     if not st.right_invertible:
         raise StructureError(
             f"agent '{name}' is not right-invertible (normal rank {st.normal_rank} < p = "
             f"{st.p} outputs); it cannot track p independent outputs: add inputs or drop "
             f"outputs")
+    if st.required_rank > n_q:
+        raise StructureError(
+            f"agent '{name}' needs rank {st.required_rank} (its largest infinite-zero order; "
+            f"orders {list(st.infinite_zero_orders)}) but the target has uniform rank n_q = "
+            f"{n_q}: choose a target with n_q >= {st.required_rank}")
+    bad = st.invariant_zeros[unstable_mask(st.invariant_zeros, time, _STAB_TOL)]
+    if bad.size:
+        raise StructureError(
+            f"agent '{name}' has invariant zero(s) {_fmt_zeros(bad)} {region} (all zeros: "
+            f"{_fmt_zeros(st.invariant_zeros)}); a non-minimum-phase agent cannot be "
+            f"homogenized (docs/math.md section 4): change the agent's inputs or outputs")
     if not st.stabilizable:
         raise StructureError(f"agent '{name}': (A, B) is not stabilizable; every agent needs "
                              f"its unstable modes reachable from its inputs")
@@ -243,17 +360,6 @@ def check_agent(name: str, st: Structure, n_q: int, time: Time | str) -> None:
     if not st.detectable_measurement:
         raise StructureError(f"agent '{name}': (Cm, A) is not detectable; measure more of the "
                              f"state in Cm")
-    bad = st.invariant_zeros[unstable_mask(st.invariant_zeros, time, _STAB_TOL)]
-    if bad.size:
-        raise StructureError(
-            f"agent '{name}' has invariant zero(s) {_fmt_zeros(bad)} {region} (all zeros: "
-            f"{_fmt_zeros(st.invariant_zeros)}); a non-minimum-phase agent cannot be "
-            f"homogenized (docs/math.md section 4): change the agent's inputs or outputs")
-    if st.required_rank > n_q:
-        raise StructureError(
-            f"agent '{name}' needs rank {st.required_rank} (its largest infinite-zero order; "
-            f"orders {list(st.infinite_zero_orders)}) but the target has uniform rank n_q = "
-            f"{n_q}: choose a target with n_q >= {st.required_rank}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -80,7 +80,7 @@ def plot_cases(figures: dict, path: str | Path) -> Path:
     fig, axes = plt.subplots(n + 1, 1, figsize=(8, 3.2 * (n + 1)))
     for ax, (name, f) in zip(axes[:-1], figures.items()):
         _outputs_axes(ax, axes[-1], f, name)
-    axes[-1].legend(fontsize=8)
+    _legend(axes[-1], fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
@@ -149,7 +149,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
             ax.set_title(f"{fam} (delay scale {ref:g})")
             ax.set_xlabel("t")
             ax.grid(alpha=0.3, which="both")
-            ax.legend(fontsize=8)
+            _legend(ax, fontsize=8)
         axes[0][0].set_ylabel("sync error / initial (median, IQR)")
         _margins(fig, left=0.75, bottom=0.55, top=0.3, wspace=0.08)
         files.append(out / "sync_error.png")
@@ -175,16 +175,22 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     ax.set_ylabel("t_sync (median, quartiles)")
     ax.set_title(f"t_sync against N (delay scale {ref:g})")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     _margins(fig, left=0.75, bottom=0.55, top=0.3)
     files.append(out / "t_sync_vs_N.png")
     save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    for fam in families:
+    # equal rates of several families would hide each other: each family its own marker,
+    # nested by size (a line joins the scales where there are several)
+    marks = "osD^vPX*"
+    for c, fam in enumerate(families):
         rates = [np.mean([x["success_rate"] for x in groups
                           if x["family"] == fam and x["delay_scale"] == s]) for s in scales]
-        ax.plot(scales, rates, marker="o", label=fam)
+        ax.plot(scales, rates, marker=marks[c % len(marks)], ms=max(3.0, 10.0 - 1.5 * c),
+                mfc="none", mew=1.4, lw=1.5, alpha=0.9, label=fam)
+    if len(scales) == 1:        # one scale: a readable x range around it
+        ax.set_xlim(scales[0] * 0.5, scales[0] * 1.5 if scales[0] > 0 else 1.0)
     if summary.get("certified_delay_scale"):
         ax.axvline(summary["certified_delay_scale"], color="k", ls="--",
                    label=f"certified (margin {summary['delay_margin']:.3g})")
@@ -192,19 +198,22 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     _margins(fig, left=0.75, bottom=0.55, top=0.15)
     files.append(out / "success_vs_delay.png")
     save_figure(fig, files[-1], dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5.5, 4))
+    # one set of bins for every family, so that equal bars mean equal counts
+    every = [x for fam in families for x in t_sync.get(fam, [])]
+    bins = np.histogram_bin_edges(every, bins=30) if every else 30
     for fam in families:
         v = t_sync.get(fam, [])
         if v:
-            ax.hist(v, bins=30, alpha=0.5, label=fam)
+            ax.hist(v, bins=bins, alpha=0.5, label=fam)
     ax.set_xlabel("t_sync")
     ax.set_ylabel("samples")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     _margins(fig, left=0.8, bottom=0.55, top=0.15)
     files.append(out / "t_sync_hist.png")
     save_figure(fig, files[-1], dpi=110)
@@ -279,6 +288,13 @@ def _plot_robustness(summary: dict, path: Path) -> Path:
     return _finish_rates(fig, axes, path)
 
 
+def _legend(ax, **kw) -> None:
+    """A legend where the axes have labelled artists (an empty one is left out, without
+    matplotlib's warning)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
+
+
 def _rate_axes(ax, family: str, xlabel: str) -> None:
     ax.set_title(family)
     ax.set_xlabel(xlabel)
@@ -289,7 +305,7 @@ def _rate_axes(ax, family: str, xlabel: str) -> None:
 def _finish_rates(fig, axes, path: Path) -> Path:
     """Label, lay out, save and close a row of success-rate panels."""
     axes[0][0].set_ylabel("success rate")
-    axes[0][-1].legend(fontsize=7)
+    _legend(axes[0][-1], fontsize=7)
     _margins(fig, left=0.75, bottom=0.55, top=0.3, wspace=0.08)
     save_figure(fig, path, dpi=110)
     plt.close(fig)
@@ -318,7 +334,7 @@ eps_max(rho))``."""
     if pr:
         b.semilogy(pr, [hist[i]["eps"] for i in pr], "rx", label="projected")
     b.set_xlabel("step")
-    b.legend()
+    _legend(b)
     b.grid(alpha=0.3, which="both")
     fig.tight_layout()
     paths.append(out / "tune_loss.png")
@@ -340,7 +356,7 @@ eps_max(rho))``."""
     ax.axhline(tol, color="k", ls=":", lw=0.8)
     ax.set_xlabel(_time_label(result["time"]))
     ax.set_ylabel("sync error e(t) / e(0) (validation: median, 10-90 %)")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     paths.append(out / "tune_sync_error.png")
@@ -382,7 +398,7 @@ eps_max(rho))``."""
     ax.set_xlabel("rho")
     ax.set_ylabel("eps")
     ax.set_title(f"certified (rho, eps) for tau_bar = {result['tau_bar']}")
-    ax.legend(fontsize=8, loc="lower left")
+    _legend(ax, fontsize=8, loc="lower left")
     fig.tight_layout()
     paths.append(out / "tune_grid.png")
     save_figure(fig, paths[-1], dpi=120)

@@ -624,7 +624,8 @@ def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem],
                         ("delay_variation", variations), ("switch_period", switch)):
         repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
         if repeated:
-            raise _fail(src, where, f"{key} repeats {', '.join(map(repr, repeated))}",
+            shown = (v.label() if isinstance(v, DelayLaw) else repr(v) for v in repeated)
+            raise _fail(src, where, f"{key} repeats {', '.join(shown)}",
                         f"give each {key} entry once")
     return StudySpec(families=families, sizes=sizes, samples=samples, delay_scale=delay_scale,
                      agent_types=types, weights=(lo, hi), seed=seed, T=T, dt=dt, tol=tol,
