@@ -15,13 +15,14 @@ from __future__ import annotations
 import csv
 import importlib
 import json
+import os
 import sqlite3
 from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
 
-from ..errors import MissingDependencyError, ScenarioError
+from ..errors import ArgumentError, MissingDependencyError, ScenarioError
 from .outfiles import write_atomic
 from .schema import KEY_COLUMNS
 
@@ -40,6 +41,9 @@ def _need(module: str, package: str):
 
 
 def _store(out: str | Path) -> Path:
+    if not isinstance(out, (str, os.PathLike)):
+        raise ArgumentError(f"out = {out!r} is not a folder name; give a study's --out "
+                            f"folder (a str or Path)")
     db = Path(out) / "results.sqlite"
     if not db.is_file():
         raise ScenarioError(f"{db} does not exist; run the study first")

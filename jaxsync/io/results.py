@@ -42,6 +42,10 @@ def save_simulation(res, out: str | Path, plot: bool = True, plotter=None) -> li
     plot. ``plotter``: a started :class:`jaxsync.io.plotter.Plotter` draws the figure (the
     command line's, whose matplotlib is imported while the simulation runs); else it is
     drawn here."""
+    if not all(hasattr(res, a) for a in ("result_json", "model", "sync_error")):
+        from ..errors import ArgumentError
+        raise ArgumentError(f"save_simulation: got {type(res).__name__}; give the result of "
+                            f"jaxsync.simulate(scenario)")
     plot = plot and res.y is not None
     out = check_out_dir(out, files=result_files(plot))
     files = [out / name for name in result_files(plot)]
