@@ -116,6 +116,17 @@ def test_kernel_gradient_equals_jvp_paper(cont_problem):
 
 
 @pytest.mark.slow
+def test_diverged_samples_as_in_the_jax_step(cont_problem):
+    """An uncertified (rho, eps) whose samples all diverge (the divergence test fires in
+    the run): the tangent network's loss and gradient are the JAX step's (a diverged
+    sample counts as log(GROWTH) with zero gradient in both)."""
+    rho, eps = 30.0, 1.0
+    ev = tn.evaluate(cont_problem, rho, eps, batch=cont_problem.train, full=False)
+    assert np.all(np.isnan(ev.sync_error[:, -1]))          # diverged (primal alone)
+    _check(cont_problem, [np.log([rho, eps])], "kernel")
+
+
+@pytest.mark.slow
 def test_tangent_gradient_discrete():
     """Discrete time: the kernel does not run it, so the tuner's gradient is jax.jvp; the
     tangent network on the JAX step's recursion equals it all the same."""

@@ -150,7 +150,8 @@ def gradient_backend(prob: TuningProblem) -> str:
         if prob.tangent is None:
             ok, why = False, "no tangent network"
         else:
-            ok, why = c.build.result() if c.build is not None else kernel_ready(prob.tangent)
+            ok, why = c.build.result() if c.build is not None else \
+                kernel_ready(prob.tangent, prob.scenario.study.dtype)
         c.backend = ("kernel" if ok else "jax", why)
     return c.backend[0]
 
@@ -164,7 +165,7 @@ def start_kernel_build(prob: TuningProblem) -> None:
     if c.backend is not None or c.build is not None or prob.tangent is None:
         return
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxsync-kernel")
-    c.build = pool.submit(kernel_ready, prob.tangent)
+    c.build = pool.submit(kernel_ready, prob.tangent, prob.scenario.study.dtype)
     pool.shutdown(wait=False)
 
 

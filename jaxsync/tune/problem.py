@@ -93,6 +93,7 @@ class _Cache:
     paper_rule: tuple[float, float] | None = None
     grid: tuple[list[float], list[float]] | None = None
     tune_s: float | None = None          # wall time of the last tune (tuning.json's timing)
+    step_s: list = field(default_factory=list)       # its seconds per step
     backend: tuple[str, str] | None = None   # the gradients' backend and why (loss.py)
     margins: dict = field(default_factory=dict)      # (rho, eps) -> exact delay margin
     certified: dict = field(default_factory=dict)    # (rho, eps) -> certified

@@ -122,6 +122,7 @@ def tune(prob: TuningProblem, progress=False) -> list[TuneStep]:
     hist = []
     t0 = t_last = _time.perf_counter()
     backend = gradient_backend(prob)
+    step_s = prob._cache.step_s = []
     for k in range(opts.steps + 1):
         v, g = value_and_grad(prob, theta, backend)
         rho, eps = math.exp(theta[0]), math.exp(theta[1])
@@ -136,6 +137,7 @@ def tune(prob: TuningProblem, progress=False) -> list[TuneStep]:
             f"({'certified' if ok else 'NOT certified'} > {prob.tau_bar:g}), "
             f"{now - t_last:.2f} s/step ({backend} gradient), {now - t0:.0f} s",
             force=True)
+        step_s.append(now - t_last)
         t_last = now
         if k == opts.steps:
             break
@@ -268,7 +270,9 @@ def run_tuning(scenario: Scenario, out, progress=True,
         "training": {"samples": prob.train.S, "T_loss": prob.T_loss},
         "settings": _settings(opts, scenario),
         "timing": {"build_s": t_build, "tune_s": prob._cache.tune_s,
-                   "grid_s": t_grid, "total_s": _time.perf_counter() - t_start},
+                   "grid_s": t_grid, "total_s": _time.perf_counter() - t_start,
+                   "step_s": prob._cache.step_s, "gradient": prob._cache.backend[0],
+                   "gradient_reason": prob._cache.backend[1]},
     })
     result = json_safe(result)
     if opts.plots:

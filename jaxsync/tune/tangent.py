@@ -181,9 +181,10 @@ def tangent_batch(models, dt: float, **layout) -> TangentBatch:
     return TangentBatch(packed=pk, valid=valid, p=models[0].p)
 
 
-def kernel_ready(tb: TangentBatch) -> tuple[bool, str]:
-    """Does the compiled kernel run this tangent network here (kernel.supports, and it
-    builds)? Builds it (cached) where it does, so a later run finds it."""
+def kernel_ready(tb: TangentBatch, dtype: str = "float64") -> tuple[bool, str]:
+    """Does the compiled kernel run this tangent network here, in precision ``dtype``
+    (kernel.supports, and it builds)? Builds it (cached) where it does, so a later run
+    finds it."""
     import jax
 
     from ..errors import KernelBuildError
@@ -195,8 +196,10 @@ def kernel_ready(tb: TangentBatch) -> tuple[bool, str]:
     if not ok:
         return False, why
     try:
-        kernel.build(pk.params, "float64")
+        kernel.build(pk.params, dtype)
     except KernelBuildError as e:
+        if req.mode == "c":          # the kernel asked for: a failed build is an error
+            raise
         return False, str(e)
     return True, why
 
