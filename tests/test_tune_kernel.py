@@ -171,15 +171,23 @@ def test_tangent_gradient_time_varying_delays():
 def test_no_recompilation_between_steps_and_grid_points(cont_problem):
     """After the first step nothing is traced again for the later steps, and after the
     first grid point nothing for the others nor for the final evaluations (the chunk
-    programs' trace counter; the kernel calls traced)."""
+    programs' trace counter; the kernel calls traced); each step reports its progress."""
     opts = tn.TuneOptions(T_loss=8.0, steps=2, learning_rate=1.0, start=(1.0, 0.01),
                           grid_rho=(1.5, 2.5), grid_eps=(0.03, 0.07))
     prob = tn.build_problem(cont_problem.scenario, opts,
                             design=shared_design(cont_problem.scenario))
     tn.value_and_grad(prob, np.log([1.0, 0.01]))          # the first step compiles
     counts = (TRACE_COUNT["chunk"], kernel.CALLS["traced"])
-    h = tn.tune(prob)
+    lines = []
+    h = tn.tune(prob, progress=lines.append)
     assert len(h) == 3
+    # one progress line per step: step, loss, gradient norm, certified margin, time
+    assert len(lines) == 3
+    for k, (line, st) in enumerate(zip(lines, h)):
+        assert line.startswith(f"tune: step {k}/2: loss {st.loss:.6g}, |grad| "
+                               f"{float(np.hypot(*st.grad)):.3g},")
+        assert f"margin {st.delay_margin:.4g} (certified > 0.6)" in line
+        assert "s/step (kernel gradient)" in line
     assert (TRACE_COUNT["chunk"], kernel.CALLS["traced"]) == counts
     tn.evaluate(prob, 2.0, 0.05, full=False)              # the first grid point
     counts = (TRACE_COUNT["chunk"], kernel.CALLS["traced"])
