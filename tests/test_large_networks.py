@@ -371,3 +371,36 @@ def test_the_memory_estimate_counts_the_recorded_agents():
     assert every.outputs - none.outputs == 2 * f * 1001 * 1_000_000
     assert some.outputs - none.outputs == 2 * f * 1001 * 100 + 2 * f * 8 * 1_000_000
     assert some.total - some.outputs == none.total - none.outputs
+
+
+@pytest.mark.parametrize("kind", ["parquet", "npy", "npz-without-a", "csv-j-i"])
+def test_every_edge_file_kind_reads_the_same_graph(tmp_path, kind):
+    """.parquet (columns j, i, a), .npy (E, 3), .npz without a and .csv with the header
+    j,i (weights 1) give the edge arrays of the inline lists."""
+    types, j, i, a, delays = network_lists(40)
+    if kind in ("npz-without-a", "csv-j-i"):
+        a = np.ones(len(j))
+    ref = scenario_from_dict(tomllib.loads(scenario_text(inline_network(types, j, i, a,
+                                                                        delays)))).network
+    if kind == "parquet":
+        pa = pytest.importorskip("pyarrow")
+        import pyarrow.parquet as pq
+        pq.write_table(pa.table({"j": j, "i": i, "a": a}), tmp_path / "e.parquet")
+        name = "e.parquet"
+    elif kind == "npy":
+        np.save(tmp_path / "e.npy", np.column_stack([j, i, a]))
+        name = "e.npy"
+    elif kind == "npz-without-a":
+        np.savez(tmp_path / "e.npz", j=j, i=i)
+        name = "e.npz"
+    else:
+        (tmp_path / "e.csv").write_text("j,i\n" + "".join(f"{x},{y}\n" for x, y in zip(j, i)))
+        name = "e.csv"
+    np.save(tmp_path / "d.npy", delays)
+    np.save(tmp_path / "t.npy", types)
+    f = tmp_path / "s.toml"
+    f.write_text(scenario_text(f'agents = "t.npy"\nedges = "{name}"\ndelays = "d.npy"\n'))
+    net = load_scenario(f).network
+    assert net.agents == ref.agents
+    np.testing.assert_array_equal(net.edges, ref.edges)
+    np.testing.assert_array_equal(net.delays, ref.delays)
