@@ -404,3 +404,10 @@ def test_every_edge_file_kind_reads_the_same_graph(tmp_path, kind):
     assert net.agents == ref.agents
     np.testing.assert_array_equal(net.edges, ref.edges)
     np.testing.assert_array_equal(net.delays, ref.delays)
+
+
+def test_a_drawn_network_beyond_the_simulator_is_refused_before_it_is_drawn():
+    d = tomllib.loads(scenario_text('family = "ring"\nN = 3000000000\n', "T = 1.0\n"))
+    with pytest.raises(ScenarioError, match=r"N = 3000000000 is more agents than the "
+                       r"simulator indexes .*; draw fewer agents"):
+        scenario_from_dict(d)

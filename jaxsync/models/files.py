@@ -42,6 +42,8 @@ _LISTED_KEYS = {"agents", "edges", "delays", "delay_variation", "graphs", "switc
 #: a network drawn as one study sample (models/draw.py) instead of listed
 _DRAWN_KEYS = {"family", "N", "seed", "sample", "agent_types", "weights", "delay_scale"}
 _NETWORK_KEYS = _LISTED_KEYS | _DRAWN_KEYS
+#: the most agents of a drawn network: the packed graph's indices are int32
+MAX_DRAWN_AGENTS = 2 ** 31 - 1
 _SIMULATION_KEYS = {"T", "dt", "seed", "tol", "points", "dtype", "record"}
 #: ``[simulation] record`` left out: every agent's y up to this many agents, none above
 RECORD_ALL_UP_TO = 10_000
@@ -301,8 +303,15 @@ def _drawn_network(src: str, tbl: Mapping[str, Any], agents: Mapping[str, Linear
     scale = _number(src, where, "delay_scale", tbl.get("delay_scale", 1.0), nonneg=True)
     st = StudySpec(families=(family,), sizes=(N,), samples=sample + 1, delay_scale=(scale,),
                    agent_types=types, weights=(lo, hi), seed=seed)
+    if N > MAX_DRAWN_AGENTS:
+        raise _fail(src, where, f"N = {N} is more agents than the simulator indexes "
+                    f"({MAX_DRAWN_AGENTS})", "draw fewer agents")
     key = SampleKey(family, N, scale, sample)
-    net = draw_sample(st, tau_bar, discrete, key, sample_seed(st, key))
+    try:
+        net = draw_sample(st, tau_bar, discrete, key, sample_seed(st, key))
+    except MemoryError:
+        raise _fail(src, where, f"drawing N = {N} agents ({family}) needs more memory "
+                    f"than this machine has", "draw fewer agents") from None
     return Network(agents=tuple(net.types), edges=net.edges, delays=net.delays,
                    x0_seed=net.x0_seed)
 
