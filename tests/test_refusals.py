@@ -457,3 +457,18 @@ def test_progress_lines_in_a_log_are_one_per_update():
         p(f"step {k}")
     p.close()
     assert buf.getvalue() == "step 0\nstep 1\nstep 2\n"
+
+
+@pytest.mark.slow
+def test_a_long_study_starts_with_its_eta_and_resumes_with_what_is_left(tmp_path,
+                                                                        monkeypatch):
+    from test_shards import tiny_study
+    monkeypatch.setattr(memory, "LONG_WORK", 0.0)
+    sc = jaxsync.load_scenario(tiny_study(tmp_path))
+    lines = []
+    jaxsync.run_study(sc, tmp_path / "o", progress=lines.append, shard=(0, 2))
+    assert lines[0].startswith("study: 0/6 samples done: ETA about ")
+    assert "6 samples, " in lines[0] and lines[-1].startswith("study: 6/6 samples")
+    again = []                          # all done: nothing to announce
+    jaxsync.run_study(sc, tmp_path / "o", progress=again.append, shard=(0, 2))
+    assert not any("ETA about" in x and "done:" in x for x in again)

@@ -71,7 +71,7 @@ class _SampleCount:
         self.t0 = time.perf_counter()
         self.meter = meter
         if eta is not None:     # a long study says so before its first batch ends
-            meter(f"study: {done}/{total} samples done; {eta}", force=True)
+            meter(eta, force=True)
 
     def update(self, k: int) -> None:
         self.done += k
@@ -245,7 +245,8 @@ def _run_study(scenario: Scenario, st: StudySpec, out: Path, con: sqlite3.Connec
     left = work if work is None or not keys else dataclasses.replace(
         work, agent_steps=work.agent_steps * (1 - done / len(keys)),
         seconds=work.seconds * (1 - done / len(keys)), samples=len(keys) - done)
-    eta = None if left is None or done == len(keys) else long_work(left, "estimated")
+    eta = None if left is None or done == len(keys) else long_work(
+        left, f"study: {done}/{len(keys)} samples done")
     bar = _SampleCount(len(keys), done, _meter(progress), eta)
     dt = 1.0 if scenario.discrete else st.dt
     points = st.points or 201
