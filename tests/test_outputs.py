@@ -4,6 +4,8 @@ corrupt database or a second writer. The commands run in-process (``cli.main``).
 
 import os
 import sqlite3
+import subprocess
+import sys
 import warnings
 from importlib import resources
 from pathlib import Path
@@ -358,3 +360,18 @@ def test_plotter_that_cannot_draw_says_so(tmp_path):
     with pytest.raises(ValueError, match="plot_outputs"):
         r.draw("plot_tuning", None)
     r.close()
+
+
+def test_figures_leave_pyplot_alone():
+    """Writing figures neither switches the caller's matplotlib backend nor leaves pyplot
+    figures open (a notebook that runs a study still shows its own figures)."""
+    code = (
+        "import matplotlib, numpy as np\n"
+        "from jaxsync.io import plots\n"
+        "import matplotlib.pyplot as plt\n"
+        "plots.warm_up()\n"
+        "print(matplotlib.get_backend(), len(plt.get_fignums()))\n")
+    env = dict(os.environ, MPLBACKEND="svg")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out == ["svg", "0"]

@@ -9,6 +9,7 @@ import warnings
 from importlib import resources
 from pathlib import Path
 
+import matplotlib.axes
 import numpy as np
 import pytest
 
@@ -397,13 +398,13 @@ def _group(fam, N, s, rate, ts=1.0):
 def test_the_histogram_shares_its_bins_over_families(tmp_path, monkeypatch):
     from jaxsync.io import plots
     seen = []
-    real = plots.plt.Axes.hist
+    real = matplotlib.axes.Axes.hist
 
     def hist(ax, x, bins=None, **kw):
         seen.append(np.asarray(bins, float))
         return real(ax, x, bins=bins, **kw)
 
-    monkeypatch.setattr(plots.plt.Axes, "hist", hist)
+    monkeypatch.setattr(matplotlib.axes.Axes, "hist", hist)
     t_sync = {"star": list(np.linspace(1, 2, 50)), "k_out": list(np.linspace(0, 40, 50))}
     plots.plot_study(_summary([_group("star", 5, 1.0, 1.0), _group("k_out", 5, 1.0, 1.0)]),
                      None, {}, t_sync, tmp_path)
@@ -415,7 +416,7 @@ def test_one_delay_scale_gives_each_family_its_own_marker_and_no_empty_legend(tm
     from jaxsync.io import plots
     groups = [_group(f, 5, 1.0, 1.0) for f in ("star", "k_out", "erdos_renyi")]
     drawn = []
-    real = plots.plt.Axes.plot
+    real = matplotlib.axes.Axes.plot
 
     def plot(ax, *a, **kw):
         drawn.append(kw)
@@ -424,7 +425,7 @@ def test_one_delay_scale_gives_each_family_its_own_marker_and_no_empty_legend(tm
     with warnings.catch_warnings():
         warnings.simplefilter("error")      # "No artists with labels" would raise
         import unittest.mock as um
-        with um.patch.object(plots.plt.Axes, "plot", plot):
+        with um.patch.object(matplotlib.axes.Axes, "plot", plot):
             plots.plot_study(_summary(groups), None, {}, {}, tmp_path)
         # no t_sync at all: the histogram and t_sync axes have nothing labelled
         plots.plot_study(_summary([dict(_group("star", 5, 1.0, 0.0), t_sync_median=None)],

@@ -1,19 +1,25 @@
-"""Matplotlib figures (Agg backend: no screen needed)."""
+"""Matplotlib figures, drawn on :class:`matplotlib.figure.Figure` objects of their own and
+written to PNG (the Agg renderer): no screen is needed, and pyplot's state (its backend, its
+current figure) stays the caller's, so a notebook that writes a study's figures still
+shows its own."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.ticker import LogFormatter  # noqa: E402
+from ..models.time import check_time
+from .figure_data import OutputsFigure
+from .outfiles import save_figure
 
-from ..models.time import check_time  # noqa: E402
-from .figure_data import OutputsFigure  # noqa: E402
-from .outfiles import save_figure  # noqa: E402
+
+def _subplots(*args, figsize=None, **kw):
+    """A new figure and its axes, as ``pyplot.subplots`` gives them, outside pyplot."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kw)
 
 
 #: agents whose outputs are drawn in one axes
@@ -57,7 +63,7 @@ def _outputs_axes(ax_y, ax_e, f: OutputsFigure, title: str, label_y_axis_time: b
 def plot_outputs(f: OutputsFigure, path: str | Path) -> Path:
     """Outputs of all agents over time and the sync error on a log scale, titled with the
     scenario, its size, time, largest delay and outcome."""
-    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    fig, (a, b) = _subplots(2, 1, figsize=(8, 7), sharex=True)
     time = check_time(f.time)
     unit = " steps" if time.discrete else ""
     outcome = f.outcome.split(" (")[0]
@@ -69,7 +75,6 @@ def plot_outputs(f: OutputsFigure, path: str | Path) -> Path:
     # fixed margins: tight_layout would draw the figure once more to measure it
     fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.94, hspace=0.15)
     save_figure(fig, path, dpi=120)
-    plt.close(fig)
     return Path(path)
 
 
@@ -77,13 +82,12 @@ def plot_cases(figures: dict, path: str | Path) -> Path:
     """The paper's promised figure: outputs of all agents (each case), sync errors;
     ``figures``: {title: :class:`~jaxsync.io.figure_data.OutputsFigure`}."""
     n = len(figures)
-    fig, axes = plt.subplots(n + 1, 1, figsize=(8, 3.2 * (n + 1)))
+    fig, axes = _subplots(n + 1, 1, figsize=(8, 3.2 * (n + 1)))
     for ax, (name, f) in zip(axes[:-1], figures.items()):
         _outputs_axes(ax, axes[-1], f, name)
     _legend(axes[-1], fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
-    plt.close(fig)
     return Path(path)
 
 
@@ -92,13 +96,12 @@ def warm_up() -> None:
     the first real figure of a process would otherwise cost, done ahead by the plotter
     process of jaxsync/io/plotter.py."""
     import io
-    fig, ax = plt.subplots(figsize=(2, 2))
+    fig, ax = _subplots(figsize=(2, 2))
     ax.semilogy([0.0, 1.0], [1.0, 10.0], label="x")
     ax.set_title("t")
     ax.set_xlabel("$y_i$")
     ax.legend(fontsize=7)
     fig.savefig(io.BytesIO(), dpi=50, format="png")
-    plt.close(fig)
 
 
 def _margins(fig, left: float, bottom: float, top: float, right: float = 0.2,
@@ -132,7 +135,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     ref = min(scales, key=lambda s: abs(s - 1.0))      # the delay scale closest to 1
     files = []
     if t is not None and traces:
-        fig, axes = plt.subplots(1, len(families), figsize=(4.2 * len(families), 3.6),
+        fig, axes = _subplots(1, len(families), figsize=(4.2 * len(families), 3.6),
                                  squeeze=False, sharey=True)
         for ax, fam in zip(axes[0], families):
             for key, tr in sorted(traces.items()):
@@ -154,8 +157,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
         _margins(fig, left=0.75, bottom=0.55, top=0.3, wspace=0.08)
         files.append(out / "sync_error.png")
         save_figure(fig, files[-1], dpi=110)
-        plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = _subplots(figsize=(5.5, 4))
     for fam in families:
         g = sorted((x for x in groups if x["family"] == fam and x["delay_scale"] == ref
                     and x["t_sync_median"] is not None), key=lambda x: x["N"])
@@ -179,8 +181,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     _margins(fig, left=0.75, bottom=0.55, top=0.3)
     files.append(out / "t_sync_vs_N.png")
     save_figure(fig, files[-1], dpi=110)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = _subplots(figsize=(5.5, 4))
     # equal rates of several families would hide each other: each family its own marker,
     # nested by size (a line joins the scales where there are several)
     marks = "osD^vPX*"
@@ -202,8 +203,7 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     _margins(fig, left=0.75, bottom=0.55, top=0.15)
     files.append(out / "success_vs_delay.png")
     save_figure(fig, files[-1], dpi=110)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = _subplots(figsize=(5.5, 4))
     # one set of bins for every family, so that equal bars mean equal counts
     every = [x for fam in families for x in t_sync.get(fam, [])]
     bins = np.histogram_bin_edges(every, bins=30) if every else 30
@@ -217,7 +217,6 @@ def plot_study(summary: dict, t, traces: dict, t_sync: dict, out: str | Path) ->
     _margins(fig, left=0.8, bottom=0.55, top=0.15)
     files.append(out / "t_sync_hist.png")
     save_figure(fig, files[-1], dpi=110)
-    plt.close(fig)
     if any("variation" in g for g in everything):
         files.append(_plot_robustness(summary, out / "robustness.png"))
     if len({g.get("switch_period", 0.0) for g in everything}) > 1:
@@ -234,7 +233,7 @@ def _plot_switching(summary: dict, path: Path) -> Path:
                      key=lambda p: (p != 0.0, -p))
     labels = ["fixed" if p == 0.0 else f"{p:g}" for p in periods]
     combos = sorted({(g["variation"], g["delay_scale"]) for g in groups})
-    fig, axes = plt.subplots(1, len(families), figsize=(5.2 * len(families), 4.2),
+    fig, axes = _subplots(1, len(families), figsize=(5.2 * len(families), 4.2),
                              squeeze=False, sharey=True)
     for ax, fam in zip(axes[0], families):
         for v, sc in combos:
@@ -258,7 +257,7 @@ def _plot_robustness(summary: dict, path: Path) -> Path:
     groups = summary["groups"]
     families = sorted({g["family"] for g in groups})
     combos = sorted({(g["variation"], g["switch_period"]) for g in groups})
-    fig, axes = plt.subplots(1, len(families), figsize=(5.2 * len(families), 4.2),
+    fig, axes = _subplots(1, len(families), figsize=(5.2 * len(families), 4.2),
                              squeeze=False, sharey=True)
     tau_bar = summary.get("tau_bar") or 0.0
     tv = summary.get("time_varying_margin")
@@ -308,7 +307,6 @@ def _finish_rates(fig, axes, path: Path) -> Path:
     _legend(axes[0][-1], fontsize=7)
     _margins(fig, left=0.75, bottom=0.55, top=0.3, wspace=0.08)
     save_figure(fig, path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -323,7 +321,7 @@ eps_max(rho))``."""
     hist = result["history"]
     paths = []
     k = [h["step"] for h in hist]
-    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig, (a, b) = _subplots(2, 1, figsize=(7, 6), sharex=True)
     a.plot(k, [h["loss"] for h in hist], "o-", ms=3)
     a.set_ylabel("training loss")
     a.grid(alpha=0.3)
@@ -339,9 +337,8 @@ eps_max(rho))``."""
     fig.tight_layout()
     paths.append(out / "tune_loss.png")
     save_figure(fig, paths[-1], dpi=120)
-    plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, ax = _subplots(figsize=(8, 5))
     for name, ev in evs.items():
         r = ev.sync_error / ev.sync_error[:, :1]
         r = np.where(np.isfinite(r) & (r > 0), r, np.nan)
@@ -361,13 +358,12 @@ eps_max(rho))``."""
     fig.tight_layout()
     paths.append(out / "tune_sync_error.png")
     save_figure(fig, paths[-1], dpi=120)
-    plt.close(fig)
 
     g = result["grid"]
     R, E = np.array(g["rho"]), np.array(g["eps"])
     Z = np.array([[np.nan if v is None else v for v in row] for row in g["t_sync_median"]],
                  float)
-    fig, ax = plt.subplots(figsize=(8, 6))
+    fig, ax = _subplots(figsize=(8, 6))
 
     def edges(v):
         lv = np.log10(v)
@@ -402,5 +398,4 @@ eps_max(rho))``."""
     fig.tight_layout()
     paths.append(out / "tune_grid.png")
     save_figure(fig, paths[-1], dpi=120)
-    plt.close(fig)
     return paths
