@@ -96,9 +96,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from .io.results import save_simulation
         files = save_simulation(res, args.out, plot=plot, plotter=plotter)
     r = res.result_json()
+    # t_sync is a whole number of steps: six digits show it without the float's last-bit
+    # noise (23.330000000000002)
+    t_sync = "never" if r["t_sync"] is None else f"{r['t_sync']:.6g}"
     print(f"{scenario.name}: N = {r['N']}, sync error {r['sync_error_initial']:.3g} -> "
           f"{r['sync_error_final'] if r['sync_error_final'] is not None else float('nan'):.3g}"
-          f", t_sync = {r['t_sync']}, {res.outcome}")
+          f", t_sync = {t_sync}, {res.outcome}")
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
 

@@ -2,6 +2,7 @@
 are written under temporary names and renamed into place, and the study store refuses a
 corrupt database or a second writer. The commands run in-process (``cli.main``)."""
 
+import json
 import os
 import sqlite3
 import subprocess
@@ -238,8 +239,12 @@ def test_t_sync_at_the_last_output_point_is_not_confirmed(tmp_path, capsys):
                  "--no-plot"]) == 0
     line = capsys.readouterr().out.splitlines()[0]
     # t_sync is on the step grid: after the output before the last (18), at most T
-    t_sync = float(line.split("t_sync = ")[1].split(",")[0])
+    printed = line.split("t_sync = ")[1].split(",")[0]
+    t_sync = float(printed)
     assert 18.0 < t_sync <= 20.0 and "not confirmed" in line, line
+    # the line shows result.json's t_sync to six digits, without the float's last-bit noise
+    exact = json.loads((tmp_path / "o" / "result.json").read_text())["t_sync"]
+    assert printed == f"{exact:.6g}" and abs(t_sync - exact) <= 1e-5 * exact
     # a tolerance crossed earlier is confirmed by the later points
     f = _write(tmp_path / "c.toml", base.replace("points = 11", "points = 11\ntol = 0.5"))
     assert main(["simulate", str(f), "--out", str(tmp_path / "o2"), "--quiet",
