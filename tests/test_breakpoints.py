@@ -53,7 +53,7 @@ def _errors(models, T, hs):
             for m in models]
     out = []
     for h in hs:
-        r = run_batch(pack(models, h), T, h, points=points)
+        r = run_batch(pack(models, h), T, h, points=points, kernel_mode="jax")
         assert r.backend == "jax" and np.allclose(r.t, t)
         out.append([np.max(np.abs(r.y[k][:, :m.N] - yk)) / max(1.0, np.max(np.abs(yk)))
                     for k, (m, yk) in enumerate(zip(models, yref))])

@@ -184,7 +184,8 @@ def tri_reference(x):
 @pytest.mark.slow
 def test_a_registered_delay_law_simulates_like_the_reference(triangle, monkeypatch):
     """Case 2 with tau_i(t) = delays[i] + 0.07 tri(t / 1.9 + i / 5) (rate bound 0.147), from a
-    scenario dict, through jaxsync.simulate on the JAX step: within 1e-6 of the reference
+    scenario dict, through jaxsync.simulate on the compiled kernel (its per-step tables from
+    the law's own ``steps``): within 1e-6 of the reference
     at dt = 0.01 (measured 1.54e-7; 1.65e-6 at dt = 0.02, order 3.4). The kinks of tau_i
     (where tri turns, t = 1.9 (1/4 + k/2 - i/5), inside the steps of dt = 0.01) are
     given to the reference as breakpoints (breakpoint_order 2: within 1e-14 of order 3)."""
@@ -204,7 +205,7 @@ def test_a_registered_delay_law_simulates_like_the_reference(triangle, monkeypat
 
     monkeypatch.setattr(batch, "run_batch", spy)
     r = jaxsync.simulate(sc, design=shared_design(sc), points=16)
-    assert backends[0][0] == "jax" and "time-varying" in backends[0][1], backends
+    assert backends[0][0] == "kernel", backends     # the law's own steps, no C++ of it
     m = r.model
     delays, ph = np.asarray(m.delays, float), np.asarray(m.variation.phases, float)
     np.testing.assert_allclose(ph, np.arange(5) / 5)

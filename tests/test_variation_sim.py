@@ -127,8 +127,8 @@ def test_a_mixed_batch_equals_its_samples_run_one_by_one(case2):
           assemble(d, ["a1", "a2", "a3"], np.array([[0, 1, 1.0], [1, 2, 1.0], [2, 0, 1.0]]),
                    np.array([0.05, 0.25, 0.55]), seed=5)]
     T, h = 1.5, 0.01
-    batch = run_batch(pack(ms, h), T, h, points=16)
-    assert batch.backend == "jax" and "time-varying" in batch.backend_reason
+    batch = run_batch(pack(ms, h), T, h, points=16, kernel_mode="jax")
+    assert batch.backend == "jax"
     for k, m in enumerate(ms):
         one = run_batch(pack([m], h), T, h, points=16, kernel_mode="jax")
         N = m.N

@@ -163,7 +163,8 @@ def memory_estimate(scenario: Scenario, d: Design, dt: float, points: int, dtype
                     len(net.edges), points, record_y=bool(rec), dtype=dtype,
                     discrete=scenario.discrete,
                     recorded=len(rec) if isinstance(rec, tuple) else None,
-                    chunk=record_chunk(rec, net.N, d.target.p))
+                    chunk=record_chunk(rec, net.N, d.target.p),
+                    moving=net.variation is not None or net.schedule is not None)
 
 
 def record_of(scenario: Scenario, traces: bool = True) -> bool | tuple:

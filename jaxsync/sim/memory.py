@@ -10,7 +10,10 @@ E edges, a history ring of L slots, K + 1 output points):
   ``2 f N L w`` (w = 2p continuous: v and h v'; p discrete), plus the RK4 stage copies of
   the state ``4 f (sum n_i + 2 n N)``;
 * the packed batch tables (delay look-up, Hermite and arrival weights, edge list):
-  ``TABLE_BYTES_PER_AGENT N + 16 E`` and its device copy;
+  ``TABLE_BYTES_PER_AGENT N + 16 E`` and its device copy; where delays move or graphs
+  switch (``moving``), the compiled kernel's per-step tables of one call, at most
+  :data:`MOVING_TABLE_BYTES` whatever the batch (steps.MOVING_ENTRIES entries a call), and
+  the history ring's third block (w = 3p: v' may jump on the grid);
 * the recorded outputs y: the host array they are written into chunk by chunk, and at most
   as much again for the device chunk and its host copy: ``2 f (K + 1) N p``
   (``record_y``), the sync error ``3 8 (K + 1)``;
@@ -59,6 +62,11 @@ BASE_BYTES = 530e6
 #: per agent, the packed delay tables (int32 bases, float64 u, ahead, Hermite weights hw
 #: (3 x 4), arrival weights (3 x 4), flags) and the per-agent vectors: host and device
 TABLE_BYTES_PER_AGENT = 2 * 360
+#: the compiled kernel's per-step tables of one call where delays move or graphs switch:
+#: steps.MOVING_ENTRIES (2^20) entries of the stage delays (3 floats), the breaks (int32)
+#: and the graph index, with the law's intermediate values (as many again) while they
+#: are made
+MOVING_TABLE_BYTES = 2 * 2 ** 20 * (3 * 8 + 4 + 4)
 #: per agent, the Python side: a NumPy initial-state array (object header + data), the
 #: agent's type name, edge and delay as parsed from the scenario, and the model's lists
 PY_BYTES_PER_AGENT = 900
@@ -95,24 +103,26 @@ def _gb(b: float) -> str:
 def estimate(S: int, N: int, state_per_agent: float, n: int, p: int, ring_slots: int,
              n_edges: int, points: int, record_y: bool, dtype: str = "float64",
              discrete: bool = False, recorded: int | None = None,
-             chunk: int = 200) -> MemoryEstimate:
+             chunk: int = 200, moving: bool = False) -> MemoryEstimate:
     """Estimate of a batch of S samples of N agents each (``state_per_agent``: the mean
     compensated order; n: target order; ``points`` = K + 1 output points). ``recorded``:
     the agents whose y are recorded ([simulation] record; None: all N); a subset is
     taken from each chunk's outputs of all agents (``chunk`` outputs, as the compiled
-    kernel writes them), counted once on the device and once on the host."""
+    kernel writes them), counted once on the device and once on the host. ``moving``:
+    delays that move or graphs that switch (the kernel's per-step tables, a wider ring)."""
     f = 8 if dtype == "float64" else 4
     if record_y and recorded is not None:
         kept = 2 * f * points * recorded * p + 2 * f * min(chunk, points) * N * p
         return dataclasses.replace(
             estimate(S, N, state_per_agent, n, p, ring_slots, n_edges, points, False,
-                     dtype, discrete), outputs=kept * S + 3 * 8 * points * S)
+                     dtype, discrete, moving=moving), outputs=kept * S + 3 * 8 * points * S)
     per_state = f * (state_per_agent + 2 * n)
-    width = p if discrete else 2 * p
+    width = p if discrete else (3 * p if moving else 2 * p)
     return MemoryEstimate(
         state=S * N * 6 * per_state,
         ring=S * N * 2 * f * ring_slots * width,
-        tables=S * (TABLE_BYTES_PER_AGENT * N + 2 * 16 * n_edges),
+        tables=S * (TABLE_BYTES_PER_AGENT * N + 2 * 16 * n_edges)
+        + (MOVING_TABLE_BYTES if moving and not discrete else 0),
         outputs=(2 * f * points * N * p if record_y else 0) * S + 3 * 8 * points * S,
         python=S * PY_BYTES_PER_AGENT * N)
 

@@ -106,6 +106,9 @@ class Variation(NamedTuple):
     law: Any           # (...,) int32 index into Layout.laws (0 where varies is False)
     packed: tuple      # per law of Layout.laws: its packed arrays
     varies: Any        # (...,) bool: this sample's delays vary
+    #: (...,) bool: this sample's delays may jump (an infinite rate bound): only those
+    #: give breaks (schedules.step_breaks), so a smooth law's never hang on rounding
+    jumps: Any = None
 
 
 class Schedule(NamedTuple):
@@ -358,7 +361,9 @@ def pack_batch(models: Sequence[Any], dt: float, tau_max: float | None = None,
         graph=Graph(src=src[:, 0], dst=dst[:, 0], w=wgt[:, 0], deg=deg[:, 0]), delays=table,
         tau_steps=disc_tau,
         variation=Variation(law=law_index, varies=varies, packed=tuple(
-            law_class(k).pack(by_law[k], B, Ntot, h) for k in laws))
+            law_class(k).pack(by_law[k], B, Ntot, h) for k in laws),
+            jumps=np.array([m.variation is not None and math.isinf(m.variation.rate_bound)
+                            for m in models]))
         if varying else None,
         schedule=Schedule(graphs=graphs, n_graphs=n_graphs,
                           switch_steps=switch_steps) if switching else None,

@@ -22,13 +22,19 @@ def _law(laws, var, n, c):
     return tau
 
 
+def stage_delays(laws, var, n, dtype):
+    """(N, 3) delays in steps of one sample at the RK4 stage abscissae t_n + c h, c in
+    pack.STAGES (its law's own ``steps``)."""
+    return _law(laws, var, n, jnp.asarray(STAGES, dtype))
+
+
 def step_delays(laws, var, tab, valid, n):
     """The :class:`~.pack.DelayTable` of step n for time-varying delays: the look-up of
     pack.delay_table with each stage's own delay tau_i(t_n + c h), so every RK4 stage
     queries the history at t - tau_i(t). Samples whose delays do not vary keep the packed
     table ``tab`` (arrival steps included); a varying one has no arrival-step treatment
     (its arrival costs RK4 one O(h^3) local error: order 3, tests/test_variation_sim.py)."""
-    r, _, base, u = stage_lookup(jnp, _law(laws, var, n, jnp.asarray(STAGES, tab.u.dtype)))
+    r, _, base, u = stage_lookup(jnp, stage_delays(laws, var, n, tab.u.dtype))
     exact = jnp.all(r == 0, axis=1) & valid
     new = DelayTable(
         base=base.astype(jnp.int32), u=u, exact=exact, birk=(base[:, 0] == -1) & ~exact,
@@ -46,9 +52,14 @@ def step_tau_steps(laws, var, tau_steps, fdt, n):
     return jnp.where(var.varies, jnp.floor(tau + 0.5).astype(tau_steps.dtype), tau_steps)
 
 
+def graph_index(sched, n):
+    """The index of the graph active on step n: (n // switch_steps) % n_graphs."""
+    return (n // sched.switch_steps) % sched.n_graphs
+
+
 def step_graph(sched, n):
-    """The :class:`~.pack.Graph` active on step n: (n // switch_steps) % n_graphs."""
-    g = (n // sched.switch_steps) % sched.n_graphs
+    """The :class:`~.pack.Graph` active on step n (:func:`graph_index`)."""
+    g = graph_index(sched, n)
     return jax.tree_util.tree_map(lambda a: jnp.take(a, g, axis=0), sched.graphs)
 
 
@@ -56,7 +67,8 @@ def step_breaks(layout: Layout, b, n):
     """(N,) bool: where v_i' may jump at t_n (n >= 1) of one sample, so that its history
     keeps both one-sided derivatives there (integrate.rk4_step): a switch of its graph
     (every agent), or a jump of tau_i, its delay at the start of step n unlike the one
-    step n - 1 ended with (the left limit; a delay that moves smoothly has none)."""
+    step n - 1 ended with (the left limit; a delay that moves smoothly has none: only a
+    law that may jump is compared, Variation.jumps)."""
     N = b.valid.shape[0]
     brk = jnp.zeros(N, bool)
     if layout.switching:
@@ -66,7 +78,8 @@ def step_breaks(layout: Layout, b, n):
         fdt = b.delays.u.dtype
         now = _law(layout.laws, b.variation, n, jnp.zeros(1, fdt))[:, 0]
         before = _law(layout.laws, b.variation, n - 1, jnp.ones(1, fdt))[:, 0]
-        brk = brk | ((now != before) & b.variation.varies)
+        jumps = b.variation.varies if b.variation.jumps is None else b.variation.jumps
+        brk = brk | ((now != before) & jumps)
     return brk & (n > 0)
 
 

@@ -32,10 +32,10 @@ from jax.sharding import Mesh, PartitionSpec
 from ..models.time import Time, check_time
 from . import kernel, programs
 from .integrate import Stepped, discrete_step, rk4_step
-from .pack import BatchArrays, Layout, Params
+from .pack import BatchArrays, Graph, Layout, Params
 from .scan import (GROWTH, Advanced, Carry, Outputs, initial_carry, kept_outputs,
                    scan_outputs, tracked)
-from .schedules import at_step
+from .schedules import at_step, graph_index, stage_delays, step_breaks
 
 
 class Step(abc.ABC):
@@ -126,9 +126,56 @@ def _kernel_outputs(kc: kernel.KernelCall, ins: kernel.KernelInputs, n_out: int,
     mesh = Mesh(np.array(jax.devices()[:kc.n_dev]), ("batch",))
     P, R = PartitionSpec("batch"), PartitionSpec()
     specs = kernel.KernelInputs(state=P, buf=P, n=R, steps=R, graph=P, delays=P, table=P,
-                                valid=P, K=R, thr=P, div=P, last_bad=P, sync_thr=P)
+                                moving=P, valid=P, K=R, thr=P, div=P, last_bad=P,
+                                sync_thr=P)
     return jax.shard_map(f, mesh=mesh, in_specs=(specs,), out_specs=kernel.KernelOut(
         P, P, P, P, P, P), check_vma=False)(ins)
+
+
+#: where delays or graphs move, the most entries (samples x steps x agents) of one kernel
+#: call's per-step tables (memory.py counts them): a chunk's outputs go through as many
+#: calls as it takes
+MOVING_ENTRIES = 2 ** 20
+
+
+def moving_tables(layout: Layout, b: BatchArrays, n0, count: int) -> kernel.MovingTable:
+    """The kernel's per-step tables of ``count`` (static) steps from step ``n0`` of every
+    sample where delays or graphs move (kernel.MovingTable): what the JAX step reads at
+    each step (schedules.at_step), the delays of each RK4 stage by the delay law's own
+    ``steps`` (schedules.stage_delays; the kernel makes their history look-up as
+    pack.stage_lookup does), the breaks (schedules.step_breaks) and the schedule's graph
+    (schedules.graph_index), so the kernel runs no second copy of a law or a schedule."""
+    ns = n0 + jnp.arange(count, dtype=jnp.asarray(n0).dtype)
+    fdt = b.delays.u.dtype
+
+    def one(bb, n):
+        r = stage_delays(layout.laws, bb.variation, n, fdt) if layout.varying else \
+            jnp.zeros((bb.valid.shape[0], 0), fdt)
+        brk = step_breaks(layout, bb, n).astype(jnp.int32) << 2 if layout.jumps else \
+            jnp.zeros((0,), jnp.int32)
+        g = graph_index(bb.schedule, n) if layout.switching else jnp.zeros((), jnp.int32)
+        return r, brk, jnp.asarray(g, jnp.int32)
+
+    r, flag, g = jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(b, ns)
+    S = b.valid.shape[0]
+    if not layout.varying:           # the packed tables hold: none per step
+        r = jnp.zeros((S, 0, b.valid.shape[1], 3), fdt)
+    if not layout.jumps:
+        flag = jnp.zeros((S, 0, b.valid.shape[1]), jnp.int32)
+    vary = jnp.zeros((S,), jnp.int32)
+    if layout.varying:
+        vary = vary | b.variation.varies.astype(jnp.int32)
+    if layout.jumps:
+        vary = vary | (b.kinks.astype(jnp.int32) << 1)
+    return kernel.MovingTable(graph=g, r=r, flag=flag, vary=vary)
+
+
+def _still(b: BatchArrays) -> kernel.MovingTable:
+    """The per-step tables of a batch where nothing moves: none (Tv = 0)."""
+    S, N = b.valid.shape
+    z = jnp.zeros
+    return kernel.MovingTable(graph=z((S, 0), jnp.int32), r=z((S, 0, N, 3), b.delays.u.dtype),
+                              flag=z((S, 0, N), jnp.int32), vary=z((S,), jnp.int32))
 
 
 @dataclass(frozen=True)
@@ -151,7 +198,9 @@ class CompiledRK4(RK4):
         JAX) one at a time, then every other output of the chunk in one kernel call, which
         also does the per-output work (divergence test and freeze, y, sync error) and
         t_sync's running last violation after every step, as scan.tracked does for the JAX
-        steps (``tables``: :meth:`tables` on the devices)."""
+        steps (``tables``: :meth:`tables` on the devices). Where delays or graphs move,
+        each call also reads the per-step tables of its steps (:func:`moving_tables`), a
+        call at most MOVING_ENTRIES of them (a scan over groups of outputs)."""
         sync_thr = b.tol * carry.e0
         tstep = tracked(self.batched(layout, params, h), layout, params, b, sync_thr)
         state, buf, n, div = carry.state, carry.buf, carry.n, carry.div
@@ -160,11 +209,16 @@ class CompiledRK4(RK4):
         p = params.C.shape[0]
         es, ys = [], []
 
+        moving = layout.varying or layout.switching or layout.jumps
+        graph = b.schedule.graphs if layout.switching else \
+            Graph(*(a[:, None] for a in b.graph))           # (S, G, ...): G graphs
+
         def call(state, buf, n, k_out, steps, div, last_bad):
-            ins = kernel.KernelInputs(state=state, buf=buf, n=n, steps=steps, graph=b.graph,
-                                      delays=b.delays, table=tables, valid=b.valid,
-                                      K=params.K, thr=thr, div=div, last_bad=last_bad,
-                                      sync_thr=sync_thr)
+            mv = moving_tables(layout, b, n, k_out * stride) if moving else _still(b)
+            ins = kernel.KernelInputs(state=state, buf=buf, n=n, steps=steps, graph=graph,
+                                      delays=b.delays, table=tables, moving=mv,
+                                      valid=b.valid, K=params.K, thr=thr, div=div,
+                                      last_bad=last_bad, sync_thr=sync_thr)
             return _kernel_outputs(self.call, ins, k_out, h, bool(record_y), p)
 
         m0 = min(n_out, -(-2 // stride))        # outputs that may hold step 0 or 1
@@ -180,10 +234,25 @@ class CompiledRK4(RK4):
             n = n + stride
             es.append(e)
             ys.append(y)
-        if n_out > m0:
-            state, buf, e, y, div, last_bad = call(state, buf, n, n_out - m0, stride, div,
+        rest = n_out - m0
+        per = rest
+        if moving:
+            per = max(1, min(rest, MOVING_ENTRIES // max(1, b.valid.size * stride)))
+        groups, tail = divmod(rest, per) if rest > 0 else (0, 0)
+        if groups > 1:
+            def body(c, _):
+                state, buf, e, y, div, last_bad = call(c[0], c[1], c[2], per, stride, c[3],
+                                                       c[4])
+                return (state, buf, c[2] + per * stride, div, last_bad), (e, y)
+            (state, buf, n, div, last_bad), (E, Y) = jax.lax.scan(
+                body, (state, buf, n, div, last_bad), None, length=groups)
+            S = E.shape[1]
+            es.append(jnp.moveaxis(E, 0, 1).reshape(S, groups * per))
+            ys.append(jnp.moveaxis(Y, 0, 1).reshape(S, groups * Y.shape[2], *Y.shape[3:]))
+        for k_out in ([per] if groups == 1 else []) + ([tail] if tail else []):
+            state, buf, e, y, div, last_bad = call(state, buf, n, k_out, stride, div,
                                                    last_bad)
-            n = n + (n_out - m0) * stride
+            n = n + k_out * stride
             es.append(e)
             ys.append(y)
         e = jnp.concatenate(es, axis=1)

@@ -49,6 +49,11 @@ template <typename T> struct Ctx {
   const T* Zr;                       // those the previous stage wrote (its delayed inputs)
   const int32_t* from;               // stage 1 of steps >= from takes stage 4's input
   const int32_t* bq; const T* uq;  // base, u at c = 1/2, 1 (see Team)
+  int64_t SW;                        // ring columns per slot: 2 NQ, or 3 NQ (jumps)
+  bool jumps;                        // the ring keeps h v'(t_k^-) too (third block)
+  bool own;                          // this sample's own v' may jump (its arrivals cross)
+  const int32_t* brk;                // step n's flags (bit 2: v' may jump at t_n), or null
+  int32_t* xm; T* xc;                // crossing agents of step n, their w_2, w_3, w_4
 };
 static inline int64_t wrap(int64_t k, int64_t L) { int64_t r = k % L; return r < 0 ? r + L : r; }
 
@@ -69,17 +74,20 @@ static inline void delayed(const Ctx<T>& c, int64_t i, int64_t nm, const T* vnow
   int64_t k0 = nm + c.base[i * 3 + CI];      // -L < base < 0 (checked on entry)
   k0 += k0 < 0 ? c.L : 0;
   const int64_t k1 = k0 + 1 == c.L ? 0 : k0 + 1;
-  const T* g0 = c.buf + (i * c.L + k0) * 2 * NQ;
-  const T* g1 = c.buf + (i * c.L + k1) * 2 * NQ;
+  const T* g0 = c.buf + (i * c.L + k0) * c.SW;
+  const T* g1 = c.buf + (i * c.L + k1) * c.SW;
+  // the interval's end slope: h v'(t_k^-) where the ring keeps it, but past the end
+  // (u > 1: extrapolation into the current step) the right one (integrate._end_slope)
+  const T* e1 = g1 + ((c.jumps && !(c.u[i * 3 + CI] > T(1))) ? 2 * NQ : NQ);
   for (int j = 0; j < NQ; ++j) {
     T v = cw[0] * g0[j] + cw[1] * g0[NQ + j];
     if (CI == 0) {
       const int64_t km = k0 == 0 ? c.L - 1 : k0 - 1;
-      const T* gm = c.buf + (i * c.L + km) * 2 * NQ;
+      const T* gm = c.buf + (i * c.L + km) * c.SW;
       const T vb = v + cw[2] * vnow[j] + cw[3] * gm[j];
-      v = (f & 2) ? vb : v + (cw[2] * g1[j] + cw[3] * g1[NQ + j]);   // as at CI = 2
+      v = (f & 2) ? vb : v + (cw[2] * g1[j] + cw[3] * e1[j]);   // as at CI = 2
     } else {
-      v += cw[2] * g1[j] + cw[3] * g1[NQ + j];
+      v += cw[2] * g1[j] + cw[3] * e1[j];
     }
     w[j] = (f & 1) ? vnow[j] : v;
   }
@@ -102,7 +110,7 @@ static inline void delay_one(const Ctx<T>& c, int64_t n, int64_t nm, int64_t i) 
     for (int j = 0; j < NQ; ++j) ww[j] = T(0);
   if (ST > 0 && n == c.arrive[i]) {
     const T* cw = c.aw + (i * 3 + (ST - 1)) * 4;
-    const T* s0 = c.buf + i * c.L * 2 * NQ; const T* s1 = s0 + 2 * NQ;
+    const T* s0 = c.buf + i * c.L * c.SW; const T* s1 = s0 + c.SW;
     for (int j = 0; j < NQ; ++j)
       ww[j] = cw[0] * s0[j] + cw[1] * s0[NQ + j] + cw[2] * s1[j] + cw[3] * s1[NQ + j];
   }
@@ -114,25 +122,30 @@ static inline void delay_one(const Ctx<T>& c, int64_t n, int64_t nm, int64_t i) 
 // gathers from the ring buffer (its own function: the __restrict parameters tell GCC that
 // the gathers do not alias the stores). Tables: base bq and u (Team); the Hermite weights
 // are computed from u as kernel.tables computes hw (fewer loads than reading them).
-template <typename T, int CI>
+// With J (a ring of 3 NQ columns per slot, SW) the interval's end slope is h v'(t_k^-)
+// but past the end (u > 1), as in delayed().
+template <typename T, int CI, bool J>
 __attribute__((noinline)) static void lookup(
     const T* __restrict buf, const int32_t* __restrict bq, const T* __restrict uq,
     const int32_t* __restrict fl, T* __restrict w, T* __restrict zw,
-    int64_t i0, int64_t i1, int64_t L, int64_t nm, int64_t n) {
+    int64_t i0, int64_t i1, int64_t L, int64_t nm, int64_t n, int64_t SW) {
   for (int64_t i = i0; i < i1; ++i) {
     int64_t k0 = nm + bq[i];
     k0 += k0 < 0 ? L : 0;
     const int64_t k1 = k0 + 1 == L ? 0 : k0 + 1;
-    const int64_t a0 = (i * L + k0) * 2 * NQ, a1 = (i * L + k1) * 2 * NQ;
+    const int64_t a0 = (i * L + k0) * SW, a1 = (i * L + k1) * SW;
     const T u = uq[i], u2 = u * u, u3 = u * u * u;   // kernel.tables' hw
+    const int64_t e1 = a1 + (J && !(u > T(1)) ? 2 * NQ : NQ);
     const T v = (T(2) * u3 - T(3) * u2 + T(1)) * buf[a0] + (u3 - T(2) * u2 + u) * buf[a0 + NQ]
-        + (T(-2) * u3 + T(3) * u2) * buf[a1] + (u3 - u2) * buf[a1 + NQ];
+        + (T(-2) * u3 + T(3) * u2) * buf[a1] + (u3 - u2) * buf[e1];
     const T tq = T(n + bq[i]) + u;
     const bool before = CI == 2 ? tq <= T(0) : tq < T(0);
     const T o = before ? T(0) : ((fl[i] & 1) ? w[i] : v);
     w[i] = o; zw[i * NZP] = o;
   }
 }
+
+#include "rk4_crossing.h"
 
 // The delayed inputs of stage ST of step n for agents i0 <= i < i1 (delay_one), a pass
 // of its own (per-agent buffer reads would keep the stage loops from vectorising).
@@ -152,6 +165,7 @@ static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
   T* __restrict zw = c.Z + NY + NP;
   const int32_t* __restrict fl = c.flag; const int32_t* __restrict ar = c.arrive;
   const int32_t* __restrict fr = c.from; const int32_t n32 = (int32_t)n;
+  const int32_t* __restrict xm = c.xm;         // the crossings of step n - 1 (jumps)
   if (REUSE && ST == 2) {
     for (int j = 0; j < NQ; ++j) {
       T* __restrict w = c.W + j * c.N;
@@ -163,6 +177,21 @@ static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
     }
     for (int64_t i = i0; i < i1; ++i)
       if (ar[i] == n) delay_one<T, ST>(c, n, nm, i);
+    if (c.jumps)
+      for (int64_t i = i0; i < i1; ++i)
+        if (c.xm[i]) set_input(c, i, c.xc + (i * 3 + 1) * NQ);
+  } else if (REUSE && ST == 0 && c.jumps) {   // nor after a crossing (stage 4's was C_4)
+    for (int j = 0; j < NQ; ++j) {
+      T* __restrict w = c.W + j * c.N;
+      for (int64_t i = i0; i < i1; ++i) {
+        const bool take = (n32 >= fr[i]) & (n32 - 1 != ar[i]) & (xm[i] == 0);
+        const T own = w[i], prev = zr[i * NZP + j];
+        const T v = take ? prev : own;
+        w[i] = v; zw[i * NZP + j] = v;
+      }
+    }
+    for (int64_t i = i0; i < i1; ++i)
+      if (n32 < fr[i] || n32 - 1 == ar[i] || xm[i]) delay_one<T, ST>(c, n, nm, i);
   } else if (REUSE && ST == 0) {
     for (int j = 0; j < NQ; ++j) {
       T* __restrict w = c.W + j * c.N;
@@ -179,10 +208,19 @@ static void delay_pass(const Ctx<T>& c, int64_t n, int64_t i0, int64_t i1) {
     constexpr int CI = ST == 3 ? 2 : 1;
     const int64_t N = c.N;
     for (int j = 0; j < NQ; ++j)
-      lookup<T, CI>(c.buf + j, c.bq + (CI - 1) * N, c.uq + (CI - 1) * N, fl, c.W + j * N,
-                    zw + j, i0, i1, c.L, nm, n);
+      if (c.jumps)
+        lookup<T, CI, true>(c.buf + j, c.bq + (CI - 1) * N, c.uq + (CI - 1) * N, fl,
+                            c.W + j * N, zw + j, i0, i1, c.L, nm, n, c.SW);
+      else
+        lookup<T, CI, false>(c.buf + j, c.bq + (CI - 1) * N, c.uq + (CI - 1) * N, fl,
+                             c.W + j * N, zw + j, i0, i1, c.L, nm, n, c.SW);
     for (int64_t i = i0; i < i1; ++i)
       if (ar[i] == n) delay_one<T, ST>(c, n, nm, i);
+    if (c.jumps)                              // the step's crossings (integrate._crossing)
+      for (int64_t i = i0; i < i1; ++i) {
+        if (ST == 1) crossing<T>(c, n, nm, i);
+        if (c.xm[i]) set_input(c, i, c.xc + (i * 3 + (ST == 1 ? 0 : 2)) * NQ);
+      }
   } else {
     for (int64_t i = i0; i < i1; ++i) delay_one<T, ST>(c, n, nm, i);
   }
@@ -265,18 +303,63 @@ struct Barrier {
 // sets of graph columns Z, written by one stage and read by the next one's graph sum;
 // outputs Y; the receiver-sorted edges' row starts; the per-agent look-up tables) and the
 // flag. The graph sums are per thread and block (run_sample's gblk).
+//
+// Where delays move, the look-up of the step (install): tb, tu, thw, tfl as the call's
+// base, u, hw, flag of one step, and tar (no arrival step: -1). Where v' may jump, the
+// crossing agents of the step (xm) and their inputs (xc).
 template <typename T> struct Team {
   std::vector<T> X, P, W, S, Z, Y;
-  std::vector<int64_t> rp;
+  std::vector<int64_t> rp;            // per graph of the sample, its rows' first edges
   std::vector<int32_t> from, bq;      // bq, uq: base, u at CI = 1, 2 as [CI - 1][agent]
   std::vector<T> uq;
+  std::vector<int32_t> tb, tfl, tar, xm;
+  std::vector<T> tu, thw, xc;
   Barrier bar;
   std::atomic<int> dead{0};
-  Team(int64_t nx, int64_t N, int n) : X(2 * nx), P(6 * N * NP), W(N * NQ),
+  Team(int64_t nx, int64_t N, int n, int64_t G) : X(2 * nx), P(6 * N * NP), W(N * NQ),
       S(N * (2 * NY + 3 * NQ)),
-      Z(2 * N * NZP, T(0)), Y(N * NY), rp(N + 1), from(N), bq(2 * N),
-      uq(2 * N), bar(n) {}
+      Z(2 * N * NZP, T(0)), Y(N * NY), rp(G * (N + 1)), from(N), bq(2 * N),
+      uq(2 * N), tb(3 * N), tfl(N), tar(N, -1), xm(N, 0), tu(3 * N), thw(12 * N),
+      xc(3 * N * NQ), bar(n) {}
 };
+
+// The look-up of one step for agents i0 <= i < i1 of a sample whose delays move, from
+// the step's delays in steps r (N, 3) at the stage abscissae c = 0, 1/2, 1 (the law's
+// own, steps.moving_tables): pack.stage_lookup (r snapped to the grid within 1e-9
+// relative; base = min(floor(c - r), -1), u = c - r - base) and schedules.step_delays'
+// flags (tau = 0 at every stage of a real agent; stage 1 of 0 < tau <= h), then the
+// tables kernel.tables makes of constant delays.
+template <typename T>
+static void install(Team<T>& tm, int64_t N, const T* vr, const int32_t* valid, int64_t i0,
+                    int64_t i1) {
+  for (int64_t i = i0; i < i1; ++i) {
+    T bs[3], us[3];
+    bool zero = true;
+    for (int ci = 0; ci < 3; ++ci) {
+      T r = vr[i * 3 + ci];
+      const T rr = std::nearbyint(r);
+      r = std::abs(r - rr) < T(1e-9) * std::max(T(1), r) ? rr : r;
+      const T q = T(0.5 * ci) - r;
+      bs[ci] = std::min(std::floor(q), T(-1));
+      us[ci] = q - bs[ci];
+      zero = zero && r == T(0);
+    }
+    const bool exact = zero && valid[i], birk = bs[0] == T(-1) && !exact;
+    tm.tfl[i] = (int32_t)exact | ((int32_t)birk << 1);
+    for (int ci = 0; ci < 3; ++ci) {
+      const T u = us[ci], u2 = u * u, u3 = u * u * u;
+      tm.tb[i * 3 + ci] = (int32_t)bs[ci]; tm.tu[i * 3 + ci] = u;
+      T* w = tm.thw.data() + (i * 3 + ci) * 4;
+      if (ci == 0 && birk) {
+        w[0] = T(1) - u2; w[1] = u - u3; w[2] = T(0.5) * (u2 + u3); w[3] = T(0.5) * (u2 - u3);
+      } else {
+        w[0] = T(2) * u3 - T(3) * u2 + T(1); w[1] = u3 - T(2) * u2 + u;
+        w[2] = T(-2) * u3 + T(3) * u2; w[3] = u3 - u2;
+      }
+      if (ci > 0) { tm.bq[(ci - 1) * N + i] = (int32_t)bs[ci]; tm.uq[(ci - 1) * N + i] = u; }
+    }
+  }
+}
 
 // Thread `tid` of a team of `nth` runs sample s: per agent type its share of that type's
 // agents r0[k] <= r < r1[k] (contiguous, so every loop stays one vectorised loop), one
@@ -320,10 +403,28 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
     for (int64_t i = off[k] + r0[k]; i < off[k] + r1[k]; ++i)
       for (int j = 0; j < NP; ++j) { p[0].h0[j * N + i] = xh[i * NP + j];
                                      p[0].c0[j * N + i] = ch[i * NP + j]; }
-  const int32_t* src = a.src + s * E; const int32_t* dst = a.dst + s * E;
-  const T* wg = a.wgt + s * E; const T* dg = a.deg + s * N;
+  // the sample's graphs (G of them: a schedule's; the step's from gidx) and, where delays
+  // or graphs move (Tv > 0), its per-step tables
+  const int64_t G = a.src_dims.d[1], Tv = a.gidx_dims.d[1];
+  const bool moving = Tv > 0, varies = moving && (a.vary[s] & 1);
+  const int32_t* src = a.src + s * G * E;
+  const T* wg = a.wgt + s * G * E; const T* dg = a.deg + s * G * N;
+  const int64_t* rp = tm.rp.data();
+  auto use_graph = [&](int64_t g) {
+    src = a.src + (s * G + g) * E; wg = a.wgt + (s * G + g) * E; dg = a.deg + (s * G + g) * N;
+    rp = tm.rp.data() + g * (N + 1);
+  };
+  auto install_step = [&](int64_t t) {        // this thread's agents, step t of the call
+    if (!varies) return;
+    const T* vr = a.vr + (s * Tv + t) * N * 3;
+    for (int k = 0; k < NT; ++k) install<T>(tm, N, vr, vs, off[k] + r0[k], off[k] + r1[k]);
+  };
   if (tid == 0) {
-    for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; tm.rp[i] = e; }
+    for (int64_t g = 0; g < G; ++g) {
+      const int32_t* dst = a.dst + (s * G + g) * E;
+      int64_t* r = tm.rp.data() + g * (N + 1);
+      for (int64_t i = 0, e = 0; i <= N; ++i) { while (e < E && dst[e] < i) ++e; r[i] = e; }
+    }
     const int32_t* bs = a.base + s * N * 3; const T* us = a.u + s * N * 3;
     const T* hs = a.hw + s * N * 12; const int32_t* fs = a.flag + s * N;
     for (int64_t i = 0; i < N; ++i)              // contiguous, for delay_pass
@@ -342,6 +443,9 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
       for (int t = 0; t < 4 && !(T(f + b) + ui > T(0)); ++t) ++f;
       if (T(f + b) + ui > T(0) && (f == 0 || !(T(f - 1 + b) + ui > T(0)))) tm.from[i] = (int32_t)f;
     }
+    // where delays move, stage 1 makes its own look-up (each step's table is its own);
+    // where v' may jump, stage 1 after a crossing too (delay_pass)
+    if (varies) std::fill(tm.from.begin(), tm.from.end(), std::numeric_limits<int32_t>::max());
     tm.dead = a.div_in[s] != 0;
     for (int k = 0; k < NT; ++k) {             // the padded slots: zero, never stepped
       const int64_t M = a.slots[k], i0 = off[k] + used[k], i1 = off[k] + M;
@@ -357,14 +461,19 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
   }
   Ctx<T> c{};                                // Zr is set per stage (sweep)
   c.N = N; c.L = L; c.h = h; c.K = a.K; c.base = a.base + s * N * 3; c.hw = a.hw + s * N * 12;
-  c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * 2 * NQ; c.W = tm.W.data();
+  c.flag = a.flag + s * N; c.buf = a.buf + s * L * N * a.SW; c.W = tm.W.data();
+  c.SW = a.SW; c.jumps = moving && a.SW == 3 * NQ; c.own = moving && (a.vary[s] & 2);
+  c.brk = nullptr; c.xm = tm.xm.data(); c.xc = tm.xc.data();
   c.S = tm.S.data();
   alignas(64) T gblk[BLK * NZP];            // the graph sums of one block (stage)
   c.G = gblk;
   c.u = a.u + s * N * 3; c.arrive = a.arrive + s * N; c.aw = a.aw + s * N * 12;
   c.from = tm.from.data(); c.bq = tm.bq.data(); c.uq = tm.uq.data();
+  if (varies) {
+    c.base = tm.tb.data(); c.u = tm.tu.data(); c.hw = tm.thw.data(); c.flag = tm.tfl.data();
+    c.arrive = tm.tar.data();                  // a moving delay has no arrival step
+  }
   T* Zw = tm.Z.data(); T* Zr = tm.Z.data() + N * NZP;   // written / read by the graph sum
-  const int64_t* rp = tm.rp.data();
   tm.bar.wait();
   bool dead = tm.dead;
   auto sweep = [&](auto st) {                // one stage: graph sum, stage loops, barrier
@@ -376,6 +485,7 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
     tm.bar.wait();
   };
   if (steps > 0 && a.nout > 0 && !dead) {
+    install_step(0);
     c.n = n0; c.nm = wrap(n0, L); c.Z = Zw; prologue<T>(c, p, off, a.slots, r0, r1);
     std::swap(Zw, Zr);
     tm.bar.wait();
@@ -386,8 +496,16 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
     const int64_t n1 = n0 + k_out * steps;
     for (int64_t step = 0; step < steps && !dead; ++step) {
       c.n = n1 + step; c.nm = wrap(c.n, L);
+      const int64_t t = k_out * steps + step;   // the step's row of the call's tables
+      if (moving) {
+        if (c.jumps) c.brk = a.vflag + (s * Tv + t) * N;
+        use_graph(a.gidx[s * Tv + t]);
+      }
       sweep(std::integral_constant<int, 0>()); sweep(std::integral_constant<int, 1>());
-      sweep(std::integral_constant<int, 2>()); sweep(std::integral_constant<int, 3>());
+      sweep(std::integral_constant<int, 2>());
+      // stage 4's sweep computes stage 1's inputs of the next step: its look-up
+      if (t + 1 < a.nout * steps) install_step(t + 1);
+      sweep(std::integral_constant<int, 3>());
       for (int k = 0; k < NT; ++k) {            // the new state (types), RK4 sum (protocol)
         std::swap(p[k].x0, p[k].xa); std::swap(p[k].h0, p[k].ha); std::swap(p[k].c0, p[k].ca);
       }
@@ -403,7 +521,7 @@ static void run_sample(Args<T>& a, int64_t s, int64_t n0, int64_t steps, T h, Te
         dead = true;
         for (int k = 0; k < NT; ++k) std::fill(p[k].x0, p[k].x0 + a.slots[k] * ORD[k], T(0));
         std::fill(p[0].h0, p[0].h0 + N * NP, T(0)); std::fill(p[0].c0, p[0].c0 + N * NP, T(0));
-        std::fill(c.buf, c.buf + L * N * 2 * NQ, T(0));
+        std::fill(c.buf, c.buf + L * N * a.SW, T(0));
       }
       T* ys = a.record_y ? a.y + (s * a.nout + k_out) * N * NY : tm.Y.data();
       if (dead) {
@@ -452,17 +570,38 @@ static const char* run(Args<T>& a, int64_t n0, int64_t steps, T h, int64_t threa
   for (int64_t i = 0; i < a.S * N * 3; ++i)        // every history read stays in the buffer
     if (a.base[i] < 1 - L || a.base[i] > -1)
       return "jaxsync kernel: a delay exceeds the history buffer";
-  for (int64_t s = 0; s < a.S; ++s)
+  const int64_t G = a.src_dims.d[1], Tv = a.gidx_dims.d[1];
+  for (int64_t s = 0; s < a.S * G; ++s)
     for (int64_t e = 0; e < E; ++e) {
       const int32_t sj = a.src[s * E + e], di = a.dst[s * E + e];
       if (sj < 0 || sj >= N || di < 0 || di >= N || (e && di < a.dst[s * E + e - 1]))
         return "jaxsync kernel: edges not sorted by receiver";
     }
+  if (Tv > 0) {                              // delays or graphs that move: per-step tables
+    if (Tv < a.nout * steps || a.vary_dims.count != a.S
+        || (a.SW == 3 * NQ && a.vflag_dims.count != a.S * Tv * N))
+      return "jaxsync kernel: the per-step tables do not cover the call";
+    for (int64_t k = 0; k < a.S * Tv; ++k)
+      if (a.gidx[k] < 0 || a.gidx[k] >= G) return "jaxsync kernel: no such graph";
+    for (int64_t s = 0; s < a.S; ++s) {
+      if (!(a.vary[s] & 1)) continue;
+      if (a.vr_dims.count != a.S * Tv * N * 3)
+        return "jaxsync kernel: the per-step delay tables do not cover the call";
+      // every history read of a real agent stays in the buffer: 0 <= r <= L - 1 (base
+      // >= 1 - L; a padded agent's law values are harmless ones, never read)
+      const T* vr = a.vr + s * Tv * N * 3;
+      const int32_t* vs = a.valid + s * N;
+      int bad = 0;
+      for (int64_t k = 0; k < Tv * N * 3; ++k)
+        bad |= vs[(k / 3) % N] && !(vr[k] >= T(0) && vr[k] <= T(L - 1));
+      if (bad) return "jaxsync kernel: a delay exceeds the history buffer";
+    }
+  }
   int64_t nx = 0; for (int k = 0; k < NT; ++k) nx += a.slots[k] * ORD[k];
   const int64_t teams = std::max<int64_t>(1, std::min<int64_t>(threads / team, a.S));
   std::vector<std::unique_ptr<Team<T>>> tms;
   for (int64_t t = 0; t < teams; ++t)
-    tms.emplace_back(new Team<T>(nx, N, (int)team));
+    tms.emplace_back(new Team<T>(nx, N, (int)team, a.src_dims.d[1]));
   auto work = [&](int64_t t, int tid) {
     for (int64_t s = t; s < a.S; s += teams)
       run_sample<T>(a, s, n0, steps, h, *tms[t], tid, (int)team, off, nx);
@@ -486,7 +625,7 @@ static const char* run(Args<T>& a, int64_t n0, int64_t steps, T h, int64_t threa
   if (started) work(0, 0);
   for (auto& th : pool) th.join();
   if (!started) {
-    Team<T> one(nx, N, 1);
+    Team<T> one(nx, N, 1, a.src_dims.d[1]);
     for (int64_t s = 0; s < a.S; ++s) run_sample<T>(a, s, n0, steps, h, one, 0, 1, off, nx);
   }
   return nullptr;
@@ -499,7 +638,9 @@ static const char* entry(Args<T>& a) {
   a.S = a.buf_dims.d[0];
   a.N = a.buf_dims.d[1];
   a.L = a.buf_dims.d[2];
-  a.E = a.src_dims.d[1];
+  a.E = a.src_dims.d[2];
+  a.SW = a.buf_dims.d[3];
+  if (a.SW != 2 * NQ && a.SW != 3 * NQ) return "jaxsync kernel: the history ring's width";
   a.nout = a.e_dims.d[1];
   a.record_y = a.y_dims.count > 0;
   for (int k = 0; k < NT; ++k) a.slots[k] = a.x_dims[k].d[1];

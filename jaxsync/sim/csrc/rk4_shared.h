@@ -18,11 +18,11 @@ struct Dims {
 };
 
 // The sizes of one call, read from the arguments' shapes (entry): samples S, agents N
-// (all types, padded), ring-buffer slots L, edges E per sample, outputs nout, whether y is
+// (all types, padded), ring-buffer slots L, edges E per graph, outputs nout, whether y is
 // recorded, agents per type.
 template <int NTYPES>
 struct Sizes {
-  int64_t S = 0, N = 0, L = 0, E = 0, nout = 0;
+  int64_t S = 0, N = 0, L = 0, E = 0, nout = 0, SW = 0;   // SW: ring columns per slot
   bool record_y = false;
   int64_t slots[NTYPES] = {};
 };

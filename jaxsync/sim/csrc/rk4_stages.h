@@ -11,7 +11,8 @@
 // so far, and at stage 4 the step (type_stage: no stage state is stored); for all types
 // alike (proto), the protocol (`pscp-con`: xhat' = A xhat + B zh2 + F (zeta - C xhat),
 // chi' = A chi + B w + xhat - zh1), its RK4 sum and next stage state, the history write of
-// t_n (stage 1), the next stage's own input v = -K chi and chi columns. The graph sum
+// t_n (stage 1; where the ring keeps h v'(t^-), its third block, at stage 4 that of
+// t_{n+1}), the next stage's own input v = -K chi and chi columns. The graph sum
 // sum_j a_ij (Z_i - Z_j) is the only loop across agents (graph in rk4_kernel.cc), the
 // delayed inputs a pass of their own (delay_pass).
 //
@@ -97,8 +98,17 @@ static void proto(const Ctx<T>& c, const Ptr<T>& p, int64_t i0, int64_t i1) {
       T hv[NQ], hm[NQ];
       minus_K(K, ch, hv);
       minus_K(K, dc, hm);
-      T* slot = c.buf + (i * c.L + c.nm) * 2 * NQ;
+      T* slot = c.buf + (i * c.L + c.nm) * c.SW;
       each<NQ>([&](auto j) { slot[j] = hv[j]; slot[NQ + j] = c.h * hm[j]; });
+      // where v' may jump at t_n (bit 2) the third block keeps h v'(t_n^-), else h v'(t_n)
+      if (c.jumps && !(c.brk[i] & 4))
+        each<NQ>([&](auto j) { slot[2 * NQ + j] = c.h * hm[j]; });
+    }
+    if (ST == 3 && c.jumps) {   // h v'(t_{n+1}^-) from stage 4, into the next slot
+      T hm[NQ];
+      minus_K(K, dc, hm);
+      T* slot = c.buf + (i * c.L + (c.nm + 1 == c.L ? 0 : c.nm + 1)) * c.SW;
+      each<NQ>([&](auto j) { slot[2 * NQ + j] = c.h * hm[j]; });
     }
     T ah[NP], ac[NP];                // the RK4 sums (at stage 1 the state is loaded)
     each<NP>([&](auto j) {

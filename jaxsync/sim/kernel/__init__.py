@@ -16,7 +16,12 @@ moment-matched stage inputs of the arrival step (pack._arrival_weights): exactly
 integrate.rk4_step for n >= 2, in another order of floating-point operations; two of a
 step's four look-ups reuse the previous one's value where it is the same query (stage 3
 that of stage 2; stage 1 of step n + 1 that of stage 4 of step n: ``delay_pass``). Steps 0
-and 1 (the first-step treatments) stay in JAX. tests/test_kernel.py checks the two agree
+and 1 (the first-step treatments) stay in JAX. Where delays move or graphs switch, each call
+reads per-step tables made by the JAX step's own functions (steps.moving_tables: each
+stage's delays by the law's ``steps``, the breaks, the schedule's graph index), makes the
+look-up from them as pack.stage_lookup does, and where v' may jump keeps both one-sided
+derivatives in the ring and treats the steps crossing such a point as integrate._crossing
+does. tests/test_kernel.py checks the two agree
 to rounding (1e-12 of the outputs' scale), divergence included. A call runs on threads
 (:func:`threads`, :func:`plan`): teams of threads take the samples in turn; with fewer
 samples than threads a team splits each sample's agents (contiguous ranges per type; one
@@ -41,11 +46,12 @@ from .build import (BINDING, BINDING_FLAGS, FLAGS, SHARED_H, STAGES_H, TEMPLATE,
 from .build import _WARNED, _cache_dir, _key  # noqa: F401 (the tests read them)
 from .codegen import BLK, WIDTH
 from .ffi import (CALLS, FFI_ARGS, FfiArg, KernelCall, KernelInputs, KernelOut,
-                  KernelTable, Target, kernel_outputs, tables)
+                  KernelTable, MovingTable, Target, kernel_outputs, tables)
 from .policy import MODES, Plan, Request, Support, mode, plan, supports, threads
 
 __all__ = ["BINDING", "BINDING_FLAGS", "BLK", "CALLS", "FFI_ARGS", "FLAGS", "MODES",
            "SHARED_H", "STAGES_H", "TEMPLATE", "WIDTH", "FfiArg", "KernelCall", "KernelInputs",
-           "KernelOut", "KernelSources", "KernelTable", "Plan", "Request", "Sources",
+           "KernelOut", "KernelSources", "KernelTable", "MovingTable", "Plan", "Request",
+           "Sources",
            "Support", "Target", "build", "cpu_tag", "kernel_outputs", "mode", "plan",
            "sources", "supports", "tables", "template", "threads", "warn_unavailable"]

@@ -49,10 +49,11 @@ _WARNED = {"done": False}
 _CSRC_PACKAGE = __package__.rpartition(".")[0]
 
 #: the model-independent C++ files (package data: csrc/ of jaxsync.sim): the model's
-#: library's source and its RK4 stages, the header both libraries share and the binding's
-#: source
+#: library's source, its RK4 stages and its breakpoint crossings, the header both
+#: libraries share and the binding's source
 TEMPLATE = "csrc/rk4_kernel.cc"
 STAGES_H = "csrc/rk4_stages.h"
+CROSSING_H = "csrc/rk4_crossing.h"
 SHARED_H = "csrc/rk4_shared.h"
 BINDING = "csrc/rk4_binding.cc"
 
@@ -70,10 +71,10 @@ class Sources(NamedTuple):
 
 class KernelSources(NamedTuple):
     """The two libraries of one closed loop's kernel in one precision: the model's
-    (``rk4_kernel.cc`` with the template ``rk4_stages.h`` and the generated
-    ``jaxsync_args.h`` and ``jaxsync_model.h``) and the FFI binding's (``rk4_binding.cc`` with
-    ``jaxsync_args.h`` and ``jaxsync_ffi.h``), which depends on the number of agent types
-    and the precision only."""
+    (``rk4_kernel.cc`` with the templates ``rk4_stages.h`` and ``rk4_crossing.h`` and the
+    generated ``jaxsync_args.h`` and ``jaxsync_model.h``) and the FFI binding's
+    (``rk4_binding.cc`` with ``jaxsync_args.h`` and ``jaxsync_ffi.h``), which depends on
+    the number of agent types and the precision only."""
 
     model: Sources
     binding: Sources
@@ -97,7 +98,8 @@ def sources(params, dtype: str = "float64") -> KernelSources:
     shared = ("rk4_shared.h", _package_file(SHARED_H))
     args = ("jaxsync_args.h", args_h(nt))
     model = Sources((("rk4_kernel.cc", template()), shared,
-                     ("rk4_stages.h", _package_file(STAGES_H)), args,
+                     ("rk4_stages.h", _package_file(STAGES_H)),
+                     ("rk4_crossing.h", _package_file(CROSSING_H)), args,
                      ("jaxsync_model.h", model_h(params, dtype))))
     binding = Sources((("rk4_binding.cc", _package_file(BINDING)), shared, args,
                        ("jaxsync_ffi.h", ffi_h(nt, dtype))))

@@ -53,6 +53,21 @@ def tables(tab) -> KernelTable:
     return KernelTable(hw=hw, flag=flag)
 
 
+class MovingTable(NamedTuple):
+    """Where delays or graphs move, the per-step tables of one call (Tv steps from its
+    first, Tv = 0 where nothing moves), made by the JAX step's own functions
+    (steps.moving_tables): the graph index of each step, each step's delays in steps at
+    the RK4 stage abscissae (their look-up made in the kernel as pack.stage_lookup makes
+    it; (S, 0, N, 3) where no delay moves), the breaks (bit 2: v' may jump at t_n; (S, 0,
+    N) where nothing jumps) and per sample bit 0 its delays move, bit 1 its own v' may
+    jump (BatchArrays.kinks)."""
+
+    graph: Any         # (S, Tv) int32
+    r: Any             # (S, Tv or 0, N, 3)
+    flag: Any          # (S, Tv or 0, N) int32
+    vary: Any          # (S,) int32
+
+
 class KernelCall(NamedTuple):
     """A compiled kernel for one batch (static under jit): its FFI target, the devices the
     batch is sharded over and the threads of each call (:func:`plan`)."""
@@ -65,7 +80,8 @@ class KernelCall(NamedTuple):
 class KernelInputs(NamedTuple):
     """What one kernel call reads (leading axis: sample, but n, steps and K): the state at
     step n, the history ring, the first step n >= 2 and the steps per output, the graph,
-    the delay tables and the kernel's own, the real agents' mask, the gain, the
+    the delay tables and the kernel's own, the per-step tables of moving delays and
+    switching graphs (:class:`MovingTable`), the real agents' mask, the gain, the
     divergence threshold, the diverged flags, t_sync's last violation so far and its
     threshold tol e(0). :data:`FFI_ARGS` names its fields."""
 
@@ -76,6 +92,7 @@ class KernelInputs(NamedTuple):
     graph: Any         # pack.Graph
     delays: Any        # pack.DelayTable
     table: Any         # KernelTable
+    moving: Any        # MovingTable
     valid: Any
     K: Any
     thr: Any
@@ -121,7 +138,7 @@ FFI_ARGS = (
            per_type=True),
     FfiArg("xhat", "inout", "T", "state.xhat", "observer states xhat (S, N, n)"),
     FfiArg("chi", "inout", "T", "state.chi", "protocol states chi (S, N, n)"),
-    FfiArg("buf", "inout", "T", "buf", "history ring (S, N, L, 2q): (v, h v') per slot"),
+    FfiArg("buf", "inout", "T", "buf", "history ring (S, N, L, 2q or 3q): v, h v', h v'^-"),
     FfiArg("last", "inout", "S32", "last_bad", "t_sync's last step k violating it (S,)"),
     FfiArg("n", "in", "S32", "n", "the first step of the call, n >= 2 (1,)"),
     FfiArg("base", "in", "S32", "delays.base", "history interval per stage query (S, N, 3)"),
@@ -131,10 +148,17 @@ FFI_ARGS = (
     FfiArg("arrive", "in", "S32", "delays.arrive", "the arrival step, -1: none (S, N)"),
     FfiArg("aw", "in", "T", "delays.arrive_w", "arrival step's input weights (S, N, 3, 4)"),
     FfiArg("nsteps", "in", "S32", "steps", "steps per output, >= 0 (1,)"),
-    FfiArg("src", "in", "S32", "graph.src", "edge senders, sorted by receiver (S, E)"),
-    FfiArg("dst", "in", "S32", "graph.dst", "edge receivers, ascending (S, E)"),
-    FfiArg("wgt", "in", "T", "graph.w", "edge weights a_ij (S, E)"),
-    FfiArg("deg", "in", "T", "graph.deg", "in-degrees sum_j a_ij (S, N)"),
+    FfiArg("src", "in", "S32", "graph.src", "edge senders, sorted by receiver (S, G, E)"),
+    FfiArg("dst", "in", "S32", "graph.dst", "edge receivers, ascending (S, G, E)"),
+    FfiArg("wgt", "in", "T", "graph.w", "edge weights a_ij (S, G, E)"),
+    FfiArg("deg", "in", "T", "graph.deg", "in-degrees sum_j a_ij (S, G, N)"),
+    FfiArg("gidx", "in", "S32", "moving.graph", "the graph of each step of the call (S, Tv)"),
+    FfiArg("vr", "in", "T", "moving.r", "moving delays in steps at each stage's t, per step "
+           "(S, Tv, N, 3)"),
+    FfiArg("vflag", "in", "S32", "moving.flag", "bit 2: v' may jump at t_n, per step "
+           "(S, Tv, N)"),
+    FfiArg("vary", "in", "S32", "moving.vary", "bit 0: delays move, bit 1: own v' may jump "
+           "(S,)"),
     FfiArg("K", "in", "T", "K", "the protocol gain, v = -K chi (q, n)"),
     FfiArg("thr", "in", "T", "thr", "divergence threshold GROWTH max(size(0), 1) (S,)"),
     FfiArg("div_in", "in", "S32", "div", "diverged before the call (S,)"),

@@ -2,9 +2,10 @@
 their teams, and what the kernel supports (:func:`supports`).
 
 The kernel runs forward runs (it has no derivative: the tuner's ``advance`` is the JAX
-step) of continuous-time closed loops on CPU devices, the linear agents, fixed graph and
-constant delays of network.pack. ``run_batch`` uses it for those and the JAX step for
-everything else, and says which and why (BatchResult.backend, backend_reason).
+step) of continuous-time closed loops on CPU devices, the linear agents, graphs (fixed or
+switching) and delays (constant or moving) of network.pack. ``run_batch`` uses it for
+those and the JAX step for everything else, and says which and why (BatchResult.backend,
+backend_reason).
 ``JAXSYNC_KERNEL=jax`` (or ``kernel_mode='jax'``) turns it off, ``=c`` makes a failed build
 an error instead of a one-time warning and the JAX step.
 """
@@ -101,9 +102,11 @@ class Support(NamedTuple):
 def supports(layout, params, req: Request) -> Support:
     """Can the kernel run the steps n >= 2 of this model and request? A :class:`Support`:
     ``(True, what)`` or ``(False, why not)``. The kernel implements integrate.rk4_step for
-    the closed loops of network.pack with linear agents, a fixed graph and constant
-    delays, in continuous time, forward only (it has no derivative), on CPU devices;
-    time-varying delays and switching graphs run the JAX step."""
+    the closed loops of network.pack with linear agents, constant or time-varying delays
+    (any law: its look-ups per step come from the JAX step's own, steps.moving_tables) and
+    fixed or switching graphs, in continuous time, forward only (it has no derivative;
+    the tuner's tangents are a network of their own), on CPU devices. Missing: discrete
+    time (the recursion `pscp3` is the JAX step's only)."""
     if req.mode == "jax":
         return Support(False, "the compiled kernel is off (kernel_mode or JAXSYNC_KERNEL = "
                               "'jax')")
@@ -116,12 +119,6 @@ def supports(layout, params, req: Request) -> Support:
     if req.platform != "cpu":
         return Support(False, f"the compiled kernel runs on CPU devices only (JAX runs on "
                               f"{req.platform})")
-    if layout.varying:
-        return Support(False, "time-varying delays: the compiled kernel implements constant "
-                              "delays (their precomputed history tables) only")
-    if layout.switching:
-        return Support(False, "switching graphs: the compiled kernel implements a fixed "
-                              "graph only")
     if len(params.Ak) != len(layout.type_orders):
         return Support(False, "the parameters do not match the layout's agent types")
     return Support(True, f"continuous time on CPU: steps n >= 2 by the compiled kernel "
