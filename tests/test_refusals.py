@@ -253,8 +253,9 @@ def test_the_rank_refusal_comes_before_the_pbh_tests(monkeypatch):
     st = structure.analyse(agent)
     with pytest.raises(StructureError, match="needs rank 3"):
         structure.check_agent("x", st, 2, "continuous")
-    # the unreachable mode is an input-decoupling zero at s = 1: named, still no PBH test
-    with pytest.raises(StructureError, match=r"invariant zero\(s\) \[1\]"):
+    # the unreachable mode is an input-decoupling zero at s = 1: named for what it is, from
+    # a PBH test at that mode alone, not the full test over every unstable eigenvalue
+    with pytest.raises(StructureError, match=r"\(A, B\) is not stabilizable"):
         structure.check_agent("x", st, 3, "continuous")
     assert calls == []
 

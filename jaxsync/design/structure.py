@@ -44,6 +44,8 @@ from .stability import outside_closed_mask, unstable_mask
 # -1e-12 is treated as being on the axis (it cannot be cancelled robustly either).
 _RANK_TOL = 1e-9
 _STAB_TOL = 1e-9
+# agents with more states than this get precheck_agent's cheap refusals before analyse
+_PRECHECK_N = 100
 # AB08ND's rank tolerance (reciprocal condition number). Its default (tol = 0, about
 # n * machine eps) misjudges ranks of random fat systems: prescribed zeros were seen
 # absorbed into a spurious right Kronecker index. 1e-10 recovers them (tests/test_structure).
@@ -146,13 +148,31 @@ def _unstable_eigenvalues(A: np.ndarray, time: Time | str) -> list:
 def pbh_stabilizable(A: np.ndarray, B: np.ndarray, time: Time | str) -> bool:
     """PBH test: rank [A - lambda I, B] = n for every eigenvalue lambda that is not
     strictly stable (each distinct value once)."""
+    return _reachable_at(A, B, _unstable_eigenvalues(A, time))
+
+
+def _reachable_at(A: np.ndarray, B: np.ndarray, lams) -> bool:
+    """rank [A - lambda I, B] = n at each lambda of ``lams`` (one SVD each)."""
     n = A.shape[0]
     scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
-    for lam in _unstable_eigenvalues(A, time):
+    for lam in lams:
         s = svdvals(np.hstack([A - lam * np.eye(n), B]))
         if s[-1] <= _RANK_TOL * scale * 1e2:
             return False
     return True
+
+
+def _modes_at(A: np.ndarray, zeros: np.ndarray) -> list:
+    """The eigenvalues of A that coincide with one of ``zeros`` (to 1e-6 relative): where
+    an invariant zero may be a decoupling zero, an unstable mode an input cannot reach or
+    the output cannot see."""
+    eig = np.linalg.eigvals(A)
+    out = []
+    for z in zeros:
+        k = int(np.argmin(np.abs(eig - z)))
+        if abs(eig[k] - z) <= 1e-6 * max(1.0, abs(z)):
+            out.append(eig[k])
+    return out
 
 
 def pbh_detectable(C: np.ndarray, A: np.ndarray, time: Time | str) -> bool:
@@ -308,8 +328,12 @@ def precheck_agent(name: str, system: LinearSystem, n_q: int) -> None:
     """The refusals of :func:`check_agent` that need no structure computation, run before
     it (:func:`analyse` costs O(n^3) and more): fewer inputs than outputs (the normal rank
     is at most m < p), or Markov parameters ``C A^k B`` exactly zero for every k < n_q (every
-    infinite zero then has order above n_q); each in O(n^2 m n_q)."""
+    infinite zero then has order above n_q); each in O(n^2 m n_q). Only for agents of more
+    than ``_PRECHECK_N`` states: for smaller ones analyse costs as little, and
+    :func:`check_agent`'s refusals name the exact normal rank and infinite-zero orders."""
     A, B, C = system.A, system.B, system.C
+    if system.n <= _PRECHECK_N:
+        return      # analyse is as cheap here, and its refusals name the exact orders
     if system.m < system.p:
         raise StructureError(
             f"agent '{name}' is not right-invertible (m = {system.m} inputs < p = "
@@ -347,6 +371,16 @@ def check_agent(name: str, st: Structure, n_q: int, time: Time | str) -> None:
             f"{n_q}: choose a target with n_q >= {st.required_rank}")
     bad = st.invariant_zeros[unstable_mask(st.invariant_zeros, time, _STAB_TOL)]
     if bad.size:
+        # an unstable mode that no input reaches, or that y does not show, is an invariant
+        # zero too (a decoupling zero): name that cause, from PBH tests at those modes only
+        A, sys_ = st.system.A, st.system
+        modes = _modes_at(A, bad)
+        if not _reachable_at(A, sys_.B, modes):
+            raise StructureError(f"agent '{name}': (A, B) is not stabilizable; every agent "
+                                 f"needs its unstable modes reachable from its inputs")
+        if not _reachable_at(A.T, sys_.C.T, modes):
+            raise StructureError(f"agent '{name}': (C, A) is not detectable; an unstable mode "
+                                 f"is invisible in the output y")
         raise StructureError(
             f"agent '{name}' has invariant zero(s) {_fmt_zeros(bad)} {region} (all zeros: "
             f"{_fmt_zeros(st.invariant_zeros)}); a non-minimum-phase agent cannot be "
