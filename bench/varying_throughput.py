@@ -5,10 +5,12 @@ repeats, agent-steps per second, for
 
 * constant delays, fixed graph, the compiled kernel (the default path);
 * constant delays, fixed graph, the JAX step;
-* sinusoidal delays (amplitude 0.05, period 2), the JAX step (the kernel does not run them);
-* piecewise delays (two rows, every 1.0), the JAX step;
-* switching graphs (a second random graph, every 1.0), the JAX step;
-* sinusoidal delays on switching graphs, the JAX step.
+* sinusoidal delays (amplitude 0.05, period 2);
+* piecewise delays (two rows, every 1.0);
+* switching graphs (a second random graph, every 1.0);
+* sinusoidal delays on switching graphs;
+
+each of the last four by the compiled kernel and by the JAX step.
 
     taskset -c 1 python bench/varying_throughput.py
     # -> bench/results/varying_throughput.json
@@ -52,16 +54,17 @@ def main() -> None:
         delays = kw.pop("delays", base.delays)
         return assemble(d, base.types, base.edges, delays, seed=0, **kw)
 
-    cases = {
-        "constant, kernel": (base, "c", args.T_kernel),
-        "constant, JAX step": (base, "jax", args.T),
-        "sinusoid": (model(delays=nominal, variation=sine), None, args.T),
-        "piecewise": (model(variation=DelayVariation("piecewise", period=1.0, delays=rows)),
-                      None, args.T),
-        "switching graphs": (model(schedule=sch), None, args.T),
-        "sinusoid, switching": (model(delays=nominal, variation=sine, schedule=sch), None,
-                                args.T),
+    varying = {
+        "sinusoid": model(delays=nominal, variation=sine),
+        "piecewise": model(variation=DelayVariation("piecewise", period=1.0, delays=rows)),
+        "switching graphs": model(schedule=sch),
+        "sinusoid, switching": model(delays=nominal, variation=sine, schedule=sch),
     }
+    cases = {"constant, kernel": (base, "c", args.T_kernel),
+             "constant, JAX step": (base, "jax", args.T)}
+    for k, m in varying.items():
+        cases[f"{k}, kernel"] = (m, "c", args.T_kernel)
+        cases[f"{k}, JAX step"] = (m, "jax", args.T)
     packed = {k: pack([m], dt) for k, (m, _, _) in cases.items()}
     walls: dict = {k: [] for k in cases}
     backends = {}
@@ -86,7 +89,7 @@ def main() -> None:
                            "backend_reason": backends[k][1]}
     for k, c in rec["cases"].items():
         c["rate_over_constant_jax"] = c["agent_steps_per_s"] / ref
-        print(f"{k:24s} {c['agent_steps_per_s']:.3g} agent-steps/s "
+        print(f"{k:32s} {c['agent_steps_per_s']:.3g} agent-steps/s "
               f"({c['rate_over_constant_jax']:.2f}x the constant JAX step; {c['backend']})")
     print(f"wrote {write(args.out, rec)}")
 
