@@ -16,6 +16,7 @@ from jaxsync.sim.kernel import policy
 from jaxsync.sim.network import assemble, pack
 
 from designs import shared_design
+from devices import run_on_cpu_devices
 from test_breakpoints import G2, G3, ROWS
 from test_kernel import _random_models
 from test_sim import paper
@@ -128,6 +129,39 @@ def test_a_chunk_in_groups_of_calls(case2, monkeypatch):
     S, N = len(ms), pk.layout.n_agents
     monkeypatch.setattr(steps, "MOVING_ENTRIES", 4 * S * N * stride)
     _kernel_equals_jax(pk, 4.9, 71)
+
+
+@pytest.mark.slow
+def test_float32_and_sharded(case2, tmp_path):
+    """float32: the mixed batch within 1e-4 of the JAX step's scale (as constant delays,
+    tests/test_kernel.py; measured 4e-6); over 2 XLA CPU devices (shard_map around the
+    kernel, each shard its own per-step tables) the sharded kernel equals the unsharded
+    JAX step to 1e-12."""
+    ms = [_model(case2, k, seed=i) for i, k in enumerate(KINDS)]
+    pk = pack(ms, 0.01)
+    a = run_batch(pk, 5.0, 0.01, points=51, kernel_mode="jax", dtype="float32")
+    b = run_batch(pk, 5.0, 0.01, points=51, kernel_mode="c", dtype="float32")
+    assert b.y.dtype == np.float32 and b.backend == "kernel"
+    assert np.nanmax(np.abs(a.y - b.y)) <= 1e-4 * np.nanmax(np.abs(a.y))
+    res = run_on_cpu_devices(2, """
+        from jaxsync.models import DelayVariation, GraphSchedule
+        g2 = np.array([[0, 1, 1.0], [1, 2, 0.5], [2, 3, 1.0], [3, 4, 2.0], [0, 4, 1.0],
+                       [2, 0, 1.0]])
+        sch = GraphSchedule(graphs=(np.asarray(s.network.edges, float), g2),
+                            switch_period=0.7)
+        sine = DelayVariation("sinusoid", amplitude=0.08, period=2.0)
+        base = (d, s.network.agents, s.network.edges)
+        ms = [assemble(*base, np.array([0.1, 0.21, 0.3, 0.4, 0.5]), seed=1),
+              assemble(*base, np.array([0.1, 0.2, 0.3, 0.4, 0.5]), seed=2, variation=sine),
+              assemble(*base, np.array([0.1234, 0.2, 0.3, 0.4, 0.5]), seed=3, schedule=sch)]
+        pk = pack(ms, 0.01, tau_max=0.6)
+        a = run_batch(pk, 3.0, 0.01, points=31, shard=False, kernel_mode="jax")
+        b = run_batch(pk, 3.0, 0.01, points=31, shard=True, kernel_mode="c")
+        print(json.dumps({"diff": float(np.max(np.abs(a.y - b.y))), "backend": b.backend,
+                          "scale": float(np.max(np.abs(a.y)))}))
+    """, tmp_path)
+    assert res["backend"] == "kernel" and res["scale"] > 0.1
+    assert res["diff"] <= 1e-12 * res["scale"]
 
 
 def test_supports_moving_delays_and_switching_graphs(case2):
