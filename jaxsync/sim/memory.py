@@ -27,8 +27,9 @@ this estimate (N = 10^4 and 10^5).
 The work of a request is its agent-steps: ``sum over samples of N T / dt`` (a tune counts
 each sample once per loss evaluation). Its duration is estimated at a conservative rate,
 below the slowest stepping measured in BENCHMARKS.md on one loaded CPU core:
-:data:`RATE_KERNEL` where the compiled kernel steps (continuous time, constant delays, a
-fixed graph), :data:`RATE_JAX` for the JAX step. :func:`check_work` refuses a request
+:data:`RATE_KERNEL` where the compiled kernel steps constant delays on a fixed graph
+(continuous time), :data:`RATE_JAX` for the JAX step and for moving delays and switching
+graphs (which the kernel steps at a lower rate, still far above it). :func:`check_work` refuses a request
 whose steps overflow the simulator's int32 step counter (its history-ring index wraps) or
 whose estimate exceeds :data:`WORK_LIMIT` seconds (``JAXSYNC_WORK_LIMIT`` overrides it,
 for a faster machine), and :func:`long_work` names the ETA of one that is legitimately
