@@ -29,11 +29,11 @@ each sample once per loss evaluation). Its duration is estimated at a conservati
 below the slowest stepping measured in BENCHMARKS.md on one loaded CPU core:
 :data:`RATE_KERNEL` where the compiled kernel steps constant delays on a fixed graph
 (continuous time), :data:`RATE_JAX` for the JAX step and for moving delays and switching
-graphs (which the kernel steps at a lower rate, still far above it). :func:`check_work` refuses a request
-whose steps overflow the simulator's int32 step counter (its history-ring index wraps) or
-whose estimate exceeds :data:`WORK_LIMIT` seconds (``JAXSYNC_WORK_LIMIT`` overrides it,
-for a faster machine), and :func:`long_work` names the ETA of one that is legitimately
-long.
+graphs (which the kernel steps at a lower rate, still far above it). :func:`check_work`
+refuses a request whose steps overflow the simulator's int32 step counter (its
+history-ring index wraps) or whose estimate exceeds :data:`WORK_LIMIT` seconds
+(``JAXSYNC_WORK_LIMIT`` overrides it, for a faster machine), and :func:`long_work` names
+the ETA of one that is legitimately long.
 """
 
 from __future__ import annotations
