@@ -174,3 +174,25 @@ def test_supports_moving_delays_and_switching_graphs(case2):
         assert sup, (kind, reason)
     sup, reason = kernel.supports(pk.layout, pk.params, ok._replace(time="discrete"))
     assert not sup and "discrete time" in reason
+
+
+def test_memory_estimate_covers_the_per_step_tables(case2):
+    """memory.estimate(moving=True) counts a call's per-step tables (MOVING_TABLE_BYTES,
+    at least twice the bytes of the largest call's tables, made here for the mixed batch:
+    the law's intermediate values as many again) and the ring's third block (3p columns
+    instead of 2p)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsync.sim import memory
+    ms = [_model(case2, k, seed=i) for i, k in enumerate(KINDS)]
+    pk = pack(ms, 0.01)
+    S, N = len(ms), pk.layout.n_agents
+    b = jax.tree_util.tree_map(jnp.asarray, pk.batch)
+    mv = steps.moving_tables(pk.layout, b, 2, steps.MOVING_ENTRIES // (S * N))
+    made = sum(x.nbytes for x in jax.tree_util.tree_leaves(mv))
+    assert 0 < 2 * made <= memory.MOVING_TABLE_BYTES
+    args = (S, N, 4.0, 3, 1, pk.layout.buffer_len, 10, 101, False)
+    still, moving = memory.estimate(*args), memory.estimate(*args, moving=True)
+    assert moving.tables - still.tables == memory.MOVING_TABLE_BYTES
+    assert moving.ring == 1.5 * still.ring
