@@ -339,3 +339,31 @@ INSERT INTO traces VALUES ('ring', 4, 3, 1.0, x'0000803f');
     cols = [r[1] for r in con.execute("PRAGMA table_info(traces)")]
     assert cols[-2:] == ["variation", "switch_period"]
     con.close()
+
+
+@pytest.mark.parametrize("name, moving", [("paper_study.toml", False),
+                                          ("paper_variation_study.toml", True),
+                                          ("paper_switch_study.toml", True)])
+def test_the_study_memory_check_counts_moving_tables(monkeypatch, name, moving):
+    """A study with moving delays or switching graphs is estimated with the kernel's
+    per-call delay tables and wider history ring (memory.estimate's ``moving``)."""
+    from types import SimpleNamespace
+
+    from jaxsync.sim import memory
+    from jaxsync.study import runner
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def spy(*a, **kw):
+        seen.append(kw["moving"])
+        raise Stop                       # before check_fits: the argument is the test
+
+    monkeypatch.setattr(memory, "estimate", spy)
+    sc = jaxsync.load_scenario(resources.files("jaxsync") / "scenarios" / name)
+    d = SimpleNamespace(agents={t: SimpleNamespace(order=6) for t in sc.study.agent_types},
+                        target=SimpleNamespace(n=3, p=1))
+    with pytest.raises(Stop):
+        runner._check_memory(sc, d, 10, 1, 1.0)
+    assert seen == [moving]

@@ -147,7 +147,9 @@ def _check_memory(scenario: Scenario, d: Design, N: int, bs: int, drawn: float) 
     order = max(d.agents[t].order for t in st.agent_types)
     est = estimate(bs, N, order, d.target.n, d.target.p, slots, _EDGES_PER_AGENT * N,
                    st.points or 201, record_y=False, dtype=st.dtype,
-                   discrete=scenario.discrete)
+                   discrete=scenario.discrete,
+                   moving=any(law != CONSTANT for law in st.delay_variation)
+                   or any(st.switch_period))
     est = dataclasses.replace(est, python=est.python + drawn * (
         PY_BYTES_PER_AGENT * N + DRAWN_BYTES_PER_SAMPLE))
     smaller = f"a smaller --batch-size (now {bs}), " if bs > 1 else ""
