@@ -124,6 +124,7 @@ def test_corrupt_program_file_is_compiled_again_with_a_warning(tmp_path, monkeyp
     from jaxsync.sim import batch, programs  # noqa: F401 (float64, as the simulator)
     monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path))
     monkeypatch.setattr(programs, "stored", lambda: True)
+    monkeypatch.setattr(programs, "_jax_hits", 0)   # no JAX cache load yet (a new process)
     c = float(np.random.default_rng().uniform(1, 2))   # a program no cache holds yet
     f = jax.jit(lambda x, n: jnp.sin(x) * n + c, static_argnums=1)
     x = jnp.linspace(0.0, 1.0, 5)
@@ -140,6 +141,46 @@ def test_corrupt_program_file_is_compiled_again_with_a_warning(tmp_path, monkeyp
         got = programs.compiled(f, (x, 3), (1,))(x)
     np.testing.assert_allclose(got, want, rtol=1e-12)
     assert path.read_bytes() != b"not a program"       # stored whole again
+
+
+def test_a_stored_program_that_cannot_run_is_removed_and_compiled_again(tmp_path,
+                                                                         monkeypatch):
+    """A program read from the cache whose executable lacks a function (XLA's "Function
+    ... not found" at its first call) is removed with a warning and compiled again: the
+    run gives the right numbers. After a load from JAX's own persistent cache, a process
+    stores no program (those were seen to serialize without shared functions)."""
+    import jax
+    import jax.numpy as jnp
+    from jaxsync.sim import batch, programs  # noqa: F401 (float64, as the simulator)
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path))
+    monkeypatch.setattr(programs, "stored", lambda: True)
+    monkeypatch.setattr(programs, "_jax_hits", 0)
+    c = float(np.random.default_rng().uniform(1, 2))
+    f = jax.jit(lambda x, n: jnp.cos(x) * n + c, static_argnums=1)
+    x = jnp.linspace(0.0, 1.0, 5)
+    want = np.cos(np.linspace(0.0, 1.0, 5)) * 2 + c
+    programs.compiled(f, (x, 2), (1,))
+    path = tmp_path / "programs" / f"{programs.key(f, (x, 2), (1,))}.bin"
+    assert path.exists()
+
+    def broken(*args):
+        raise jax.errors.JaxRuntimeError(
+            "NOT_FOUND: Function bitcast_bitcast_fusion.2 not found (type id: 1)")
+
+    monkeypatch.setattr(programs, "_load", lambda p: broken)
+    programs._MEMO.clear()
+    with pytest.warns(RuntimeWarning, match="could not run"):
+        got = programs.compiled(f, (x, 2), (1,))(x)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert not path.exists()                   # removed; and not stored again here
+    monkeypatch.setattr(programs, "_jax_hits", 1)
+    programs._MEMO.clear()
+    monkeypatch.undo()
+    monkeypatch.setenv("JAXSYNC_CACHE", str(tmp_path))
+    monkeypatch.setattr(programs, "stored", lambda: True)
+    monkeypatch.setattr(programs, "_jax_hits", 1)   # this process loaded from JAX's cache
+    np.testing.assert_allclose(programs.compiled(f, (x, 2), (1,))(x), want, rtol=1e-12)
+    assert not path.exists()
 
 
 def test_the_command_line_turns_the_caches_on_before_jax_is_imported(tmp_path):

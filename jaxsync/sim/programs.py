@@ -167,13 +167,52 @@ def compiled(fn: Any, args: tuple, static: tuple[int, ...],
         return exe
     disk = stored()
     if disk and _path(k).exists():
-        exe = _load(_path(k))
+        loaded = _load(_path(k))
+        if loaded is not None:
+            exe = _Loaded(loaded, _path(k), lambda: _compile(fn, args, options, None))
     if exe is None:
-        if disk:
-            _listen()
-        hits = _jax_hits
-        exe = fn.lower(*args).compile(compiler_options=options)
-        if disk and _jax_hits == hits:       # compiled here, not loaded by JAX (module doc)
-            _store(_path(k), exe)
+        exe = _compile(fn, args, options, _path(k) if disk else None)
     _MEMO[k] = exe
     return exe
+
+
+def _compile(fn: Any, args: tuple, options: dict[str, Any] | None,
+             path: Path | None) -> Any:
+    """``fn`` lowered and compiled; stored at ``path`` (None: not stored) when no program
+    of this process came from JAX's persistent cache: after such a load, programs compiled
+    in the same process were seen to serialize without functions they share with it
+    ("Function bitcast_bitcast_fusion.2 not found" when another process ran them)."""
+    if path is not None:
+        _listen()
+    exe = fn.lower(*args).compile(compiler_options=options)
+    if path is not None and _jax_hits == 0:
+        _store(path, exe)
+    return exe
+
+
+class _Loaded:
+    """A program read from ``programs/``: called as the program; where its first call
+    fails because the stored executable lacks a function (a damaged entry), the file is
+    removed with a warning and the program compiled again, so a run never fails on the
+    cache."""
+
+    def __init__(self, exe: Any, path: Path, recompile: Callable[[], Any]):
+        self._exe, self._path, self._recompile, self._checked = exe, path, recompile, False
+
+    def __call__(self, *args):
+        if self._checked:
+            return self._exe(*args)
+        import jax
+        try:
+            out = self._exe(*args)
+        except jax.errors.JaxRuntimeError as e:
+            if "not found" not in str(e).lower():
+                raise
+            warnings.warn(f"jaxsync: the cached program {self._path.name} could not run "
+                          f"({e}); removed and compiled again", RuntimeWarning,
+                          stacklevel=2)
+            self._path.unlink(missing_ok=True)
+            self._exe = self._recompile()
+            out = self._exe(*args)
+        self._checked = True
+        return out
