@@ -1,9 +1,9 @@
 # The documentation site: `mkdocs build --strict` (docs/index.md, "Building this site").
-# mkdocs-material renders the Markdown of docs/ as it is, mkdocstrings the package's
-# docstrings, mkdocs-jupyter executes the gallery's notebooks during the build
-# (JAXSYNC_DOCS_EXECUTE=false renders them unexecuted: tests/test_docs.py, beside
-# tests/test_gallery.py, which executes each). Strict: every warning fails the build, and
-# every link, anchor and cross-reference is validated (below).
+# MkDocs (its built-in readthedocs theme) renders the Markdown of docs/ as it is,
+# mkdocstrings the package's docstrings, mkdocs-jupyter executes the gallery's notebooks
+# during the build (JAXSYNC_DOCS_EXECUTE=false renders them unexecuted: tests/test_docs.py,
+# beside tests/test_gallery.py, which executes each). Strict: every warning fails the
+# build, and every link, anchor and cross-reference is validated (below).
 site_name: jaxsync
 site_description: >-
   Scale-free output synchronization of heterogeneous linear agents with unknown,
