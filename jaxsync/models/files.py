@@ -283,23 +283,11 @@ def _drawn_network(src: str, tbl: Mapping[str, Any], agents: Mapping[str, Linear
     N = _int(src, where, "N", tbl["N"], minimum=2)
     seed = _int(src, where, "seed", tbl.get("seed", 0), minimum=0)
     sample = _int(src, where, "sample", tbl.get("sample", 0), minimum=0)
-    types = tuple(_list(src, where, "agent_types", tbl.get("agent_types", list(agents))))
-    for t in types:
-        if not isinstance(t, str) or t not in agents:
-            raise _fail(src, where, f"agent_types entry {t!r} is not a defined agent type",
-                        f"define [agents.{t}] or use one of {', '.join(agents)}")
+    types = _agent_types(src, where, tbl, agents)
     if len(set(types)) != len(types):
         raise _fail(src, where, f"agent_types = {list(types)} repeats a type",
                     "give each agent type once")
-    weights = tbl.get("weights", [1.0, 1.0])
-    if not isinstance(weights, (list, tuple)) or len(weights) != 2:
-        raise _fail(src, where, f"weights = {weights!r} is not [lo, hi]",
-                    "give the edge-weight range as [lo, hi]")
-    lo = _number(src, where, "weights lo", weights[0], positive=True)
-    hi = _number(src, where, "weights hi", weights[1], positive=True)
-    if hi < lo:
-        raise _fail(src, where, f"weights = {list(weights)!r} has hi < lo",
-                    "give [lo, hi] with lo <= hi")
+    lo, hi = _weights(src, where, tbl)
     scale = _number(src, where, "delay_scale", tbl.get("delay_scale", 1.0), nonneg=True)
     st = StudySpec(families=(family,), sizes=(N,), samples=sample + 1, delay_scale=(scale,),
                    agent_types=types, weights=(lo, hi), seed=seed)
@@ -314,6 +302,32 @@ def _drawn_network(src: str, tbl: Mapping[str, Any], agents: Mapping[str, Linear
                     f"than this machine has", "draw fewer agents") from None
     return Network(agents=tuple(net.types), edges=net.edges, delays=net.delays,
                    x0_seed=net.x0_seed)
+
+
+def _agent_types(src: str, where: str, tbl: Mapping[str, Any],
+                 agents: Mapping[str, LinearSystem]) -> tuple[str, ...]:
+    """``agent_types`` of a study or a drawn network: defined type names (default: all)."""
+    types = tuple(_list(src, where, "agent_types", tbl.get("agent_types", list(agents))))
+    for t in types:
+        if not isinstance(t, str) or t not in agents:
+            raise _fail(src, where, f"agent_types entry {t!r} is not a defined agent type",
+                        f"define [agents.{t}] or use one of {', '.join(agents)}")
+    return types
+
+
+def _weights(src: str, where: str, tbl: Mapping[str, Any]) -> tuple[float, float]:
+    """``weights = [lo, hi]`` of a study or a drawn network: the edge-weight range, both
+    positive, lo <= hi (default [1, 1])."""
+    weights = tbl.get("weights", [1.0, 1.0])
+    if not isinstance(weights, (list, tuple)) or len(weights) != 2:
+        raise _fail(src, where, f"weights = {weights!r} is not [lo, hi]",
+                    "give the edge-weight range as [lo, hi]")
+    lo = _number(src, where, "weights lo", weights[0], positive=True)
+    hi = _number(src, where, "weights hi", weights[1], positive=True)
+    if hi < lo:
+        raise _fail(src, where, f"weights = {list(weights)!r} has hi < lo",
+                    "give [lo, hi] with lo <= hi")
+    return lo, hi
 
 
 def _agent_list(src: str, where: str, raw: Any, agents: Mapping[str, LinearSystem],
@@ -589,20 +603,8 @@ def _study(src: str, tbl: Any, agents: Mapping[str, LinearSystem],
     scales = scales if isinstance(scales, (list, tuple)) else [scales]
     delay_scale = tuple(_number(src, where, "delay_scale entry", s, nonneg=True)
                         for s in _list(src, where, "delay_scale", scales))
-    types = tuple(_list(src, where, "agent_types", tbl.get("agent_types", list(agents))))
-    for t in types:
-        if not isinstance(t, str) or t not in agents:
-            raise _fail(src, where, f"agent_types entry {t!r} is not a defined agent type",
-                        f"define [agents.{t}] or use one of {', '.join(agents)}")
-    weights = tbl.get("weights", [1.0, 1.0])
-    if not isinstance(weights, (list, tuple)) or len(weights) != 2:
-        raise _fail(src, where, f"weights = {weights!r} is not [lo, hi]",
-                    "give the edge-weight range as [lo, hi]")
-    lo = _number(src, where, "weights lo", weights[0], positive=True)
-    hi = _number(src, where, "weights hi", weights[1], positive=True)
-    if hi < lo:
-        raise _fail(src, where, f"weights = {weights!r} has hi < lo",
-                    "give [lo, hi] with lo <= hi")
+    types = _agent_types(src, where, tbl, agents)
+    lo, hi = _weights(src, where, tbl)
     T = _number(src, where, "T", tbl.get("T", 80.0), positive=True, integer=discrete)
     if discrete and "dt" in tbl:
         raise _fail(src, where, "dt is given but time is discrete", "remove dt")

@@ -86,6 +86,21 @@ def _text_column(src: str, key: str, path: Path, dtype) -> np.ndarray:
     return a
 
 
+def _column_file(src: str, key: str, value: Any, folder: Path | None,
+                 kind: type) -> tuple[np.ndarray, Rows, str]:
+    """A per-agent list named by a file: a ``.npy`` array, or a text file of one value per
+    line (parsed as ``kind``; strings stripped of surrounding blanks). Returns the array,
+    its row numbering for messages and the message's place."""
+    path = file_path(src, key, str(value), folder)
+    if path.suffix.lower() == ".npy":
+        a, rows = _load_npy(src, key, path), Rows(path.name)
+    else:
+        a, rows = _text_column(src, key, path, kind), Rows(path.name, 1)
+        if kind is str:
+            a = np.char.strip(a)
+    return a, rows, f"[network] {key} file {path.name}"
+
+
 # --------------------------------------------------------------------------- agents
 
 def agent_types(src: str, value: Any, names: Mapping[str, Any],
@@ -93,13 +108,7 @@ def agent_types(src: str, value: Any, names: Mapping[str, Any],
     """``[network] agents`` given as a file or an array: the type names (N,) as a NumPy
     string array, each one a defined agent type."""
     if is_file_value(value):
-        path = file_path(src, "agents", str(value), folder)
-        if path.suffix.lower() == ".npy":
-            a, rows = _load_npy(src, "agents", path), Rows(path.name)
-        else:
-            a, rows = _text_column(src, "agents", path, str), Rows(path.name, 1)
-            a = np.char.strip(a)
-        where = f"[network] agents file {path.name}"
+        a, rows, where = _column_file(src, "agents", value, folder, str)
     else:
         a, rows, where = np.asarray(value), Rows("agents"), "[network] agents"
     if a.ndim != 1 or a.dtype.kind not in "US":
@@ -230,12 +239,7 @@ def delay_array(src: str, value: Any, N: int, discrete: bool,
     """``[network] delays`` given as a file or an array: (N,) float, finite and >= 0
     (whole steps in discrete time)."""
     if is_file_value(value):
-        path = file_path(src, "delays", str(value), folder)
-        if path.suffix.lower() == ".npy":
-            d, rows = _load_npy(src, "delays", path), Rows(path.name)
-        else:
-            d, rows = _text_column(src, "delays", path, float), Rows(path.name, 1)
-        where = f"[network] delays file {path.name}"
+        d, rows, where = _column_file(src, "delays", value, folder, float)
     else:
         d, rows, where = np.asarray(value), Rows("delays"), "[network] delays"
     if d.dtype.kind not in "iuf" or d.ndim != 1:
